@@ -1,0 +1,195 @@
+"""`quill train`, `quill sample` and `quill demo` (the main job)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from shared.datasets import NoDataError, load_paths
+from shared.samples import DataFormatError
+
+# Heavy modules (scikit-learn, matplotlib) are imported inside the commands: `quill --help`
+# and the other commands stay fast.
+
+DEMO_CHARS = "abcdeghkmnqsuwyz"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    tr = sub.add_parser("train", help="learn one model per character and save snapshots")
+    tr.add_argument("--data", nargs="+", default=None, help="files or folders (QUILL_DATA)")
+    tr.add_argument("--chars", default=None, help="characters to train, e.g. abc (default all)")
+    tr.add_argument("--writers", nargs="+", default=None, help="writer ids to train on")
+    tr.add_argument("--out", required=True, help="model folder")
+    tr.add_argument("--estimator", default="ensemble", choices=["ensemble", "single", "gmm"])
+    tr.add_argument("--splitter", default="random", choices=["random", "entropy"])
+    tr.add_argument("--n-estimators", type=int, default=30, help="trees M")
+    tr.add_argument("--max-depth", type=int, default=3)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.set_defaults(func=cmd_train)
+
+    sa = sub.add_parser("sample", help="synthesize letters from a model folder")
+    sa.add_argument("--model", required=True, help="model folder written by `quill train`")
+    sa.add_argument("--char", required=True)
+    sa.add_argument("--count", type=int, default=1)
+    sa.add_argument("--seed", type=int, default=None)
+    sa.add_argument(
+        "--deform",
+        action="append",
+        default=[],
+        metavar="KIND=AMOUNT",
+        help="a named deformity, e.g. slant=0.6 (repeatable)",
+    )
+    sa.add_argument("--height-mm", type=float, default=None, help="letter height in mm")
+    sa.add_argument("--format", choices=["json", "png", "svg"], default="json")
+    sa.add_argument("--out", default=None, help="file to write (default stdout for json)")
+    sa.set_defaults(func=cmd_sample)
+
+    de = sub.add_parser("demo", help="the main job: train or load, synthesize, picture")
+    de.add_argument("--data", nargs="+", default=None)
+    de.add_argument("--models", default=os.environ.get("QUILL_MODELS", "models"))
+    de.add_argument("--out", default="out/demo")
+    de.add_argument("--chars", default=DEMO_CHARS)
+    de.set_defaults(func=cmd_demo)
+
+
+def _err(msg: str) -> int:
+    print(f"error: {msg}", file=sys.stderr)
+    return 2
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from shared import model_store
+    from shared.training import select, train
+
+    try:
+        res = load_paths(args.data)
+    except (NoDataError, FileNotFoundError, DataFormatError) as exc:
+        return _err(str(exc))
+    samples = select(res.samples, args.chars, args.writers)
+    if not samples:
+        return _err("no samples match --chars/--writers; see `quill data stats`")
+    params = {
+        "estimator": args.estimator,
+        "splitter": args.splitter,
+        "n_estimators": args.n_estimators,
+        "max_depth": args.max_depth,
+        "random_state": args.seed,
+    }
+    t0 = time.perf_counter()
+    out = train(samples, params)
+    for char, payload in out.snapshots.items():
+        model_store.save(Path(args.out), payload, char)
+    dt = time.perf_counter() - t0
+    print(
+        f"trained {len(out.snapshots)} characters from {len(samples)} samples in {dt:.1f} s "
+        f"-> {args.out}"
+    )
+    for char, why in out.failed.items():
+        print(f"  skipped {char!r}: {why}", file=sys.stderr)
+    return 0 if out.snapshots else 1
+
+
+def load_model(model_dir: str, char: str):
+    from shared import model_store
+
+    path = Path(model_dir) / model_store.snapshot_name(char)
+    if not path.exists():
+        have, _ = model_store.load_dir(Path(model_dir))
+        raise FileNotFoundError(
+            f"no model for {char!r} in {model_dir} (has: {''.join(sorted(have)) or 'none'}); "
+            f"train it with `quill train --chars {char} --out {model_dir}`"
+        )
+    return model_store.from_bytes(path.read_bytes())
+
+
+def synthesize(lm, count: int, seed: int | None, height_mm: float | None = None):
+    from shared.placement import place
+
+    model = lm.model
+    draws = model.sample(count, seed)
+    return [place(model.char_, d.strokes, d.durations, model.scale_mm_, height_mm) for d in draws]
+
+
+def cmd_sample(args: argparse.Namespace) -> int:
+    if args.count < 1 or args.count > 1000:
+        return _err("--count must be between 1 and 1000")
+    if args.deform:
+        return _err("deformities need the kinematic (sigma-lognormal) model, not in this build")
+    try:
+        lm = load_model(args.model, args.char)
+    except (FileNotFoundError, ValueError) as exc:
+        return _err(str(exc))
+    trajs = synthesize(lm, args.count, args.seed, args.height_mm)
+    from shared.plotting import grid, trajectory_xy
+
+    if args.format == "json":
+        doc = {
+            "char": args.char,
+            "model": {
+                "version": lm.snapshot.version,
+                "hash": lm.snapshot.hash,
+                "n_train": lm.snapshot.n_train,
+                "params": lm.snapshot.params,
+            },
+            "samples": [
+                {"strokes": [{"t": s.t, "x": s.x, "y": s.y} for s in tr.strokes]} for tr in trajs
+            ],
+        }
+        text = json.dumps(doc)
+        if args.out:
+            Path(args.out).write_text(text)
+        else:
+            print(text)
+        return 0
+    out = Path(args.out or f"{args.char}.{args.format}")
+    grid(
+        [(f"{args.char!r}", [trajectory_xy(t) for t in trajs])],
+        out.with_suffix(f".{args.format}"),
+        title=f"{args.count} samples of {args.char!r} (v{lm.snapshot.version})",
+    )
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from shared import model_store
+    from shared.plotting import grid, sample_xy, trajectory_xy
+    from shared.training import select, train
+
+    try:
+        res = load_paths(args.data)
+    except (NoDataError, FileNotFoundError) as exc:
+        return _err(str(exc))
+    chars = [c for c in args.chars if any(s.char == c for s in res.samples)]
+    if not chars:
+        return _err(f"the data has none of the demo characters {args.chars!r}")
+    models, _ = model_store.load_dir(Path(args.models))
+    todo = [c for c in chars if c not in models]
+    if todo:
+        print(f"training {len(todo)} characters ({''.join(todo)}) ...")
+        out = train(select(res.samples, "".join(todo)))
+        for char, payload in out.snapshots.items():
+            model_store.save(Path(args.models), payload, char)
+        models, _ = model_store.load_dir(Path(args.models))
+    rng = np.random.default_rng(0)
+    real_row, synth_row = [], []
+    for c in chars:
+        if c not in models:
+            continue
+        real = [s for s in res.samples if s.char == c]
+        real_row.append(sample_xy(real[int(rng.integers(len(real)))]))
+        synth_row.append(trajectory_xy(synthesize(models[c], 1, int(rng.integers(1 << 31)))[0]))
+    path = grid(
+        [("human", real_row), ("quill", synth_row)],
+        Path(args.out) / "letters.png",
+        title="human demonstrations (top) and quill's synthesized letters (bottom)",
+        colors=["#444444", "#1b4f9c"],
+    )
+    print(f"wrote {path}")
+    return 0

@@ -1,0 +1,34 @@
+"""Shared fixtures: the real datasets in ../shared/data (read in place, never copied)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = Path(os.environ.get("QUILL_DATA", ROOT.parent / "shared" / "data"))
+
+
+def _need(path: Path) -> Path:
+    if not path.exists():
+        pytest.skip(f"real data not found at {path}; set QUILL_DATA to ../shared/data")
+    return path
+
+
+@pytest.fixture(scope="session")
+def uji_v1_dir() -> Path:
+    return _need(DATA / "uji-v1")
+
+
+@pytest.fixture(scope="session")
+def unipen_dir() -> Path:
+    return _need(DATA / "unipen")
+
+
+@pytest.fixture(scope="session")
+def uji_v1(uji_v1_dir):
+    from shared.datasets import load_paths
+
+    return load_paths([uji_v1_dir])
