@@ -28,6 +28,15 @@ class SingleGaussian(DensityMixin, BaseEstimator):
         self.n_features_in_ = self.X_.shape[1]
         return self
 
+    @property
+    def leaves_(self) -> list[LowRankGaussian]:
+        """The one 'leaf' (all data), so kinematic code treats it like an ensemble."""
+        return [self.gaussian_]
+
+    @property
+    def leaf_weights_(self) -> np.ndarray:
+        return np.ones(1)
+
     def score_samples(self, X: np.ndarray) -> np.ndarray:
         check_is_fitted(self, "gaussian_")
         return self.gaussian_.logpdf(np.atleast_2d(X), self.reg_covar)

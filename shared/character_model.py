@@ -49,11 +49,13 @@ class CharacterModel:
         estimator: str = "ensemble",
         min_group: int = 3,
         random_state: int | None = 0,
+        kinematics: bool = False,
         **params: Any,
     ) -> None:
         self.estimator = estimator
         self.min_group = min_group
         self.random_state = random_state
+        self.kinematics = kinematics
         self.params = params
 
     def fit(self, items: Sequence[Prepared]) -> CharacterModel:
@@ -81,6 +83,22 @@ class CharacterModel:
                 self.durations_[S, j] = np.array([p.durations[j] for p in g])
         self.scale_mm_ = float(np.median([p.norm.scale for g in groups.values() for p in g]))
         self.n_train_ = int(counts.sum())
+        self.kinematics_ = {}
+        if self.kinematics:
+            self.fit_kinematics()
+        return self
+
+    def fit_kinematics(self) -> CharacterModel:
+        """Sigma-lognormal parameters and their covariance for every leaf (kinematic_model)."""
+        from shared.gaussian import LowRankGaussian
+        from shared.kinematic_model import fit_kinematics
+
+        for key, model in self.models_.items():
+            if not hasattr(model, "X_"):
+                continue  # the GMM baseline has no leaves: position-space only
+            members = getattr(model, "leaf_members_", None) or [np.arange(len(model.X_))]
+            own = [LowRankGaussian.fit(model.X_[idx]) for idx in members]
+            self.kinematics_[key] = fit_kinematics(own)
         return self
 
     def score_samples(self, items: Sequence[Prepared]) -> np.ndarray:
@@ -143,6 +161,7 @@ class CharacterModel:
     def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """JSON-able description plus named arrays; from_state() rebuilds the model exactly."""
         state: dict[str, Any] = {
+            "kinematics": bool(self.kinematics_),
             "estimator": self.estimator,
             "min_group": self.min_group,
             "random_state": self.random_state,
@@ -160,6 +179,10 @@ class CharacterModel:
             state["groups"].append({"S": S, "j": j, "params": params})
             arrays.update({f"{S}.{j}.{k}": v for k, v in arrs.items()})
             arrays[f"{S}.{j}.durations"] = self.durations_[S, j]
+            if (S, j) in self.kinematics_:
+                arrays.update(
+                    {f"{S}.{j}.{k}": v for k, v in self.kinematics_[S, j].arrays().items()}
+                )
         return state, arrays
 
     @classmethod
@@ -177,13 +200,19 @@ class CharacterModel:
             raise ValueError("stroke-count probabilities do not sum to 1")
         model.scale_mm_, model.n_train_ = float(state["scale_mm"]), int(state["n_train"])
         est = ESTIMATORS[state["estimator"]]
-        model.models_, model.durations_ = {}, {}
+        model.models_, model.durations_, model.kinematics_ = {}, {}, {}
+        model.kinematics = bool(state.get("kinematics", False))
         for g in state["groups"]:
             S, j = int(g["S"]), int(g["j"])
             prefix = f"{S}.{j}."
             arrs = {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
             model.durations_[S, j] = arrs.pop("durations")
+            kin = {k: arrs.pop(k) for k in list(arrs) if k.startswith("kin_")}
             model.models_[S, j] = est.from_state(g["params"], arrs)
+            if kin:
+                from shared.kinematic_model import StrokeKinematics
+
+                model.kinematics_[S, j] = StrokeKinematics.from_arrays(kin)
         missing = [
             (S, j) for S in model.stroke_counts_ for j in range(S) if (S, j) not in model.models_
         ]

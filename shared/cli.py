@@ -15,6 +15,7 @@ from collections.abc import Iterable
 COMMAND_MODULES = (
     "shared.commands.data",
     "shared.commands.learn",
+    "shared.commands.eval",
     "services.controller.cli",
     "services.recorder.cli",
 )

@@ -46,15 +46,23 @@ def run(args: argparse.Namespace) -> Iterator[dict]:
     demos = [p for p in prepared if p.n_strokes == prepared[0].n_strokes][:100]
     t_ens = best_time(lambda: CharacterModel().fit(demos))
     t_one = best_time(lambda: CharacterModel("single").fit(demos))
-    yield row("train_100_demos_s", t_ens, "s", n=len(demos), baseline_single_s=round(t_one, 4),
-              ratio=round(t_ens / t_one, 2), **info)
+    yield row(
+        "train_100_demos_s",
+        t_ens,
+        "s",
+        n=len(demos),
+        baseline_single_s=round(t_one, 4),
+        ratio=round(t_ens / t_one, 2),
+        **info,
+    )
 
     # 2. All UJI symbols; all UNIPEN letters.
     uji_groups = by_char(prepare_all(uji)[0])
     t0 = time.perf_counter()
     res = train_prepared(uji_groups, progress=not args.json)
-    yield row("train_uji_all_s", time.perf_counter() - t0, "s", n=len(res.models),
-              n_samples=len(uji))
+    yield row(
+        "train_uji_all_s", time.perf_counter() - t0, "s", n=len(res.models), n_samples=len(uji)
+    )
     if unipen:
         letters = [s for s in unipen if s.char.isalpha()]
         if quick:
@@ -62,8 +70,13 @@ def run(args: argparse.Namespace) -> Iterator[dict]:
         groups = by_char(prepare_all(letters)[0])
         t0 = time.perf_counter()
         res = train_prepared(groups, progress=not args.json)
-        yield row("train_unipen_letters_s", time.perf_counter() - t0, "s", n=len(res.models),
-                  n_samples=len(letters))
+        yield row(
+            "train_unipen_letters_s",
+            time.perf_counter() - t0,
+            "s",
+            n=len(res.models),
+            n_samples=len(letters),
+        )
 
     # 3. Held-out cost on writers never seen in training (writer split), per character.
     estimators = ["ensemble", "single", "gmm"]
@@ -81,8 +94,12 @@ def run(args: argparse.Namespace) -> Iterator[dict]:
         yield row(f"ensemble_beats_single_share{suffix}", beats, "", n=len(nll))
         yield row(f"ensemble_beats_gmm_share{suffix}", beats_gmm, "", n=len(nll))
         for e in estimators:
-            yield row(f"heldout_nll_median_{e}{suffix}",
-                      np.median([v[e] for v in nll.values()]), "nats", n=len(nll))
+            yield row(
+                f"heldout_nll_median_{e}{suffix}",
+                np.median([v[e] for v in nll.values()]),
+                "nats",
+                n=len(nll),
+            )
 
     # 4. Sampling time, single call and batched, from the 100-demo model.
     model = CharacterModel().fit(demos)
@@ -92,5 +109,10 @@ def run(args: argparse.Namespace) -> Iterator[dict]:
     n_batch = 2000
     t_batch = best_time(lambda: model.sample(n_batch, rng)) / n_batch
     yield row("sample_single_us", t_single * 1e6, "us", n=n_single)
-    yield row("sample_batch_us_per_sample", t_batch * 1e6, "us", n=n_batch,
-              ratio_single_over_batch=round(t_single / t_batch, 2))
+    yield row(
+        "sample_batch_us_per_sample",
+        t_batch * 1e6,
+        "us",
+        n=n_batch,
+        ratio_single_over_batch=round(t_single / t_batch, 2),
+    )

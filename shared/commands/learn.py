@@ -29,6 +29,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     tr.add_argument("--n-estimators", type=int, default=30, help="trees M")
     tr.add_argument("--max-depth", type=int, default=3)
     tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument(
+        "--no-kinematics",
+        action="store_true",
+        help="skip the sigma-lognormal stage (faster; no deformities)",
+    )
     tr.set_defaults(func=cmd_train)
 
     sa = sub.add_parser("sample", help="synthesize letters from a model folder")
@@ -44,6 +49,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="a named deformity, e.g. slant=0.6 (repeatable)",
     )
     sa.add_argument("--height-mm", type=float, default=None, help="letter height in mm")
+    sa.add_argument(
+        "--overlay",
+        action="store_true",
+        help="png/svg: add the speed profile and the fitted lognormal components",
+    )
+    sa.add_argument(
+        "--sweep",
+        action="store_true",
+        help="png/svg: one row per deformity kind, from natural to strongly deformed",
+    )
     sa.add_argument("--format", choices=["json", "png", "svg"], default="json")
     sa.add_argument("--out", default=None, help="file to write (default stdout for json)")
     sa.set_defaults(func=cmd_sample)
@@ -78,6 +93,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         "n_estimators": args.n_estimators,
         "max_depth": args.max_depth,
         "random_state": args.seed,
+        "kinematics": not args.no_kinematics,
     }
     t0 = time.perf_counter()
     out = train(samples, params)
@@ -106,53 +122,90 @@ def load_model(model_dir: str, char: str):
     return model_store.from_bytes(path.read_bytes())
 
 
-def synthesize(lm, count: int, seed: int | None, height_mm: float | None = None):
-    from shared.placement import place
-
-    model = lm.model
-    draws = model.sample(count, seed)
-    return [place(model.char_, d.strokes, d.durations, model.scale_mm_, height_mm) for d in draws]
-
-
 def cmd_sample(args: argparse.Namespace) -> int:
+    from shared.deformities import normalize
+
     if args.count < 1 or args.count > 1000:
         return _err("--count must be between 1 and 1000")
-    if args.deform:
-        return _err("deformities need the kinematic (sigma-lognormal) model, not in this build")
     try:
+        deform = normalize(args.deform)
         lm = load_model(args.model, args.char)
     except (FileNotFoundError, ValueError) as exc:
         return _err(str(exc))
-    trajs = synthesize(lm, args.count, args.seed, args.height_mm)
-    from shared.plotting import grid, trajectory_xy
-
     if args.format == "json":
-        doc = {
-            "char": args.char,
-            "model": {
-                "version": lm.snapshot.version,
-                "hash": lm.snapshot.hash,
-                "n_train": lm.snapshot.n_train,
-                "params": lm.snapshot.params,
-            },
-            "samples": [
-                {"strokes": [{"t": s.t, "x": s.x, "y": s.y} for s in tr.strokes]} for tr in trajs
-            ],
-        }
-        text = json.dumps(doc)
-        if args.out:
-            Path(args.out).write_text(text)
+        return _sample_json(args, lm, deform)
+    return _sample_picture(args, lm, deform)
+
+
+def _sample_json(args, lm, deform) -> int:
+    from shared.synthesis import synthesize
+
+    try:
+        trajs = synthesize(lm.model, args.count, args.seed, deform, args.height_mm)
+    except ValueError as exc:
+        return _err(str(exc))
+    doc = {
+        "char": args.char,
+        "model": {
+            "version": lm.snapshot.version,
+            "hash": lm.snapshot.hash,
+            "n_train": lm.snapshot.n_train,
+            "params": lm.snapshot.params,
+        },
+        "deform": [{"kind": d.kind, "amount": d.amount, "target": d.target} for d in deform],
+        "samples": [
+            {"strokes": [{"t": s.t, "x": s.x, "y": s.y} for s in tr.strokes]} for tr in trajs
+        ],
+    }
+    text = json.dumps(doc)
+    if args.out:
+        Path(args.out).write_text(text)
+    else:
+        print(text)
+    return 0
+
+
+def _sample_picture(args, lm, deform) -> int:
+    from shared.deformities import KINDS, Deformity
+    from shared.plotting import grid, speed_overlay, trajectory_xy
+    from shared.synthesis import draw, synthesize
+
+    out = Path(args.out or f"{args.char}.{args.format}").with_suffix(f".{args.format}")
+    model, label = lm.model, f"{args.char!r} v{lm.snapshot.version}"
+    try:
+        if args.sweep:
+            amounts = (0.0, 0.25, 0.5, 0.75, 1.0)
+            rows = [
+                (
+                    k,
+                    [
+                        trajectory_xy(synthesize(model, 1, args.seed or 0, [Deformity(k, a)])[0])
+                        for a in amounts
+                    ],
+                )
+                for k in KINDS
+            ]
+            grid(rows, out, title=f"{label}: deformity amounts 0 to 1, left to right")
+        elif args.overlay:
+            draws = draw(model, args.count, args.seed, deform)
+            speed_overlay([(d.strokes, d.params, d.durations) for d in draws], out, title=label)
         else:
-            print(text)
-        return 0
-    out = Path(args.out or f"{args.char}.{args.format}")
-    grid(
-        [(f"{args.char!r}", [trajectory_xy(t) for t in trajs])],
-        out.with_suffix(f".{args.format}"),
-        title=f"{args.count} samples of {args.char!r} (v{lm.snapshot.version})",
-    )
+            trajs = synthesize(model, args.count, args.seed, deform, args.height_mm)
+            grid(
+                [(args.char, [trajectory_xy(t) for t in trajs])],
+                out,
+                title=f"{args.count} samples of {label}" + (f", {args.deform}" if deform else ""),
+            )
+    except ValueError as exc:
+        return _err(str(exc))
     print(f"wrote {out}")
     return 0
+
+
+def synthesize(lm, count: int, seed: int | None):
+    from shared.synthesis import synthesize as synth
+
+    return synth(lm.model, count, seed)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

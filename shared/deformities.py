@@ -1,0 +1,164 @@
+"""Named, controllable deformities on sigma-lognormal parameters (algorithms.md §4.4).
+
+Every kind takes an `amount` (0 = natural) and an optional `target` (a component index for the
+component kinds, a stroke index for `placement`). Mappings, on p = (D, t0, mu, sigma, ths, the)
+and stroke starts (x0, y0), in normalized units:
+
+  proportion  D_c *= 2**a                        one component too long (a > 0) or short (a < 0)
+  alignment   ths_c, the_c += a * 45 deg         one component rotated (misaligned part)
+  slant       ths, the += -a * 30 deg for all,   the whole letter leans right (a > 0), a rigid
+              starts rotated about their centroid rotation of every stroke and of their layout
+  curvature   dtheta *= 2**(1.5 a) about the     too curly (a > 0) or too straight (a < 0)
+              midpoint of (ths, the), all comps
+  continuity  t0_j += a * 0.12 * rank_j,         halting motion: speed drops to ~0 between
+              sigma *= 1 - 0.4 a                 successive components (rank_j by t0 order)
+  placement   start of stroke target (default    strokes that do not meet: shifted by
+              last) += a * 0.35 along others'    a * 0.35 letter units
+              centroid -> its centroid
+  size        D *= 2**a, starts scaled about     the letter too large or small
+              their centroid by 2**a
+
+D stays > 0 and sigma > 0 for any amount (multiplicative maps, sigma factor >= 0.6). Amounts
+are in [0, 1]; kinds with two directions (proportion, curvature, size) also take [-1, 0).
+Deformities compose in the order of KINDS.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+KINDS = ("proportion", "alignment", "curvature", "continuity", "slant", "placement", "size")
+TWO_SIDED = {"proportion", "curvature", "size"}
+SLANT_MAX = np.deg2rad(30.0)
+ALIGN_MAX = np.deg2rad(45.0)
+CONTINUITY_DELAY = 0.12  # phase units per component rank at amount 1
+PLACEMENT_MAX = 0.35  # letter units
+D_COL, T0_COL, MU_COL, SIGMA_COL, THS_COL, THE_COL = range(6)
+
+
+@dataclass(frozen=True)
+class Deformity:
+    kind: str
+    amount: float
+    target: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"unknown deformity {self.kind!r}; choose from {', '.join(KINDS)}")
+        lo = -1.0 if self.kind in TWO_SIDED else 0.0
+        if not (lo <= self.amount <= 1.0) or not np.isfinite(self.amount):
+            raise ValueError(
+                f"deformity {self.kind} amount must be in [{lo:g}, 1], got {self.amount}"
+            )
+        if self.target is not None and self.target < 0:
+            raise ValueError(f"deformity {self.kind} target must be >= 0")
+
+
+def parse(text: str) -> Deformity:
+    """'slant=0.6', 'slant:0.6' or 'proportion=0.5@1' (target 1) -> Deformity."""
+    sep = "=" if "=" in text else ":"
+    kind, _, rest = text.partition(sep)
+    value, _, target = rest.partition("@")
+    try:
+        amount = float(value)
+        tgt = int(target) if target else None
+    except ValueError:
+        raise ValueError(f"bad deformity {text!r}; write KIND=AMOUNT, e.g. slant=0.6") from None
+    return Deformity(kind.strip(), amount, tgt)
+
+
+def normalize(deform: Mapping[str, float] | Iterable[Deformity | str] | None) -> list[Deformity]:
+    """Accept {'slant': 0.6}, ['slant=0.6'] or Deformity objects; drop zero amounts."""
+    if not deform:
+        return []
+    if isinstance(deform, Mapping):
+        items = [Deformity(k, float(v)) for k, v in deform.items()]
+    else:
+        items = [d if isinstance(d, Deformity) else parse(d) for d in deform]
+    return sorted((d for d in items if d.amount != 0.0), key=lambda d: KINDS.index(d.kind))
+
+
+def _target_component(params: np.ndarray, target: int | None) -> np.ndarray:
+    """(B,) component index: the given one (clipped to each sample's K) or the longest."""
+    valid = params[..., D_COL] > 0
+    if target is None:
+        return np.argmax(params[..., D_COL], axis=-1)
+    last = np.maximum(valid.sum(-1) - 1, 0)
+    return np.minimum(target, last)
+
+
+def apply_component(params: np.ndarray, d: Deformity) -> np.ndarray:
+    """One component-level deformity on a (B, K, 6) batch (padded rows D = 0 untouched)."""
+    p = params.copy()
+    valid = p[..., D_COL] > 0
+    b = np.arange(len(p))
+    a = d.amount
+    if d.kind == "proportion":
+        c = _target_component(p, d.target)
+        p[b, c, D_COL] *= 2.0**a
+    elif d.kind == "alignment":
+        c = _target_component(p, d.target)
+        p[b, c, THS_COL] += a * ALIGN_MAX
+        p[b, c, THE_COL] += a * ALIGN_MAX
+    elif d.kind == "curvature":
+        mid = 0.5 * (p[..., THS_COL] + p[..., THE_COL])
+        half = 0.5 * (p[..., THE_COL] - p[..., THS_COL]) * 2.0 ** (1.5 * a)
+        sel = valid if d.target is None else valid & (np.arange(p.shape[1]) == d.target)
+        p[..., THS_COL] = np.where(sel, mid - half, p[..., THS_COL])
+        p[..., THE_COL] = np.where(sel, mid + half, p[..., THE_COL])
+    elif d.kind == "continuity":
+        order = np.argsort(np.where(valid, p[..., T0_COL], np.inf), axis=-1)
+        rank = np.argsort(order, axis=-1)
+        p[..., T0_COL] += np.where(valid, a * CONTINUITY_DELAY * rank, 0.0)
+        p[..., SIGMA_COL] *= np.where(valid, 1.0 - 0.4 * a, 1.0)
+    return p
+
+
+def extra_time(specs: list[Deformity], k_max: int) -> float:
+    """Phase time to add to the grid so delayed components finish (continuity)."""
+    return sum(
+        CONTINUITY_DELAY * d.amount * max(k_max - 1, 0) for d in specs if d.kind == "continuity"
+    )
+
+
+def _rotate(v: np.ndarray, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return v @ np.array([[c, s], [-s, c]])
+
+
+def apply_letter(params: list[np.ndarray], starts: list[np.ndarray], d: Deformity) -> None:
+    """One letter-level deformity in place on per-stroke (B, K, 6) params and (B, 2) starts."""
+    centre = np.mean(starts, axis=0)  # (B, 2) centroid of the stroke starts
+    if d.kind == "slant":
+        angle = -d.amount * SLANT_MAX
+        for p, s in zip(params, starts, strict=True):
+            p[..., THS_COL] += np.where(p[..., D_COL] > 0, angle, 0.0)
+            p[..., THE_COL] += np.where(p[..., D_COL] > 0, angle, 0.0)
+            s[:] = centre + _rotate(s - centre, angle)
+    elif d.kind == "size":
+        k = 2.0**d.amount
+        for p, s in zip(params, starts, strict=True):
+            p[..., D_COL] *= k
+            s[:] = centre + k * (s - centre)
+
+
+def apply_placement(points: list[np.ndarray], d: Deformity) -> None:
+    """Shift stroke `target` (default last) of (B, N, 2) point sets away from the others.
+
+    The shift is a translation of the stroke's start (x0, y0) by amount * PLACEMENT_MAX along
+    the direction from the other strokes' centroid to this stroke's centroid.
+    """
+    if len(points) < 2:
+        return  # one stroke: nothing to misplace
+    j = len(points) - 1 if d.target is None else min(d.target, len(points) - 1)
+    others = np.mean([p.mean(axis=1) for i, p in enumerate(points) if i != j], axis=0)
+    away = points[j].mean(axis=1) - others
+    norm = np.linalg.norm(away, axis=-1, keepdims=True)
+    away = np.where(norm > 1e-9, away / np.maximum(norm, 1e-9), [0.0, 1.0])
+    points[j] += d.amount * PLACEMENT_MAX * away[:, None, :]
+
+
+COMPONENT_KINDS = {"proportion", "alignment", "curvature", "continuity"}

@@ -1,0 +1,99 @@
+"""Measured deformity of a synthesized letter against the natural one drawn with the same seed.
+
+Each measure reads only the output trajectory (points and time stamps), never the parameters:
+  proportion  arc length ratio (deformed / natural)
+  alignment   largest per-point direction change (deg) between natural and deformed paths
+  slant       clockwise rotation (deg) of the best rigid (Procrustes) fit natural -> deformed
+  curvature   total absolute turning ratio (deformed / natural)
+  continuity  halting: share of the strokes' interior time below 15% of the peak speed
+  placement   mean distance (mm) from the last stroke to the others, minus natural
+  size        bounding-box height ratio
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from shared.messages.trajectory import Trajectory
+
+
+def _pts(tr: Trajectory) -> list[np.ndarray]:
+    return [np.column_stack([s.x, s.y]) for s in tr.strokes]
+
+
+def arc_length(tr: Trajectory) -> float:
+    return float(sum(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() for p in _pts(tr)))
+
+
+def turning(tr: Trajectory) -> float:
+    """Total absolute change of the tangent direction (rad) over all strokes."""
+    total = 0.0
+    for p in _pts(tr):
+        d = np.diff(p, axis=0)
+        keep = np.linalg.norm(d, axis=1) > 1e-9
+        ang = np.unwrap(np.arctan2(d[keep, 1], d[keep, 0]))
+        total += float(np.abs(np.diff(ang)).sum())
+    return total
+
+
+def rotation_deg(natural: Trajectory, deformed: Trajectory) -> float:
+    """Clockwise angle of the Procrustes rotation taking the natural points onto the deformed."""
+    a, b = np.concatenate(_pts(natural)), np.concatenate(_pts(deformed))
+    a, b = a - a.mean(0), b - b.mean(0)
+    h = a.T @ b
+    return float(-np.degrees(np.arctan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])))
+
+
+def direction_change_deg(natural: Trajectory, deformed: Trajectory) -> float:
+    """95th percentile of the per-sample tangent direction difference (deg)."""
+    diffs = []
+    for p, q in zip(_pts(natural), _pts(deformed), strict=True):
+        dp, dq = np.diff(p, axis=0), np.diff(q, axis=0)
+        a = np.arctan2(dq[:, 1], dq[:, 0]) - np.arctan2(dp[:, 1], dp[:, 0])
+        diffs.append(np.abs(np.angle(np.exp(1j * a))))
+    return float(np.degrees(np.percentile(np.concatenate(diffs), 95)))
+
+
+def halting(tr: Trajectory, level: float = 0.15) -> float:
+    """Share of the interior of the strokes' time spent below `level` of the peak speed."""
+    slow, total = 0.0, 0.0
+    for st in tr.strokes:
+        t, p = np.asarray(st.t), np.column_stack([st.x, st.y])
+        v = np.linalg.norm(np.gradient(p, t, axis=0), axis=1)
+        inner = slice(len(v) // 10, len(v) - len(v) // 10)
+        dt = np.gradient(t)[inner]
+        slow += float(dt[v[inner] < level * v.max()].sum())
+        total += float(dt.sum())
+    return slow / max(total, 1e-12)
+
+
+def stroke_gap(tr: Trajectory) -> float:
+    """Mean distance (mm) from the last stroke's points to the nearest point of the others."""
+    pts = _pts(tr)
+    if len(pts) < 2:
+        return 0.0
+    last, others = pts[-1], np.concatenate(pts[:-1])
+    return float(np.linalg.norm(last[:, None] - others[None], axis=2).min(axis=1).mean())
+
+
+def height(tr: Trajectory) -> float:
+    return float(np.ptp(np.concatenate(_pts(tr))[:, 1]))
+
+
+def measure(kind: str, natural: Trajectory, deformed: Trajectory) -> float:
+    """The measured deformity of `kind` (see the module docstring)."""
+    if kind == "proportion":
+        return arc_length(deformed) / arc_length(natural)
+    if kind == "alignment":
+        return direction_change_deg(natural, deformed)
+    if kind == "slant":
+        return rotation_deg(natural, deformed)
+    if kind == "curvature":
+        return turning(deformed) / max(turning(natural), 1e-9)
+    if kind == "continuity":
+        return halting(deformed)
+    if kind == "placement":
+        return stroke_gap(deformed) - stroke_gap(natural)
+    if kind == "size":
+        return height(deformed) / height(natural)
+    raise ValueError(f"no measure for deformity {kind!r}")

@@ -1,0 +1,190 @@
+"""Synthesis: stroke count, leaf, features, closed-form trajectory, placed in mm (Algorithm 2).
+
+With a kinematic model (sigma-lognormal per leaf) a stroke is drawn in feature space,
+f ~ N(f_k, s Sigma_f), deformed by name (shared.deformities) and evaluated in closed form on the
+phase grid; without one (or for a leaf whose extraction failed, when no leaf of that stroke has
+kinematics) it is drawn in position space from the leaf's Gaussian. Real time: t = z T / 0.99,
+so a natural stroke lasts its drawn duration T. Batched over samples with the same stroke count.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from shared import lognormal as lgn
+from shared.character_model import CharacterModel
+from shared.deformities import (
+    COMPONENT_KINDS,
+    Deformity,
+    apply_component,
+    apply_letter,
+    apply_placement,
+    extra_time,
+    normalize,
+)
+from shared.kinematic_model import StrokeKinematics
+from shared.messages.trajectory import Trajectory
+from shared.placement import place
+
+N_GRID = 100
+PHASE_END = 0.99
+SIGMA_RANGE = (0.02, 1.5)
+D_MIN = 1e-4
+
+
+@dataclass(frozen=True)
+class Draw:
+    """One synthesized letter in normalized units, before placement."""
+
+    strokes: list[np.ndarray]  # (N, 2) each
+    durations: np.ndarray  # (S,) seconds of each stroke's grid span
+    covs: list[np.ndarray]  # (N, 2, 2) per stroke
+    params: list[np.ndarray | None]  # (K, 6) phase-domain components per stroke, or None
+
+
+def sample_features(
+    kin: StrokeKinematics, leaves: np.ndarray, rng: np.random.Generator, noise: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(params (B, K, 6), start (B, 2)) with f = f_k + sqrt(noise) G_k eps; D > 0, sigma bounded."""
+    eps = rng.standard_normal((len(leaves), kin.factor.shape[2]))
+    f = kin.mean[leaves] + np.sqrt(noise) * np.einsum("bpr,br->bp", kin.factor[leaves], eps)
+    params = f[:, 2:].reshape(len(leaves), kin.k_max, 6)
+    real = np.arange(kin.k_max) < kin.n_components[leaves][:, None]
+    params[..., 0] = np.where(real, np.maximum(params[..., 0], D_MIN), 0.0)
+    params[..., 3] = np.clip(params[..., 3], *SIGMA_RANGE)
+    return params, f[:, :2].copy()
+
+
+def point_covariances(model, lam: float) -> np.ndarray:
+    """(L, N, 2, 2) marginal x-y covariance of every leaf at every phase sample (+ lam I)."""
+    cache = model.__dict__.setdefault("_point_covs", {})
+    if lam not in cache:
+        out = []
+        for g in model.leaves_:
+            F = g.factor.reshape(2, N_GRID, -1)  # x-block then y-block
+            c = np.einsum("anr,bnr->nab", F, F)
+            out.append(c + lam * np.eye(2))
+        cache[lam] = np.array(out)
+    return cache[lam]
+
+
+def _kinematic_leaves(model, kin: StrokeKinematics, n: int, rng: np.random.Generator):
+    """Leaves drawn as Eq. 4 implies, restricted to (renormalized over) kinematic ones."""
+    w = np.where(kin.ok, model.leaf_weights_, 0.0)
+    return rng.choice(len(w), size=n, p=w / w.sum())
+
+
+def draw(
+    model: CharacterModel,
+    n: int,
+    random_state=None,
+    deform: Iterable[Deformity] = (),
+    noise: float = 1.0,
+) -> list[Draw]:
+    """n letters in normalized units; deformities apply where the stroke has kinematics."""
+    rng = np.random.default_rng(random_state)
+    specs = list(deform)
+    counts = model.stroke_counts_[
+        rng.choice(len(model.stroke_counts_), size=n, p=model.stroke_count_probs_)
+    ]
+    out: list[Draw | None] = [None] * n
+    for S in np.unique(counts).tolist():
+        idx = np.flatnonzero(counts == S)
+        per_stroke = [_draw_stroke(model, S, j, len(idx), rng, specs, noise) for j in range(S)]
+        _letter_deform(per_stroke, specs)
+        for a, i in enumerate(idx.tolist()):
+            out[i] = Draw(
+                [_points(ps, a) for ps in per_stroke],
+                np.array([ps["durations"][a] for ps in per_stroke]),
+                [ps["covs"][a] for ps in per_stroke],
+                [None if ps["params"] is None else ps["params"][a] for ps in per_stroke],
+            )
+    return out  # type: ignore[return-value]
+
+
+def _draw_stroke(model: CharacterModel, S: int, j: int, n: int, rng, specs, noise) -> dict:
+    est = model.models_[S, j]
+    kin = model.kinematics_.get((S, j))
+    reg = getattr(est, "reg_covar", 1e-2)
+    if kin is None or not kin.ok.any():
+        X, leaves = est.sample(n, rng)
+        pts = X.reshape(n, 2, -1).transpose(0, 2, 1)
+        return {
+            "params": None,
+            "start": None,
+            "pts": pts,
+            "grid_end": PHASE_END,
+            "durations": model.durations(S, j, leaves, rng),
+            "covs": _covs(est, leaves, reg),
+        }
+    leaves = _kinematic_leaves(est, kin, n, rng)
+    params, start = sample_features(kin, leaves, rng, noise)
+    for d in specs:
+        if d.kind in COMPONENT_KINDS:
+            params = apply_component(params, d)
+    grid_end = PHASE_END + extra_time(specs, kin.k_max)
+    T = model.durations(S, j, leaves, rng) * grid_end / PHASE_END
+    return {
+        "params": params,
+        "start": start,
+        "pts": None,
+        "grid_end": grid_end,
+        "durations": T,
+        "covs": _covs(est, leaves, reg),
+    }
+
+
+def _covs(est, leaves: np.ndarray, lam: float) -> np.ndarray:
+    if not hasattr(est, "leaves_"):
+        return np.broadcast_to(lam * np.eye(2), (len(leaves), N_GRID, 2, 2))
+    return point_covariances(est, lam)[leaves]
+
+
+def _letter_deform(per_stroke: list[dict], specs: list[Deformity]) -> None:
+    """Letter-level kinds (slant, placement, size), then evaluate the closed form."""
+    kinematic = all(ps["params"] is not None for ps in per_stroke)
+    if kinematic:
+        params = [ps["params"] for ps in per_stroke]
+        starts = [ps["start"] for ps in per_stroke]
+        for d in specs:
+            if d.kind in ("slant", "size"):
+                apply_letter(params, starts, d)
+    for ps in per_stroke:
+        if ps["params"] is not None:
+            z = np.linspace(0.0, ps["grid_end"], N_GRID)
+            ps["pts"] = lgn.positions(ps["params"], ps["start"], z)
+    if kinematic:
+        for d in specs:
+            if d.kind == "placement":
+                apply_placement([ps["pts"] for ps in per_stroke], d)
+
+
+def _points(ps: dict, a: int) -> np.ndarray:
+    return ps["pts"][a]
+
+
+def synthesize(
+    model: CharacterModel,
+    count: int = 1,
+    seed: int | None = None,
+    deform: Mapping[str, float] | Iterable[Deformity | str] | None = None,
+    height_mm: float | None = None,
+    speed: float = 1.0,
+    noise: float = 1.0,
+) -> list[Trajectory]:
+    """`count` letters in mm, seeded and reproducible, with optional named deformities."""
+    specs = normalize(deform)
+    if specs and not model.kinematics_:
+        raise ValueError(
+            "deformities need the kinematic (sigma-lognormal) model: retrain with kinematics "
+            "(`quill train` does so unless --no-kinematics)"
+        )
+    if speed <= 0:
+        raise ValueError("speed must be > 0")
+    return [
+        place(model.char_, d.strokes, d.durations, model.scale_mm_, height_mm, speed, d.covs)
+        for d in draw(model, count, seed, specs, noise)
+    ]

@@ -1,0 +1,112 @@
+"""Kinematic model, feature-space synthesis and named deformities on real UJI letters."""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from shared.character_model import CharacterModel
+from shared.deformities import KINDS, Deformity, normalize, parse
+from shared.deformity_measures import measure, rotation_deg
+from shared.lognormal import PHASE_GRID, positions
+from shared.preprocessing import prepare_all
+from shared.synthesis import sample_features, synthesize
+
+AMOUNTS = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+@pytest.fixture(scope="module")
+def model_A(uji_v1):
+    items, _ = prepare_all([s for s in uji_v1.samples if s.char == "A"])
+    return CharacterModel(kinematics=True, n_estimators=4).fit(items)
+
+
+def test_every_leaf_has_a_good_kinematic_fit(model_A):
+    for kin in model_A.kinematics_.values():
+        assert kin.ok.mean() >= 0.75
+        assert np.median(kin.snr_db[kin.ok]) >= 20
+
+
+def test_push_forward_reproduces_the_leaf_spread(model_A):
+    key = (2, 0) if (2, 0) in model_A.kinematics_ else next(iter(model_A.kinematics_))
+    kin, est = model_A.kinematics_[key], model_A.models_[key]
+    k = int(np.argmax(np.where(kin.ok, [len(m) for m in est.leaf_members_], -1)))
+    leaves = np.full(4000, k)
+    params, start = sample_features(kin, leaves, np.random.default_rng(0), noise=0.05)
+    pts = positions(params, start, PHASE_GRID)
+    synth_sd = pts.reshape(len(pts), -1).std(axis=0)
+    Z = est.X_[est.leaf_members_[k]]
+    leaf_sd = np.sqrt(0.05) * Z.reshape(len(Z), 2, -1).transpose(0, 2, 1).reshape(len(Z), -1).std(
+        axis=0, ddof=1
+    )
+    ratio = np.median(synth_sd) / np.median(leaf_sd)
+    assert 0.3 < ratio < 1.5  # ridge damping shrinks it somewhat, never inflates it
+
+
+def test_seeded_reproducible_and_amount_zero_is_natural(model_A):
+    a = synthesize(model_A, 3, seed=11)
+    b = synthesize(model_A, 3, seed=11, deform={"slant": 0.0, "curvature": 0.0})
+    assert [s.x for t in a for s in t.strokes] == [s.x for t in b for s in t.strokes]
+    c = synthesize(model_A, 3, seed=12)
+    assert a[0].strokes[0].x != c[0].strokes[0].x
+
+
+def test_trajectory_shape_and_time(model_A):
+    tr = synthesize(model_A, 1, seed=3, height_mm=40.0)[0]
+    ys = np.concatenate([s.y for s in tr.strokes])
+    assert np.ptp(ys) == pytest.approx(40.0)
+    assert min(min(s.x) for s in tr.strokes) == pytest.approx(0.0, abs=1e-9)
+    starts = [s.t[0] for s in tr.strokes]
+    assert starts == sorted(starts) and starts[0] == 0.0
+    assert all(len(s.cov) == len(s.x) for s in tr.strokes)
+    cov = np.array(tr.strokes[0].cov)
+    assert (cov[:, 0] > 0).all() and (cov[:, 0] * cov[:, 2] - cov[:, 1] ** 2 > 0).all()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_each_deformity_rises_with_its_amount(model_A, kind):
+    seeds = range(6)
+    rhos = []
+    for seed in seeds:
+        nat = synthesize(model_A, 1, seed)[0]
+        if kind == "placement" and len(nat.strokes) < 2:
+            continue
+        vals = [
+            measure(kind, nat, synthesize(model_A, 1, seed, [Deformity(kind, a)])[0])
+            for a in AMOUNTS
+        ]
+        rhos.append(stats.spearmanr(AMOUNTS, vals)[0])
+    assert rhos and np.median(rhos) >= 0.9
+
+
+def test_deformities_keep_parameters_valid_and_others_unchanged(model_A):
+    nat = synthesize(model_A, 1, 5)[0]
+    big = synthesize(model_A, 1, 5, {"size": 1.0})[0]
+    assert abs(rotation_deg(nat, big)) < 1.0  # size does not rotate
+    assert measure("size", nat, synthesize(model_A, 1, 5, {"slant": 0.8})[0]) == pytest.approx(
+        1.0, abs=0.35
+    )  # slant keeps the height roughly
+    both = synthesize(model_A, 1, 5, ["slant=1", "curvature=1", "continuity=1", "proportion=-1"])
+    pts = np.concatenate([s.x for s in both[0].strokes])
+    assert np.isfinite(pts).all()
+
+
+def test_deformity_parsing_and_errors():
+    assert parse("slant=0.6") == Deformity("slant", 0.6)
+    assert parse("proportion:0.5@1") == Deformity("proportion", 0.5, 1)
+    assert [d.kind for d in normalize({"size": 0.2, "slant": 0.1, "curvature": 0})] == [
+        "slant",
+        "size",
+    ]
+    with pytest.raises(ValueError, match="unknown deformity 'wobble'"):
+        parse("wobble=1")
+    with pytest.raises(ValueError, match=r"amount must be in \[0, 1\]"):
+        Deformity("slant", 1.5)
+    with pytest.raises(ValueError, match="KIND=AMOUNT"):
+        parse("slant=lots")
+
+
+def test_deformities_need_kinematics(uji_v1):
+    items, _ = prepare_all([s for s in uji_v1.samples if s.char == "o"])
+    m = CharacterModel(n_estimators=3).fit(items)
+    with pytest.raises(ValueError, match="kinematic"):
+        synthesize(m, 1, 0, {"slant": 0.5})
