@@ -1,0 +1,23 @@
+"""`python -m services.controller`: run the controller service."""
+
+from __future__ import annotations
+
+import logging
+import sys
+
+from services.controller.pen_plane import PlaneUnreachable
+from services.controller.service import run
+from shared.config import ConfigError
+
+
+def main() -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        return run(realtime="--realtime" in sys.argv[1:])
+    except (ConfigError, PlaneUnreachable) as exc:
+        print(f"controller: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,174 @@
+"""Settings of every quill process: defaults < config file (`QUILL_CONFIG`) < `QUILL_*` env.
+
+`load_settings()` returns a validated `Settings`. The config file is YAML or JSON with the same
+field names as `Settings` (nested `recorder:` section, optional raw `zenoh:` overrides given as
+`{"path/in/zenoh/config": value}`). `ENV_VARS` lists every environment variable quill reads.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+ENV_VARS: dict[str, str] = {
+    "QUILL_CONFIG": "path of a YAML/JSON config file (same field names as Settings)",
+    "QUILL_MODE": "zenoh mode: peer (embedded, default) | client | router",
+    "QUILL_CONNECT": "comma-separated zenoh endpoints to connect to, e.g. tcp/router:7447",
+    "QUILL_LISTEN": "comma-separated zenoh endpoints to listen on (disables embedded slots)",
+    "QUILL_CONNECT_TIMEOUT": "client mode: seconds to keep retrying the router (default 30)",
+    "QUILL_PORT_BASE": "first loopback port of the embedded peer slots (default 7470)",
+    "QUILL_PEER_SLOTS": "number of embedded peer slots, i.e. ports PORT_BASE.. (default 16)",
+    "QUILL_TLS_ROOT_CA": "PEM file of the CA that signs the zenoh TLS certificates",
+    "QUILL_TLS_CERT": "PEM certificate of this process (listen side; also connect side if mTLS)",
+    "QUILL_TLS_KEY": "PEM private key matching QUILL_TLS_CERT",
+    "QUILL_TLS_MTLS": "true to require client certificates (mutual TLS)",
+    "QUILL_USER": "zenoh user name (user/password authentication)",
+    "QUILL_PASSWORD": "zenoh password for QUILL_USER",
+    "QUILL_AUTH_DICTIONARY": "router side: file of user:password lines it accepts",
+    "QUILL_TIMESTAMPING": "true (default) to stamp every publication with the zenoh HLC time",
+    "QUILL_LOG": "zenoh log level when RUST_LOG is unset (error|warn|info|debug; default warn)",
+    "QUILL_MODEL_DIR": "folder of model snapshots (default models)",
+    "QUILL_RECORDINGS_DIR": "folder the recorder writes MCAP files to (default recordings)",
+    "QUILL_DATA": "dataset files or folders, separated by the OS path separator (':')",
+    "QUILL_RECORD_INCLUDE": "comma-separated key expressions the recorder records (quill/**)",
+    "QUILL_RECORD_EXCLUDE": "comma-separated key expressions the recorder skips",
+}
+
+_BOOL_TRUE = {"1", "true", "yes", "on"}
+_BOOL_FALSE = {"0", "false", "no", "off", ""}
+
+
+class ConfigError(ValueError):
+    """The configuration file or an environment variable is invalid; says which and why."""
+
+
+class RecorderSettings(BaseModel):
+    """What the recorder subscribes to and how it chunks its MCAP files."""
+
+    model_config = ConfigDict(extra="forbid")
+    include: list[str] = Field(default_factory=lambda: ["quill/**"])
+    exclude: list[str] = Field(default_factory=list)
+    chunk_bytes: int = Field(default=1024 * 1024, ge=4096, le=64 * 1024 * 1024)
+    flush_s: float = Field(default=0.5, gt=0.0, le=1.0)
+    queue_max_msgs: int = Field(default=200_000, ge=16)
+    queue_max_bytes: int = Field(default=256 * 1024 * 1024, ge=1024 * 1024)
+
+
+class Settings(BaseModel):
+    """Everything a quill process takes from its environment; see ENV_VARS."""
+
+    model_config = ConfigDict(extra="forbid")
+    mode: Literal["peer", "client", "router"] = "peer"
+    connect: list[str] = Field(default_factory=list)
+    listen: list[str] = Field(default_factory=list)
+    connect_timeout_s: float = Field(default=30.0, ge=0.0)
+    port_base: int = Field(default=7470, ge=1024, le=65000)
+    peer_slots: int = Field(default=16, ge=1, le=256)
+    tls_root_ca: Path | None = None
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
+    tls_mtls: bool = False
+    user: str | None = None
+    password: str | None = None
+    auth_dictionary: Path | None = None
+    timestamping: bool = True
+    log: str = "warn"
+    model_dir: Path = Path("models")
+    recordings_dir: Path = Path("recordings")
+    data: list[Path] = Field(default_factory=list)
+    recorder: RecorderSettings = Field(default_factory=RecorderSettings)
+    zenoh: dict[str, Any] = Field(default_factory=dict)
+
+    def redacted(self) -> dict[str, Any]:
+        """JSON-able dump with secrets replaced, fit for logs and recording metadata."""
+        out = self.model_dump(mode="json")
+        if out.get("password"):
+            out["password"] = "***"
+        return out
+
+
+def _split(value: str, sep: str = ",") -> list[str]:
+    return [part.strip() for part in value.split(sep) if part.strip()]
+
+
+def _bool(name: str, value: str) -> bool:
+    low = value.strip().lower()
+    if low in _BOOL_TRUE:
+        return True
+    if low in _BOOL_FALSE:
+        return False
+    raise ConfigError(f"{name}={value!r} is not a boolean; use true or false")
+
+
+def _from_env(env: Mapping[str, str]) -> dict[str, Any]:
+    """Map QUILL_* variables onto Settings fields (strings; pydantic converts)."""
+    scalar = {
+        "QUILL_MODE": "mode",
+        "QUILL_CONNECT_TIMEOUT": "connect_timeout_s",
+        "QUILL_PORT_BASE": "port_base",
+        "QUILL_PEER_SLOTS": "peer_slots",
+        "QUILL_TLS_ROOT_CA": "tls_root_ca",
+        "QUILL_TLS_CERT": "tls_cert",
+        "QUILL_TLS_KEY": "tls_key",
+        "QUILL_USER": "user",
+        "QUILL_PASSWORD": "password",
+        "QUILL_AUTH_DICTIONARY": "auth_dictionary",
+        "QUILL_LOG": "log",
+        "QUILL_MODEL_DIR": "model_dir",
+        "QUILL_RECORDINGS_DIR": "recordings_dir",
+    }
+    out: dict[str, Any] = {field: env[name] for name, field in scalar.items() if env.get(name)}
+    for name, field in (("QUILL_CONNECT", "connect"), ("QUILL_LISTEN", "listen")):
+        if env.get(name):
+            out[field] = _split(env[name])
+    for name, field in (("QUILL_TLS_MTLS", "tls_mtls"), ("QUILL_TIMESTAMPING", "timestamping")):
+        if name in env:
+            out[field] = _bool(name, env[name])
+    if env.get("QUILL_DATA"):
+        out["data"] = _split(env["QUILL_DATA"], os.pathsep)
+    recorder = {}
+    for name, field in (("QUILL_RECORD_INCLUDE", "include"), ("QUILL_RECORD_EXCLUDE", "exclude")):
+        if name in env:
+            recorder[field] = _split(env[name])
+    if recorder:
+        out["recorder"] = recorder
+    return out
+
+
+def _read_file(path: Path) -> dict[str, Any]:
+    try:
+        loaded = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"QUILL_CONFIG={path}: cannot read it ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"QUILL_CONFIG={path}: not valid YAML/JSON ({exc})") from None
+    if loaded is None:
+        return {}
+    if not isinstance(loaded, dict):
+        raise ConfigError(f"QUILL_CONFIG={path}: the top level must be a mapping of settings")
+    return loaded
+
+
+def load_settings(env: Mapping[str, str] | None = None, **overrides: Any) -> Settings:
+    """Build Settings from `env` (default os.environ); keyword overrides win over both."""
+    env = os.environ if env is None else env
+    merged: dict[str, Any] = {}
+    if env.get("QUILL_CONFIG"):
+        merged.update(_read_file(Path(env["QUILL_CONFIG"])))
+    from_env = _from_env(env)
+    if "recorder" in from_env:
+        from_env["recorder"] = {**merged.get("recorder", {}), **from_env["recorder"]}
+    merged.update(from_env)
+    merged.update(overrides)
+    try:
+        return Settings.model_validate(merged)
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in err['loc'])}: {err['msg']}" for err in exc.errors()
+        )
+        raise ConfigError(f"invalid quill settings: {problems}") from None

@@ -1,0 +1,102 @@
+"""Zenoh key expressions of quill, built and parsed in one place (with validation).
+
+A character becomes one key segment: printable, not whitespace; the characters zenoh reserves
+(`/ * $ # ? %`) are percent-encoded, so `char_of(model('/'))` gives back `'/'`.
+"""
+
+from __future__ import annotations
+
+import re
+
+ROOT = "quill"
+ALL = f"{ROOT}/**"
+SYNTH = f"{ROOT}/synth"
+RECORDER_CONTROL = f"{ROOT}/recorder/control"
+ALIVE_ALL = f"{ROOT}/alive/*"
+EVENTS_ALL = f"{ROOT}/events/**"
+CONTROLLER_TOPICS = ("write", "state", "pen", "ink", "result")
+
+_RESERVED = "/*$#?%"
+_NAME = re.compile(r"^[a-z][a-z0-9_-]{0,63}$")
+_MAX_KEY = 1024
+
+
+class KeyExprError(ValueError):
+    """A key, character or service name cannot be used; says what is allowed."""
+
+
+def char_segment(char: str) -> str:
+    """The key segment for one character (validated, reserved characters percent-encoded)."""
+    if not isinstance(char, str) or len(char) != 1:
+        raise KeyExprError(f"a character must be exactly one symbol, got {char!r}")
+    if not char.isprintable() or char.isspace():
+        raise KeyExprError(f"character {char!r} is not printable; use a visible symbol")
+    return f"%{ord(char):02X}" if char in _RESERVED else char
+
+
+def char_of(key: str) -> str:
+    """The character named by the last segment of `key` (inverse of char_segment)."""
+    seg = str(key).rsplit("/", 1)[-1]
+    if re.fullmatch(r"%[0-9A-F]{2}", seg) and chr(int(seg[1:], 16)) in _RESERVED:
+        return chr(int(seg[1:], 16))
+    char_segment(seg)  # validates
+    return seg
+
+
+def _name(kind: str, name: str) -> str:
+    if not _NAME.match(name):
+        raise KeyExprError(
+            f"{kind} name {name!r} is invalid: lower-case letters, digits, '-' or '_', "
+            "starting with a letter, at most 64 characters"
+        )
+    return name
+
+
+def model(char: str) -> str:
+    """Snapshots of one character's model: `quill/model/<char>`."""
+    return f"{ROOT}/model/{char_segment(char)}"
+
+
+def synth(char: str | None = None) -> str:
+    """Synthesis queries: `quill/synth` or `quill/synth/<char>`."""
+    return SYNTH if char is None else f"{SYNTH}/{char_segment(char)}"
+
+
+def demo(char: str) -> str:
+    """Demonstrations of one character: `quill/demo/<char>`."""
+    return f"{ROOT}/demo/{char_segment(char)}"
+
+
+def controller(topic: str) -> str:
+    """`quill/controller/{write,state,pen,ink,result}`."""
+    if topic not in CONTROLLER_TOPICS:
+        known = ", ".join(CONTROLLER_TOPICS)
+        raise KeyExprError(f"controller topic {topic!r} unknown; one of {known}")
+    return f"{ROOT}/controller/{topic}"
+
+
+def alive(service: str) -> str:
+    """Liveliness token of a service: `quill/alive/<service>`."""
+    return f"{ROOT}/alive/{_name('service', service)}"
+
+
+def service_of_alive(key: str) -> str:
+    """The service name of a `quill/alive/<service>` key."""
+    prefix = f"{ROOT}/alive/"
+    if not str(key).startswith(prefix):
+        raise KeyExprError(f"{key!r} is not a liveliness key ({prefix}<service>)")
+    return _name("service", str(key)[len(prefix) :])
+
+
+def event(service: str, what: str) -> str:
+    """Event of a service: `quill/events/<service>/<what>`."""
+    return f"{ROOT}/events/{_name('service', service)}/{_name('event', what)}"
+
+
+def validate(key: str) -> str:
+    """Check a concrete key (no wildcards) is well formed and bounded; return it."""
+    if not key or len(key) > _MAX_KEY:
+        raise KeyExprError(f"key must have 1..{_MAX_KEY} characters, got {len(key)}")
+    if any(c in key for c in "*$#?") or key.startswith("/") or key.endswith("/") or "//" in key:
+        raise KeyExprError(f"key {key!r} must be concrete: no wildcards, no empty segments")
+    return key

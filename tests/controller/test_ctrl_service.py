@@ -1,0 +1,175 @@
+"""The controller service as a real process on loopback Zenoh: write, stream, result, errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from shared import keys
+from shared.config import load_settings
+from shared.messages.controller import Placement, WriteRequest, WriteResult
+from shared.messages.trajectory import StrokeMsg, Trajectory
+
+ROOT = Path(__file__).resolve().parents[2]
+SLOTS = 4
+
+
+def _free_base(n: int) -> int:
+    for _ in range(200):
+        base = random.randrange(20000, 60000 - n)
+        socks = []
+        try:
+            for port in range(base, base + n):
+                s = socket.socket()
+                s.bind(("127.0.0.1", port))
+                socks.append(s)
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port range")
+
+
+class Inbox:
+    """Collects decoded JSON samples per key."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.rows: dict[str, list[dict]] = {}
+
+    def __call__(self, sample) -> None:
+        with self.lock:
+            self.rows.setdefault(str(sample.key_expr), []).append(
+                json.loads(sample.payload.to_bytes())
+            )
+
+    def get(self, key: str) -> list[dict]:
+        with self.lock:
+            return list(self.rows.get(key, []))
+
+
+def _wait(pred, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.fixture(scope="module")
+def service():
+    env = {
+        **os.environ,
+        "QUILL_PORT_BASE": str(_free_base(SLOTS)),
+        "QUILL_PEER_SLOTS": str(SLOTS),
+        "QUILL_MODE": "peer",
+    }
+    env.pop("QUILL_LISTEN", None)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.controller"],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    from shared.transport import alive_services, open_session
+
+    session = open_session(load_settings(env=env))
+    inbox = Inbox()
+    subs = [
+        session.declare_subscriber(k, inbox)
+        for k in ("quill/controller/**", "quill/events/controller/**")
+    ]
+    try:
+        assert _wait(lambda: "controller" in alive_services(session, 0.5), 120), (
+            "the controller never came up: " + (proc.stderr.read() if proc.poll() else "")
+        )
+        yield proc, session, inbox
+    finally:
+        for s in subs:
+            s.undeclare()
+        session.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+
+
+def _line(n: int = 41) -> Trajectory:
+    t = [0.5 * i / (n - 1) for i in range(n)]
+    x = [30.0 * (10 * s**3 - 15 * s**4 + 6 * s**5) for s in (i / (n - 1) for i in range(n))]
+    return Trajectory(char="-", strokes=[StrokeMsg(t=t, x=x, y=[0.0] * n)])
+
+
+def test_write_query_streams_state_and_returns_the_result(service):
+    from shared.transport import request
+
+    _, session, inbox = service
+    req = WriteRequest(
+        request_id="q-1",
+        trajectory=_line(),
+        stiffness="fixed",
+        placement=Placement(x_mm=80, y_mm=60),
+    )
+    res = request(session, keys.controller("write"), req, WriteResult, timeout=120)
+    assert res.ok and res.request_id == "q-1" and res.ink_rms_mm < 0.3
+    assert res.torque_violations == 0 and res.ink
+    assert _wait(
+        lambda: any(r["request_id"] == "q-1" for r in inbox.get(keys.controller("result"))), 10
+    )
+    pen = [r for r in inbox.get(keys.controller("pen")) if r["request_id"] == "q-1"]
+    state = [r for r in inbox.get(keys.controller("state")) if r["request_id"] == "q-1"]
+    assert len(pen) >= 0.95 * res.duration_s * 100  # ≥ 100 Hz of simulated time
+    assert len(state) == len(pen) and state[0]["names"][0] == "right_s0"
+    dts = [b["t"] - a["t"] for a, b in zip(pen, pen[1:], strict=False)]
+    assert max(dts) <= 0.0105
+    assert any(r["inking"] for r in pen)
+    ink = [r for r in inbox.get(keys.controller("ink")) if r["request_id"] == "q-1"]
+    assert ink and sum(len(r["x"]) for r in ink) >= sum(len(s.x) for s in res.ink)
+    assert _wait(lambda: any(e["ok"] for e in inbox.get(keys.event("controller", "write"))), 10)
+
+
+def test_bad_requests_get_error_replies_and_faults_get_results(service):
+    from shared.transport import RequestError, request
+
+    _, session, _ = service
+    flat = Trajectory(strokes=[StrokeMsg(t=[0.0, 0.0], x=[0.0, 1.0], y=[0.0, 0.0])])
+    with pytest.raises(RequestError) as err:
+        request(
+            session,
+            keys.controller("write"),
+            WriteRequest(trajectory=flat),
+            WriteResult,
+            timeout=60,
+        )
+    assert err.value.code == "bad_request" and "time stamps" in str(err.value)
+    replies = list(session.get(keys.controller("write"), payload=b"{not json", timeout=30))
+    assert replies and replies[0].err is not None
+    assert json.loads(replies[0].err.payload.to_bytes())["code"] == "bad_json"
+    off = WriteRequest(request_id="off", trajectory=_line(), placement=Placement(x_mm=200))
+    res = request(session, keys.controller("write"), off, WriteResult, timeout=60)
+    assert not res.ok and res.fault == "unreachable" and res.duration_s == 0.0
+
+
+def test_put_writes_too_and_sigterm_stops_cleanly(service):
+    proc, session, inbox = service
+    req = WriteRequest(request_id="put-1", trajectory=_line(), stiffness="learned")
+    session.put(keys.controller("write"), req.to_json())
+    assert _wait(
+        lambda: any(r["request_id"] == "put-1" for r in inbox.get(keys.controller("result"))), 120
+    )
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(30) == 0
