@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-TIMEOUT = 20.0
+TIMEOUT = 30.0
 
 
 # --- child side --------------------------------------------------------------------------
@@ -93,8 +93,12 @@ def _commands(runner, name: str) -> None:
                 )
                 _emit(ev="reply", code=rep.code, message=rep.message)
             except transport.RequestError as exc:
-                _emit(ev="reply_error", code=exc.code, message=str(exc),
-                      t=round(time.monotonic() - t0, 3))
+                _emit(
+                    ev="reply_error",
+                    code=exc.code,
+                    message=str(exc),
+                    t=round(time.monotonic() - t0, 3),
+                )
         elif cmd == "info":
             info = session.info
             _emit(

@@ -1,0 +1,22 @@
+"""`python -m services.recorder`: run the recorder service."""
+
+from __future__ import annotations
+
+import logging
+import sys
+
+from services.recorder.service import run
+from shared.config import ConfigError
+
+
+def main() -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        return run()
+    except ConfigError as exc:
+        print(f"recorder: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,136 @@
+"""Recorder test harness: free loopback ports, child processes speaking JSON lines, MCAP reads."""
+
+from __future__ import annotations
+
+import json
+import queue
+import random
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+ROOT = Path(__file__).resolve().parents[2]
+ACTORS = Path(__file__).with_name("actors.py")
+TIMEOUT = 30.0
+
+
+def free_port_range(n: int) -> int:
+    """A random base port with n consecutive free ports (test-specific range)."""
+    for _ in range(200):
+        base = random.randrange(20000, 60000 - n)
+        socks = []
+        try:
+            for port in range(base, base + n):
+                s = socket.socket()
+                s.bind(("127.0.0.1", port))
+                socks.append(s)
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port range")
+
+
+class Proc:
+    """A child process; stdout JSON lines (other lines as {"ev": "text"}) are queued."""
+
+    def __init__(self, args: list[str], env: dict[str, str]) -> None:
+        self.args = args
+        self.proc = subprocess.Popen(
+            [sys.executable, *args],
+            cwd=ROOT,
+            env=env,
+            text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            stdin=subprocess.DEVNULL,
+        )
+        self.lines: queue.Queue[dict] = queue.Queue()
+        self.seen: list[dict] = []
+        self.stderr: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+        threading.Thread(target=self._read_err, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            try:
+                self.lines.put(
+                    json.loads(line)
+                    if line.startswith("{")
+                    else {"ev": "text", "text": line.strip()}
+                )
+            except ValueError:
+                self.lines.put({"ev": "text", "text": line.strip()})
+
+    def _read_err(self) -> None:
+        for line in self.proc.stderr:
+            self.stderr.append(line)
+
+    def expect(self, timeout: float = TIMEOUT, **match: object) -> dict:
+        def ok(row: dict) -> bool:
+            return all(
+                (str(v) in row.get("text", "")) if k == "text" else row.get(k) == v
+                for k, v in match.items()
+            )
+
+        for row in self.seen:
+            if ok(row):
+                self.seen.remove(row)
+                return row
+        deadline = time.monotonic() + timeout
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                row = self.lines.get(timeout=min(left, 0.5))
+            except queue.Empty:
+                if self.proc.poll() is not None and self.lines.empty():
+                    break
+                continue
+            if ok(row):
+                return row
+            self.seen.append(row)
+        raise AssertionError(
+            f"{self.args}: no {match} within {timeout} s (exit {self.proc.poll()}); "
+            f"saw {self.seen[-5:]}; stderr: {''.join(self.stderr)[-2000:]}"
+        )
+
+    def rows(self, ev: str) -> list[dict]:
+        """Every row of kind `ev` received so far (drains the queue)."""
+        while True:
+            try:
+                self.seen.append(self.lines.get_nowait())
+            except queue.Empty:
+                break
+        return [r for r in self.seen if r.get("ev") == ev]
+
+    def stop(self, sig: int = signal.SIGTERM, timeout: float = 30.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        return self.proc.wait(timeout)
+
+
+def start_recorder(spawn, env: dict[str, str]) -> Proc:
+    rec = spawn(["-m", "services.recorder"], env)
+    rec.expect(ev="text", text="recorder: recording to")
+    return rec
+
+
+def actor(spawn, env: dict[str, str], role: str, arg: str) -> Proc:
+    return spawn([str(ACTORS), role, arg], env)
+
+
+def read_mcap(path: Path) -> list[tuple]:
+    """All (schema, channel, message) of `path`, CRCs checked, in log-time order."""
+    with open(path, "rb") as stream:
+        return list(make_reader(stream, validate_crcs=True).iter_messages(log_time_order=True))
+
+
+def recordings(env: dict[str, str]) -> list[Path]:
+    return sorted(Path(env["QUILL_RECORDINGS_DIR"]).glob("*.mcap"))
