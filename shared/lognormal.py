@@ -18,6 +18,8 @@ unwrapped. Stacked vectors are x-block then y-block: [x(t_1..t_N), y(t_1..t_N)].
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from scipy.special import ndtr
 
@@ -83,14 +85,15 @@ def velocity(params: np.ndarray, t: np.ndarray) -> np.ndarray:
 def positions(params: np.ndarray, start: np.ndarray, t: np.ndarray = PHASE_GRID) -> np.ndarray:
     """zeta(t) = start + sum_j arc_j(t) in closed form; (..., K, 6), (..., 2) -> (..., N, 2).
 
-    Batched: params (B, K, 6) padded with D = 0 rows, start (B, 2). zeta(t) equals `start`
-    exactly wherever no component has begun. For |dtheta| < STRAIGHT_EPS the arc is evaluated
+    Batched: params (B, K, 6) padded with D = 0 rows (see `pad`), start (B, 2), t (N,) shared
+    (or broadcastable to (B, K, N), e.g. (B, 1, N)). zeta(t) equals `start` exactly wherever
+    no component has begun. For |dtheta| < STRAIGHT_EPS the arc is evaluated
     by its series D Lambda e^{i ths} (1 + ix/2 - x^2/6), x = dtheta Lambda (error < 1e-13 D),
     which at dtheta = 0 is the straight-line limit D Lambda [cos theta_s, sin theta_s].
     """
     p = np.asarray(params, dtype=float)
     start = np.asarray(start, dtype=float)
-    if p.ndim != 3 or len(p) <= _CHUNK:
+    if p.ndim != 3 or len(p) <= _CHUNK or np.ndim(t) != 1:
         return _positions(p, start, t)
     start = np.broadcast_to(start, (len(p), 2))
     out = np.empty((len(p), np.shape(t)[-1], 2))
@@ -128,6 +131,16 @@ def _positions(params: np.ndarray, start: np.ndarray, t: np.ndarray) -> np.ndarr
         x += line * (c2 * cs - a * ss)
         y += line * (c2 * ss + a * cs)
     return np.stack([x.sum(-2), y.sum(-2)], axis=-1) + start[..., None, :]
+
+
+def pad(params: Sequence[np.ndarray], k: int | None = None) -> np.ndarray:
+    """Stack (K_i, 6) arrays into (B, K, 6) for batched `positions`: extra rows have D = 0."""
+    k = max([len(p) for p in params] + [0]) if k is None else k
+    out = np.zeros((len(params), k, N_PARAMS))
+    out[..., SIGMA] = 1.0
+    for i, p in enumerate(params):
+        out[i, : len(p)] = p
+    return out
 
 
 def characteristic_times(params: np.ndarray) -> np.ndarray:

@@ -1,0 +1,185 @@
+"""Sigma-lognormal extraction: analytic initial guess, synthetic recovery, time bases, fail-soft."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from shared import extraction as ex
+from shared import lognormal as lgn
+
+# Well separated components (peaks about 0.2 phase units apart), phase units.
+SEPARATED = np.array(
+    [
+        [0.9, 0.02, np.log(0.12), 0.25, 0.3, 1.4],
+        [0.7, 0.28, np.log(0.14), 0.22, 2.4, 1.2],
+        [0.8, 0.52, np.log(0.13), 0.28, -1.0, -0.2],
+    ]
+)
+START = np.array([0.4, -0.3])
+TOL = {"D": 0.02, "t0": 0.01, "mu": 0.05, "sigma": 0.02, "theta": 0.05}  # D relative
+
+
+def _assert_recovered(fit: ex.Fit, truth: np.ndarray) -> None:
+    assert fit.ok and fit.n_components == len(truth)
+    got = fit.params[np.argsort(lgn.characteristic_times(fit.params)[:, 2])]
+    assert np.all(np.abs(got[:, 0] / truth[:, 0] - 1) < TOL["D"])
+    assert np.all(np.abs(got[:, 1] - truth[:, 1]) < TOL["t0"])
+    assert np.all(np.abs(got[:, 2] - truth[:, 2]) < TOL["mu"])
+    assert np.all(np.abs(got[:, 3] - truth[:, 3]) < TOL["sigma"])
+    assert np.all(np.abs(got[:, 4:] - truth[:, 4:]) < TOL["theta"])  # unwrapped, no 2 pi jumps
+
+
+@pytest.mark.parametrize("sigma", [0.05, 0.15, 0.3, 0.6, 1.0])
+@pytest.mark.parametrize(("t0", "mu"), [(-0.1, np.log(0.3)), (0.4, np.log(0.05)), (0.0, 0.5)])
+def test_characteristic_points_recover_parameters_exactly(sigma, t0, mu):
+    p = np.array([[1.7, t0, mu, sigma, 0.0, 0.0]])
+    times = lgn.characteristic_times(p)[0, 1:4]
+    speeds = lgn.speed(p, times)[0]
+    cand = ex.lognormal_from_points(times, speeds)
+    assert cand.shape == (9, 4)  # 3 sigma formulas x 3 point pairs
+    assert np.allclose(cand, p[0, :4], rtol=1e-9, atol=1e-9)
+
+
+def test_characteristic_points_guard_bad_ratios():
+    times = np.array([0.2, 0.3, 0.4])
+    for speeds in ([1.0, 1.0, 0.5], [1.2, 1.0, 0.5], [0.5, 1.0, 0.5], [0.0, 1.0, 0.0], [1, 0, 1]):
+        cand = ex.lognormal_from_points(times, np.array(speeds, dtype=float))
+        assert np.isfinite(cand).all()
+    assert len(ex.lognormal_from_points(times, np.array([1.0, 1.0, 1.0]))) == 0
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_separated_components_are_recovered(k):
+    truth = SEPARATED[:k]
+    fit = ex.extract(lgn.positions(truth, START))
+    assert fit.snr_db >= 25
+    _assert_recovered(fit, truth)
+    assert np.allclose(fit.start, START, atol=1e-3)
+
+
+def test_random_overlapping_strokes_reach_25_db():
+    rng = np.random.default_rng(7)
+    for trial in range(12):
+        k = 1 + trial % 3
+        peaks = np.sort(rng.uniform(0.15, 0.8, k))
+        sigma = rng.uniform(0.15, 0.4, k)
+        mu = np.log(rng.uniform(0.08, 0.3, k))
+        ths = rng.uniform(-np.pi, np.pi, k)
+        p = np.column_stack(
+            [
+                rng.uniform(0.3, 1.2, k),
+                peaks - np.exp(mu - sigma**2),
+                mu,
+                sigma,
+                ths,
+                ths + rng.uniform(-2, 2, k),
+            ]
+        )
+        fit = ex.extract(lgn.positions(p, rng.normal(size=2)))
+        assert fit.ok and fit.snr_db >= 25, (trial, fit.snr_db, p.tolist())
+        assert 1 <= fit.n_components <= ex.K_MAX
+
+
+def test_real_time_stamps_and_units():
+    """A timed stroke in mm and s (non-uniform stamps) gives real-time parameters in mm."""
+    truth = SEPARATED[:2]
+    T, scale = 0.8, 40.0  # seconds per phase unit, mm per unit
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.uniform(0.0, 0.99 * T, 140))
+    t[0], t[-1] = 0.0, 0.99 * T
+    real = lgn.to_real_time(truth, T)
+    real[:, 0] *= scale
+    xy = lgn.positions(real, scale * START, t)
+    fit = ex.extract(xy, t)
+    assert fit.snr_db >= 25
+    _assert_recovered(dataclasses.replace(fit, params=_to_unit(fit.params, T, scale)), truth)
+    assert np.allclose(fit.start, scale * START, atol=scale * 1e-3)
+    offset = ex.extract(xy, t + 5.0)  # t0 follows the caller's time origin
+    assert np.allclose(offset.params[:, 1], fit.params[:, 1] + 5.0, atol=1e-3)
+
+
+def _to_unit(params: np.ndarray, T: float, scale: float) -> np.ndarray:
+    p = lgn.to_phase(params, T)
+    p[:, 0] /= scale
+    return p
+
+
+def test_untimed_grid_is_phase_grid():
+    truth = SEPARATED[:1]
+    fit = ex.extract(lgn.positions(truth, START, lgn.PHASE_GRID), None)
+    same = ex.extract(lgn.positions(truth, START, lgn.PHASE_GRID), lgn.PHASE_GRID)
+    assert np.allclose(fit.params, same.params, atol=1e-9)
+    assert fit.snr_db > 60  # noise-free input is fitted exactly
+
+
+def test_k_max_is_respected():
+    z = lgn.PHASE_GRID
+    wavy = np.column_stack([z + 0.05 * np.sin(40 * z), 0.05 * np.cos(40 * z)])
+    fit = ex.extract(wavy, k_max=3)
+    assert fit.n_components <= 3
+
+
+def _finite(fit: ex.Fit) -> bool:
+    return bool(
+        np.isfinite(fit.params).all() and np.isfinite(fit.start).all() and np.isfinite(fit.snr_db)
+    )
+
+
+z = lgn.PHASE_GRID
+FAIL_SOFT = {
+    "constant_speed_line": np.column_stack([z, 0.5 * z]),
+    "constant_speed_circle": np.column_stack([np.cos(3 * z), np.sin(3 * z)]),
+    "clipped_at_speed": np.column_stack([np.sin(2 * z), np.sin(2 * z) ** 2]),
+    "straight_bell": np.column_stack([0.5 - 0.5 * np.cos(np.pi * z / 0.99), 0 * z]),
+    "monotone_speed": np.column_stack([z**2, z**2]),
+    "angle_wraps": np.column_stack([np.cos(20 * z**2), np.sin(20 * z**2)]),
+    "noise": np.random.default_rng(0).normal(size=(100, 2)),
+    "still": np.ones((100, 2)),
+    "nan": np.where(z[:, None] > 0.5, np.nan, 1.0) * np.ones((100, 2)),
+    "short": np.ones((5, 2)),
+}
+
+
+@pytest.mark.parametrize("name", list(FAIL_SOFT))
+def test_fail_soft(name):
+    fit = ex.extract(FAIL_SOFT[name])
+    assert _finite(fit)
+    assert fit.params.shape == (fit.n_components, 6)
+    if fit.ok:
+        assert fit.reason == "" and fit.snr_db >= ex.MIN_SNR_DB and fit.n_components >= 1
+        assert np.all(fit.params[:, 0] > 0) and np.all(fit.params[:, 3] > 0)
+    else:
+        assert fit.reason
+
+
+def test_fail_soft_reasons():
+    assert ex.extract(FAIL_SOFT["constant_speed_line"]).reason == "no_speed_peak"
+    assert ex.extract(FAIL_SOFT["still"]).reason == "no_motion"
+    assert ex.extract(FAIL_SOFT["nan"]).reason == "non_finite_input"
+    assert ex.extract(FAIL_SOFT["short"]).reason == "too_short"
+    assert ex.extract(FAIL_SOFT["noise"]).reason == "low_snr"
+    assert ex.extract(FAIL_SOFT["straight_bell"]).ok
+    assert ex.extract(FAIL_SOFT["clipped_at_speed"]).ok
+    bad_t = np.zeros(100)
+    assert ex.extract(FAIL_SOFT["straight_bell"], bad_t).reason == "bad_time_stamps"
+
+
+def test_fit_is_frozen():
+    fit = ex.extract(lgn.positions(SEPARATED[:1], START))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fit.ok = False  # type: ignore[misc]
+
+
+def test_real_uji_strokes(uji_v1):
+    from shared.preprocessing import prepare_all, stroke_points
+
+    prepared, _ = prepare_all(uji_v1.samples[:40:8])
+    strokes = [stroke_points(v) for p in prepared for v in p.strokes][:5]
+    assert strokes
+    for xy in strokes:
+        fit = ex.extract(xy)
+        assert fit.ok and fit.snr_db >= 15
+        assert np.allclose(lgn.positions(fit.params, fit.start)[-1], xy[-1], atol=0.05)
