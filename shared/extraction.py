@@ -568,3 +568,33 @@ def _one_blas_thread() -> contextlib.AbstractContextManager:
     """Limit BLAS to one thread: the solver's tiny SVDs run 10-50x slower when threaded."""
     ctl = _blas_controller()
     return contextlib.nullcontext() if ctl is None else ctl.limit(limits=1, user_api="blas")
+
+
+def refit(
+    xy: np.ndarray, init: Fit, t: np.ndarray | None = None, *, min_snr_db: float = MIN_SNR_DB
+) -> Fit:
+    """Refine an earlier fit (e.g. of a similar stroke) on this stroke: one bounded solve, same K.
+
+    A warm start for strokes that differ little (leaf means sharing members): no peak search,
+    no greedy additions. The caller falls back to `extract` when the SNR is not good enough.
+    """
+    sig = _signal(xy, t)
+    if isinstance(sig, str):
+        return _failed(xy, sig)
+    if init.n_components == 0:
+        return _failed(xy, "no_initial_fit")
+    p = init.params.copy()
+    p[:, lgn.T0] -= sig.t_offset
+    p[:, lgn.D] /= sig.length
+    p = lgn.to_phase(p, sig.t_scale)
+    start = (np.asarray(init.start, dtype=float) - sig.origin) / sig.length
+    try:
+        with _one_blas_thread():
+            state = _refine(sig, p, start)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        return _failed(xy, f"solver_error: {exc}")
+    params, start = _to_caller(sig, state)
+    if not (np.isfinite(params).all() and np.isfinite(start).all() and np.isfinite(state.snr_db)):
+        return _failed(xy, "non_finite_fit", state.nfev)
+    ok = state.snr_db >= min_snr_db
+    return Fit(params, start, float(state.snr_db), ok, "" if ok else "low_snr", state.nfev)

@@ -19,10 +19,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared.extraction import extract
+from shared.extraction import Fit, extract, refit
 from shared.lognormal import PHASE_GRID, position_jacobian
 from shared.preprocessing import stroke_points
 
+WARM_ACCEPT_DB = 20.0  # a warm refit this good is kept; below it the leaf is extracted afresh
 JACOBIAN_RIDGE = 1e-2  # rho, relative to the largest eigenvalue of J^T J (see push_forward)
 
 
@@ -81,9 +82,31 @@ def push_forward(params: np.ndarray, start: np.ndarray, factor: np.ndarray) -> n
     return np.linalg.solve(JtJ + rho * np.eye(len(JtJ)), J.T @ factor)
 
 
-def fit_leaf(mean_vec: np.ndarray, factor: np.ndarray):
-    """(f, G, K, ok, snr) for one leaf mean (200-vector) and covariance factor (200, r)."""
-    fit = extract(stroke_points(mean_vec))
+def leaf_fits(means: np.ndarray) -> list[Fit]:
+    """Lognormal fits of every leaf mean (L, 200): warm-started from the nearest fitted leaf.
+
+    Leaves of different trees share most members, so their means are close: a refit from a
+    neighbour's parameters (one bounded solve) replaces the full extraction when it reaches
+    WARM_ACCEPT_DB; otherwise the leaf is extracted from scratch.
+    """
+    fits: list[Fit | None] = [None] * len(means)
+    done: list[int] = []
+    for i in np.argsort(-np.linalg.norm(means - means.mean(0), axis=1))[::-1]:
+        xy = stroke_points(means[i])
+        fit = None
+        if done:
+            j = done[int(np.argmin(np.linalg.norm(means[done] - means[i], axis=1)))]
+            if fits[j].ok:
+                fit = refit(xy, fits[j])
+                if fit.snr_db < WARM_ACCEPT_DB:
+                    fit = None
+        fits[i] = fit if fit is not None else extract(xy)
+        done.append(int(i))
+    return fits  # type: ignore[return-value]
+
+
+def fit_leaf(fit: Fit, factor: np.ndarray):
+    """(f, G, K, ok, snr) for one leaf's fit and covariance factor (200, r)."""
     if not fit.ok or fit.n_components == 0:
         return None, None, 0, False, fit.snr_db
     f = np.concatenate([fit.start, fit.params.reshape(-1)])
@@ -92,7 +115,10 @@ def fit_leaf(mean_vec: np.ndarray, factor: np.ndarray):
 
 def fit_kinematics(leaves) -> StrokeKinematics:
     """Extract and push forward every leaf (LowRankGaussians of the members, unshrunk)."""
-    fits = [fit_leaf(g.mean, g.factor) for g in leaves]
+    fits = [
+        fit_leaf(fit, g.factor)
+        for fit, g in zip(leaf_fits(np.array([g.mean for g in leaves])), leaves, strict=True)
+    ]
     k_max = max([k for _, _, k, _, _ in fits] + [1])
     r_max = max([g.factor.shape[1] for g in leaves] + [1])
     P = 6 * k_max + 2
