@@ -183,3 +183,21 @@ def test_real_uji_strokes(uji_v1):
         fit = ex.extract(xy)
         assert fit.ok and fit.snr_db >= 15
         assert np.allclose(lgn.positions(fit.params, fit.start)[-1], xy[-1], atol=0.05)
+
+
+def test_refit_warm_starts_from_a_neighbour_fit():
+    """A fit of one stroke, refined on a nearby stroke, keeps K and reaches a good SNR."""
+    from shared.extraction import refit
+
+    p = np.array(
+        [[1.0, -0.05, np.log(0.25), 0.3, 0.2, 1.4], [0.8, 0.35, np.log(0.3), 0.25, 1.6, 3.0]]
+    )
+    base = ex.extract(lgn.positions(p, np.zeros(2), lgn.PHASE_GRID))
+    q = p.copy()
+    q[:, lgn.D] *= 1.08
+    q[:, lgn.THETA_E] += 0.1
+    near = lgn.positions(q, np.array([0.05, -0.02]), lgn.PHASE_GRID)
+    fit = refit(near, base)
+    assert fit.ok and fit.n_components == base.n_components and fit.snr_db >= 25
+    assert np.allclose(fit.params[:, lgn.D], q[:, lgn.D], rtol=0.1)
+    assert not refit(near[:3], base).ok  # too short: fails soft, never raises
