@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from shared.baselines import BICGaussianMixture, SingleGaussian
+from shared.blas import one_blas_thread
 from shared.ensemble import EnsembleIOC
 from shared.preprocessing import Prepared, group_by_stroke_count
 
@@ -60,6 +61,10 @@ class CharacterModel:
 
     def fit(self, items: Sequence[Prepared]) -> CharacterModel:
         """Group by stroke count, drop groups smaller than min_group, fit one model per stroke."""
+        with one_blas_thread():
+            return self._fit(items)
+
+    def _fit(self, items: Sequence[Prepared]) -> CharacterModel:
         chars = {p.char for p in items}
         if len(chars) != 1:
             raise ValueError(f"CharacterModel.fit needs instances of one character, got {chars}")

@@ -4,7 +4,7 @@ Each measure reads only the output trajectory (points and time stamps), never th
   proportion  arc length ratio (deformed / natural)
   alignment   largest per-point direction change (deg) between natural and deformed paths
   slant       clockwise rotation (deg) of the best rigid (Procrustes) fit natural -> deformed
-  curvature   total absolute turning ratio (deformed / natural)
+  curvature   absolute turning of the smooth parts (cusps left out), deformed / natural
   continuity  halting: share of the strokes' interior time below 15% of the peak speed
   placement   mean distance (mm) from the last stroke to the others, minus natural
   size        bounding-box height ratio
@@ -25,14 +25,18 @@ def arc_length(tr: Trajectory) -> float:
     return float(sum(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() for p in _pts(tr)))
 
 
-def turning(tr: Trajectory) -> float:
-    """Total absolute change of the tangent direction (rad) over all strokes."""
+def turning(tr: Trajectory, cusp: float = 0.3) -> float:
+    """Total absolute turning (rad) of the smooth parts: steps above `cusp` rad are cusps.
+
+    Cusps (a reversal at a component junction) turn by ~pi whatever the arcs' curvature, so
+    they are left out of the curvature measure.
+    """
     total = 0.0
     for p in _pts(tr):
         d = np.diff(p, axis=0)
         keep = np.linalg.norm(d, axis=1) > 1e-9
-        ang = np.unwrap(np.arctan2(d[keep, 1], d[keep, 0]))
-        total += float(np.abs(np.diff(ang)).sum())
+        step = np.abs(np.diff(np.unwrap(np.arctan2(d[keep, 1], d[keep, 0]))))
+        total += float(step[step < cusp].sum())
     return total
 
 

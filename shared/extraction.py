@@ -25,8 +25,6 @@ SNR is on velocity: 10 log10(sum |v|^2 / sum |v - v_hat|^2), in dB, over the N -
 
 from __future__ import annotations
 
-import contextlib
-import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +36,7 @@ from scipy.signal import find_peaks
 from scipy.special import ndtr
 
 from shared import lognormal as lgn
+from shared.blas import one_blas_thread
 
 SNR_TARGET_DB = 25.0
 K_MAX = 10
@@ -103,7 +102,7 @@ def extract(
     if isinstance(comps, str):
         return _failed(xy, comps)
     try:
-        with _one_blas_thread():
+        with one_blas_thread():
             state = _greedy(sig, comps, snr_target_db, k_max)
     except (ValueError, np.linalg.LinAlgError) as exc:  # solver breakdown on degenerate data
         return _failed(xy, f"solver_error: {exc}")
@@ -554,22 +553,6 @@ def _failed(xy: np.ndarray, reason: str, n_iter: int = 0) -> Fit:
     return Fit(np.zeros((0, 6)), start, 0.0, False, reason, n_iter)
 
 
-@functools.cache
-def _blas_controller():
-    """threadpoolctl's controller (installed with scikit-learn), or None when unavailable."""
-    try:
-        from threadpoolctl import ThreadpoolController
-    except ImportError:
-        return None
-    return ThreadpoolController()
-
-
-def _one_blas_thread() -> contextlib.AbstractContextManager:
-    """Limit BLAS to one thread: the solver's tiny SVDs run 10-50x slower when threaded."""
-    ctl = _blas_controller()
-    return contextlib.nullcontext() if ctl is None else ctl.limit(limits=1, user_api="blas")
-
-
 def refit(
     xy: np.ndarray, init: Fit, t: np.ndarray | None = None, *, min_snr_db: float = MIN_SNR_DB
 ) -> Fit:
@@ -589,7 +572,7 @@ def refit(
     p = lgn.to_phase(p, sig.t_scale)
     start = (np.asarray(init.start, dtype=float) - sig.origin) / sig.length
     try:
-        with _one_blas_thread():
+        with one_blas_thread():
             state = _refine(sig, p, start)
     except (ValueError, np.linalg.LinAlgError) as exc:
         return _failed(xy, f"solver_error: {exc}")
