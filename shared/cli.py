@@ -15,9 +15,12 @@ from collections.abc import Iterable
 COMMAND_MODULES = (
     "shared.commands.data",
     "shared.commands.learn",
+    "shared.commands.demo",
     "shared.commands.eval",
     "services.controller.cli",
     "services.recorder.cli",
+    "shared.commands.services",
+    "shared.transport",
 )
 
 BENCHES = {

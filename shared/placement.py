@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from shared.messages.trajectory import StrokeMsg, Trajectory
+from shared.messages.trajectory import Trajectory
 
 PEN_UP_GAP_S = 0.25  # time between strokes when the source gives none
 
@@ -37,6 +37,6 @@ def place(
         if covs is not None:
             c = np.asarray(covs[i]) * k * k
             cov = np.column_stack([c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]])
-        out.append(StrokeMsg.from_arrays(t, mm[:, 0], mm[:, 1], cov))
+        out.append((t, mm[:, 0], mm[:, 1], cov))
         t0 = t[-1] + PEN_UP_GAP_S / speed
-    return Trajectory(char=char, strokes=out)
+    return Trajectory.from_points(char, out)

@@ -71,10 +71,24 @@ def point_covariances(model, lam: float) -> np.ndarray:
     return cache[lam]
 
 
+def _choose(cdf: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """n indices drawn with the probabilities whose cumulative sum is `cdf`."""
+    return np.minimum(np.searchsorted(cdf, rng.random(n) * cdf[-1], side="right"), len(cdf) - 1)
+
+
 def _kinematic_leaves(model, kin: StrokeKinematics, n: int, rng: np.random.Generator):
     """Leaves drawn as Eq. 4 implies, restricted to (renormalized over) kinematic ones."""
-    w = np.where(kin.ok, model.leaf_weights_, 0.0)
-    return rng.choice(len(w), size=n, p=w / w.sum())
+    cache = kin.__dict__.setdefault("_cdf", {})
+    if "leaves" not in cache:
+        cache["leaves"] = np.cumsum(np.where(kin.ok, model.leaf_weights_, 0.0))
+    return _choose(cache["leaves"], n, rng)
+
+
+def _grid(end: float) -> np.ndarray:
+    cache = _grid.__dict__.setdefault("cache", {})
+    if end not in cache:
+        cache[end] = np.linspace(0.0, end, N_GRID)
+    return cache[end]
 
 
 def draw(
@@ -87,9 +101,8 @@ def draw(
     """n letters in normalized units; deformities apply where the stroke has kinematics."""
     rng = np.random.default_rng(random_state)
     specs = list(deform)
-    counts = model.stroke_counts_[
-        rng.choice(len(model.stroke_counts_), size=n, p=model.stroke_count_probs_)
-    ]
+    cdf = model.__dict__.setdefault("_count_cdf", np.cumsum(model.stroke_count_probs_))
+    counts = model.stroke_counts_[_choose(cdf, n, rng)]
     out: list[Draw | None] = [None] * n
     for S in np.unique(counts).tolist():
         idx = np.flatnonzero(counts == S)
@@ -154,8 +167,7 @@ def _letter_deform(per_stroke: list[dict], specs: list[Deformity]) -> None:
                 apply_letter(params, starts, d)
     for ps in per_stroke:
         if ps["params"] is not None:
-            z = np.linspace(0.0, ps["grid_end"], N_GRID)
-            ps["pts"] = lgn.positions(ps["params"], ps["start"], z)
+            ps["pts"] = lgn.positions(ps["params"], ps["start"], _grid(ps["grid_end"]))
     if kinematic:
         for d in specs:
             if d.kind == "placement":

@@ -186,8 +186,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     wc.add_argument("char")
     wc.add_argument(
         "--model",
-        default=os.environ.get("QUILL_MODELS", "models"),
-        help="model folder written by `quill train` (default QUILL_MODELS or models)",
+        default=os.environ.get("QUILL_MODEL_DIR", "models"),
+        help="model folder written by `quill train` (default QUILL_MODEL_DIR or models)",
     )
     wc.add_argument("--deform", action="append", default=[], type=parse, metavar="KIND=AMOUNT")
     wc.add_argument("--seed", type=int, default=0)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -14,8 +13,6 @@ from shared.samples import DataFormatError
 
 # Heavy modules (scikit-learn, matplotlib) are imported inside the commands: `quill --help`
 # and the other commands stay fast.
-
-DEMO_CHARS = "abcdeghkmnqsuwyz"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -62,13 +59,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     sa.add_argument("--format", choices=["json", "png", "svg"], default="json")
     sa.add_argument("--out", default=None, help="file to write (default stdout for json)")
     sa.set_defaults(func=cmd_sample)
-
-    de = sub.add_parser("demo", help="the main job: train or load, synthesize, picture")
-    de.add_argument("--data", nargs="+", default=None)
-    de.add_argument("--models", default=os.environ.get("QUILL_MODELS", "models"))
-    de.add_argument("--out", default="out/demo")
-    de.add_argument("--chars", default=DEMO_CHARS)
-    de.set_defaults(func=cmd_demo)
 
 
 def _err(msg: str) -> int:
@@ -199,50 +189,4 @@ def _sample_picture(args, lm, deform) -> int:
     except ValueError as exc:
         return _err(str(exc))
     print(f"wrote {out}")
-    return 0
-
-
-def synthesize(lm, count: int, seed: int | None):
-    from shared.synthesis import synthesize as synth
-
-    return synth(lm.model, count, seed)
-
-
-def cmd_demo(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from shared import model_store
-    from shared.plotting import grid, sample_xy, trajectory_xy
-    from shared.training import select, train
-
-    try:
-        res = load_paths(args.data)
-    except (NoDataError, FileNotFoundError) as exc:
-        return _err(str(exc))
-    chars = [c for c in args.chars if any(s.char == c for s in res.samples)]
-    if not chars:
-        return _err(f"the data has none of the demo characters {args.chars!r}")
-    models, _ = model_store.load_dir(Path(args.models))
-    todo = [c for c in chars if c not in models]
-    if todo:
-        print(f"training {len(todo)} characters ({''.join(todo)}) ...")
-        out = train(select(res.samples, "".join(todo)))
-        for char, payload in out.snapshots.items():
-            model_store.save(Path(args.models), payload, char)
-        models, _ = model_store.load_dir(Path(args.models))
-    rng = np.random.default_rng(0)
-    real_row, synth_row = [], []
-    for c in chars:
-        if c not in models:
-            continue
-        real = [s for s in res.samples if s.char == c]
-        real_row.append(sample_xy(real[int(rng.integers(len(real)))]))
-        synth_row.append(trajectory_xy(synthesize(models[c], 1, int(rng.integers(1 << 31)))[0]))
-    path = grid(
-        [("human", real_row), ("quill", synth_row)],
-        Path(args.out) / "letters.png",
-        title="human demonstrations (top) and quill's synthesized letters (bottom)",
-        colors=["#444444", "#1b4f9c"],
-    )
-    print(f"wrote {path}")
     return 0

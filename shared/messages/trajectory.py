@@ -72,3 +72,26 @@ class Trajectory(Message):
     SCHEMA = "quill.Trajectory"
     char: str = ""
     strokes: list[StrokeMsg] = Field(min_length=1, max_length=MAX_STROKES)
+
+    @classmethod
+    def from_points(
+        cls, char: str, strokes: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]]
+    ) -> Trajectory:
+        """Build from finite arrays made in this process (t, x, y, cov (n, 3)), unvalidated.
+
+        For the synthesizer's hot path: pydantic validation of 100-point lists costs more than
+        the synthesis. Anything decoded from the wire goes through `from_json` instead.
+        """
+        out = [
+            StrokeMsg.model_construct(
+                t=t.tolist(),
+                x=x.tolist(),
+                y=y.tolist(),
+                pressure=None,
+                cov=None if c is None else [tuple(r) for r in c.tolist()],
+            )
+            for t, x, y, c in strokes
+        ]
+        return cls.model_construct(
+            schema_=cls.SCHEMA, schema_version=cls.SCHEMA_VERSION, char=char, strokes=out
+        )

@@ -1,0 +1,83 @@
+"""Synthesis requests and replies: `quill/synth` (JSON) and `quill/synth/<char>?...` (selector)."""
+
+from __future__ import annotations
+
+import math
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from shared.deformities import Deformity
+from shared.keys import char_segment
+from shared.messages.base import Message
+from shared.messages.trajectory import Trajectory
+
+MAX_COUNT = 64  # letters per request: bounds the work and the reply size
+MAX_DEFORMITIES = 16
+MAX_SEED = 2**63 - 1
+MAX_HEIGHT_MM = 1000.0
+MAX_SPEED = 10.0
+
+
+def check_char(value: str) -> str:
+    """One printable, non-space symbol (what a key segment can name)."""
+    char_segment(value)  # raises KeyExprError (a ValueError) with a clear message
+    return value
+
+
+class DeformSpec(BaseModel):
+    """One named deformity: `kind` (shared.deformities.KINDS), `amount`, optional `target`."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+    kind: str = Field(min_length=1, max_length=32)
+    amount: float
+    target: int | None = Field(default=None, ge=0, le=64)
+
+    @model_validator(mode="after")
+    def _check(self) -> DeformSpec:
+        self.to_deformity()  # kind known, amount finite and in range
+        return self
+
+    def to_deformity(self) -> Deformity:
+        return Deformity(self.kind, float(self.amount), self.target)
+
+    @classmethod
+    def of(cls, d: Deformity) -> DeformSpec:
+        return cls(kind=d.kind, amount=float(d.amount), target=d.target)
+
+
+class SynthRequest(Message):
+    """Ask for `count` letters `char`, optionally deformed, sized and seeded (reproducible)."""
+
+    SCHEMA = "quill.SynthRequest"
+    model_config = ConfigDict(strict=True)
+    char: str = Field(min_length=1, max_length=1)
+    count: int = Field(default=1, ge=1, le=MAX_COUNT)
+    seed: int | None = Field(default=None, ge=0, le=MAX_SEED)
+    deform: list[DeformSpec] = Field(default_factory=list, max_length=MAX_DEFORMITIES)
+    height_mm: float | None = Field(default=None, gt=0.0, le=MAX_HEIGHT_MM)
+    speed: float = Field(default=1.0, gt=0.0, le=MAX_SPEED)
+
+    @field_validator("char")
+    @classmethod
+    def _char(cls, value: str) -> str:
+        return check_char(value)
+
+    @field_validator("height_mm", "speed")
+    @classmethod
+    def _finite(cls, value: float | None) -> float | None:
+        if value is not None and not math.isfinite(value):
+            raise ValueError("must be a finite number")
+        return value
+
+
+class SynthReply(Message):
+    """The letters, and which model (version, content hash) drew them."""
+
+    SCHEMA = "quill.SynthReply"
+    char: str
+    model_version: int
+    model_hash: str
+    seed: int | None = None
+    deform: list[DeformSpec] = Field(default_factory=list, max_length=MAX_DEFORMITIES)
+    trajectories: list[Trajectory] = Field(max_length=MAX_COUNT)
+    compute_ms: float = 0.0

@@ -1,0 +1,73 @@
+"""Fixtures for the service tests: a small trained model folder, per-test ports, child processes."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+from svc_harness import Proc, free_port_range, quill_env
+
+TEST_CHARS = "ab"
+TEST_PARAMS = {"kinematics": True, "n_estimators": 4, "random_state": 0}
+
+
+@pytest.fixture(scope="session")
+def trained_models(tmp_path_factory, uji_v1):
+    """A model folder with 'a' and 'b' (kinematic, 4 trees) trained once per test session."""
+    from shared import model_store
+    from shared.training import select, train
+
+    out = tmp_path_factory.mktemp("models")
+    result = train(select(uji_v1.samples, TEST_CHARS), TEST_PARAMS, progress=False)
+    assert set(result.snapshots) == set(TEST_CHARS), result.failed
+    for char, payload in result.snapshots.items():
+        model_store.save(out, payload, char)
+    return out
+
+
+@pytest.fixture
+def model_dir(tmp_path, trained_models):
+    """A private copy of the trained folder (the learner writes into it)."""
+    dest = tmp_path / "models"
+    shutil.copytree(trained_models, dest)
+    return dest
+
+
+@pytest.fixture
+def env(tmp_path, model_dir, uji_v1_dir) -> dict[str, str]:
+    """Embedded mode on this test's own loopback ports, its own folders, UJI v1 as the data."""
+    return quill_env(
+        QUILL_MODE="peer",
+        QUILL_PORT_BASE=str(free_port_range(10)),
+        QUILL_PEER_SLOTS="10",
+        QUILL_MODEL_DIR=str(model_dir),
+        QUILL_RECORDINGS_DIR=str(tmp_path / "recordings"),
+        QUILL_DATA=str(uji_v1_dir),
+    )
+
+
+@pytest.fixture
+def spawn():
+    """Start child processes; any still running at teardown is killed."""
+    procs: list[Proc] = []
+
+    def _spawn(args: list[str], env: dict[str, str]) -> Proc:
+        proc = Proc(args, env)
+        procs.append(proc)
+        return proc
+
+    yield _spawn
+    for p in procs:
+        if p.proc.poll() is None:
+            p.proc.kill()
+            p.proc.wait(10)
+
+
+@pytest.fixture
+def client(env):
+    """A QuillClient of the test itself, on the test's loopback slots."""
+    from shared.client import QuillClient
+    from shared.config import load_settings
+
+    with QuillClient(load_settings(env), timeout=15.0) as quill:
+        yield quill
