@@ -9,10 +9,8 @@ from __future__ import annotations
 import json
 import os
 import queue
-import random
 import re
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -20,6 +18,8 @@ import time
 from pathlib import Path
 
 import pytest
+
+from shared.ports import free_port_range
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMEOUT = 30.0
@@ -112,25 +112,6 @@ def _commands(runner, name: str) -> None:
 
 
 # --- test side ---------------------------------------------------------------------------
-
-
-def free_port_range(n: int) -> int:
-    """A base port such that base..base+n-1 are all free now (test-specific, random)."""
-    for _ in range(200):
-        base = random.randrange(20000, 60000 - n)
-        socks = []
-        try:
-            for port in range(base, base + n):
-                s = socket.socket()
-                s.bind(("127.0.0.1", port))
-                socks.append(s)
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
 
 
 class Child:

@@ -11,9 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -22,6 +20,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from mcap.reader import make_reader
+
+from shared.ports import free_port_range
 
 PROBE_KEY = "quill/bench/probe"
 MSG_BYTES = 200
@@ -32,25 +32,6 @@ def probe_payload(seq: int, sent_ns: int, size: int = MSG_BYTES) -> bytes:
     """A RecorderProbe JSON payload padded to `size` bytes."""
     bare = len(_TEMPLATE % (seq, sent_ns, ""))
     return (_TEMPLATE % (seq, sent_ns, "x" * max(0, size - bare))).encode()
-
-
-def free_port_base(n: int) -> int:
-    """A base port whose n consecutive ports are free right now."""
-    for _ in range(200):
-        base = random.randrange(20000, 60000 - n)
-        socks = []
-        try:
-            for port in range(base, base + n):
-                sock = socket.socket()
-                sock.bind(("127.0.0.1", port))
-                socks.append(sock)
-            return base
-        except OSError:
-            continue
-        finally:
-            for sock in socks:
-                sock.close()
-    raise RuntimeError("no free loopback port range")
 
 
 def bench_env(folder: Path, port_base: int) -> dict[str, str]:
@@ -166,7 +147,7 @@ def _one_file(folder: Path) -> Path:
 def _throughput(seconds: float) -> Iterator[dict]:
     with tempfile.TemporaryDirectory(prefix="quill-bench-") as tmp:
         folder = Path(tmp)
-        env = bench_env(folder, free_port_base(4))
+        env = bench_env(folder, free_port_range(4))
         recorder = _spawn(["-m", "services.recorder"], env)
         try:
             sent = _result(_publisher(env, seconds, 0.0), seconds + 120)
@@ -227,7 +208,7 @@ def _sigkill_loss(rate: float, before_kill_s: float) -> Iterator[dict]:
 
     with tempfile.TemporaryDirectory(prefix="quill-bench-") as tmp:
         folder = Path(tmp)
-        env = bench_env(folder, free_port_base(4))
+        env = bench_env(folder, free_port_range(4))
         recorder = _spawn(["-m", "services.recorder"], env)
         pub = _publisher(env, before_kill_s + 20.0, rate, confirm=False)
         try:

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from shared.bench.common import row
+from shared.ports import free_port_range
 
 CHARS, CHARS_QUICK = "abc", "ab"
 TRAIN_PARAMS = {"kinematics": True, "n_estimators": 4, "random_state": 0}
@@ -32,27 +33,6 @@ PROJECT = Path(__file__).resolve().parents[2]
 
 
 # --- helpers -----------------------------------------------------------------------------
-
-
-def _free_base(n: int) -> int:
-    import random
-    import socket
-
-    for _ in range(200):
-        base = random.randrange(20000, 60000 - n)
-        socks = []
-        try:
-            for port in range(base, base + n):
-                s = socket.socket()
-                s.bind(("127.0.0.1", port))
-                socks.append(s)
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free loopback port range")
 
 
 class Child:
@@ -321,7 +301,7 @@ def run(args: argparse.Namespace) -> Iterator[dict]:
         yield row("synth_inprocess_p50_ms", i50, "ms", n=len(inproc), p99_ms=round(i99, 3))
 
         # Embedded mode: peers on loopback slots, no router.
-        base = _free_base(16)
+        base = free_port_range(16)
         env = _env(
             QUILL_MODE="peer",
             QUILL_PORT_BASE=str(base),
@@ -357,7 +337,7 @@ def run(args: argparse.Namespace) -> Iterator[dict]:
             child.stop()
 
         # Router mode: a Python zenoh router, every process a client of it.
-        endpoint = f"tcp/127.0.0.1:{_free_base(1)}"
+        endpoint = f"tcp/127.0.0.1:{free_port_range(1)}"
         router = Child(
             ["-m", "shared.transport", "router", "--listen", endpoint], _env(), tmp / "router.log"
         )

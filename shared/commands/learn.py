@@ -1,4 +1,4 @@
-"""`quill train`, `quill sample` and `quill demo` (the main job)."""
+"""`quill train` and `quill sample`."""
 
 from __future__ import annotations
 

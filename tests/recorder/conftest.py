@@ -5,7 +5,9 @@ from __future__ import annotations
 import os
 
 import pytest
-from recorder_harness import Proc, free_port_range
+from recorder_harness import Proc
+
+from shared.ports import free_port_range
 
 
 @pytest.fixture

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import json
 import queue
-import random
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -18,25 +16,6 @@ from mcap.reader import make_reader
 ROOT = Path(__file__).resolve().parents[2]
 ACTORS = Path(__file__).with_name("actors.py")
 TIMEOUT = 30.0
-
-
-def free_port_range(n: int) -> int:
-    """A random base port with n consecutive free ports (test-specific range)."""
-    for _ in range(200):
-        base = random.randrange(20000, 60000 - n)
-        socks = []
-        try:
-            for port in range(base, base + n):
-                s = socket.socket()
-                s.bind(("127.0.0.1", port))
-                socks.append(s)
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
 
 
 class Proc:

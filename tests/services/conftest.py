@@ -5,7 +5,9 @@ from __future__ import annotations
 import shutil
 
 import pytest
-from svc_harness import Proc, free_port_range, quill_env
+from svc_harness import Proc, quill_env
+
+from shared.ports import free_port_range
 
 TEST_CHARS = "ab"
 TEST_PARAMS = {"kinematics": True, "n_estimators": 4, "random_state": 0}

@@ -10,8 +10,9 @@ import sys
 
 import pytest
 import yaml
-from svc_harness import ROOT, free_port_range, pid_gone, quill_env
+from svc_harness import ROOT, pid_gone, quill_env
 
+from shared.ports import free_port_range
 from shared.transport import wait_until
 
 COMPOSE = ROOT / "compose"
