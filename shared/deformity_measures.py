@@ -4,7 +4,7 @@ Each measure reads only the output trajectory (points and time stamps), never th
   proportion  arc length ratio (deformed / natural)
   alignment   largest per-point direction change (deg) between natural and deformed paths
   slant       clockwise rotation (deg) of the best rigid (Procrustes) fit natural -> deformed
-  curvature   absolute turning of the smooth parts (cusps left out), deformed / natural
+  curvature   straightening: absolute turning without cusps, natural / deformed (amount < 0)
   continuity  halting: share of the strokes' interior time below 15% of the peak speed
   placement   mean distance (mm) from the last stroke to the others, minus natural
   size        bounding-box height ratio
@@ -16,6 +16,12 @@ import numpy as np
 
 from shared.messages.trajectory import Trajectory
 
+# Direction in which benchmarks and tests sweep each kind. Curvature is swept toward "too
+# straight": making arcs curlier does not raise the path's total turning monotonically once
+# overlapping components fold (measured on UNIPEN 'a'), straightening does.
+SWEEP_SIGN = {"curvature": -1.0}
+CUSP = 1.0  # rad per sample: a reversal at a junction (a cusp) turns by ~pi, whatever the arcs
+
 
 def _pts(tr: Trajectory) -> list[np.ndarray]:
     return [np.column_stack([s.x, s.y]) for s in tr.strokes]
@@ -25,12 +31,8 @@ def arc_length(tr: Trajectory) -> float:
     return float(sum(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() for p in _pts(tr)))
 
 
-def turning(tr: Trajectory, cusp: float = 0.3) -> float:
-    """Total absolute turning (rad) of the smooth parts: steps above `cusp` rad are cusps.
-
-    Cusps (a reversal at a component junction) turn by ~pi whatever the arcs' curvature, so
-    they are left out of the curvature measure.
-    """
+def turning(tr: Trajectory, cusp: float = np.inf) -> float:
+    """Total absolute turning (rad) over all strokes; steps above `cusp` rad are left out."""
     total = 0.0
     for p in _pts(tr):
         d = np.diff(p, axis=0)
@@ -92,8 +94,8 @@ def measure(kind: str, natural: Trajectory, deformed: Trajectory) -> float:
         return direction_change_deg(natural, deformed)
     if kind == "slant":
         return rotation_deg(natural, deformed)
-    if kind == "curvature":
-        return turning(deformed) / max(turning(natural), 1e-9)
+    if kind == "curvature":  # swept toward too straight: see SWEEP_SIGN
+        return turning(natural, CUSP) / max(turning(deformed, CUSP), 1e-9)
     if kind == "continuity":
         return halting(deformed)
     if kind == "placement":

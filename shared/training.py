@@ -17,7 +17,7 @@ DEFAULT_PARAMS = {
     "estimator": "ensemble",
     "n_estimators": 30,
     "max_depth": 3,
-    "min_samples_leaf": 3,
+    "min_samples_leaf": 5,
     "splitter": "random",
     "reg_covar": 1e-2,
     "shrinkage": 0.5,

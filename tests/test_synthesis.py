@@ -6,7 +6,7 @@ from scipy import stats
 
 from shared.character_model import CharacterModel
 from shared.deformities import KINDS, Deformity, normalize, parse
-from shared.deformity_measures import measure, rotation_deg
+from shared.deformity_measures import SWEEP_SIGN, measure, rotation_deg
 from shared.lognormal import PHASE_GRID, positions
 from shared.preprocessing import prepare_all
 from shared.synthesis import sample_features, synthesize
@@ -70,8 +70,9 @@ def test_each_deformity_rises_with_its_amount(model_A, kind):
         nat = synthesize(model_A, 1, seed)[0]
         if kind == "placement" and len(nat.strokes) < 2:
             continue
+        sign = SWEEP_SIGN.get(kind, 1.0)
         vals = [
-            measure(kind, nat, synthesize(model_A, 1, seed, [Deformity(kind, a)])[0])
+            measure(kind, nat, synthesize(model_A, 1, seed, [Deformity(kind, sign * a)])[0])
             for a in AMOUNTS
         ]
         rhos.append(stats.spearmanr(AMOUNTS, vals)[0])

@@ -12,7 +12,7 @@ from scipy import stats
 from shared.bench.common import best_time, load_by_source, row
 from shared.character_model import CharacterModel
 from shared.deformities import KINDS, Deformity
-from shared.deformity_measures import measure
+from shared.deformity_measures import SWEEP_SIGN, measure
 from shared.preprocessing import prepare_all
 from shared.synthesis import draw, synthesize
 
@@ -31,8 +31,10 @@ def _spearman(model: CharacterModel, kind: str, seeds) -> tuple[float, float]:
     rhos, top = [], []
     for seed in seeds:
         nat = synthesize(model, 1, seed)[0]
+        sign = SWEEP_SIGN.get(kind, 1.0)
         vals = [
-            measure(kind, nat, synthesize(model, 1, seed, [Deformity(kind, a)])[0]) for a in AMOUNTS
+            measure(kind, nat, synthesize(model, 1, seed, [Deformity(kind, sign * a)])[0])
+            for a in AMOUNTS
         ]
         rhos.append(stats.spearmanr(AMOUNTS, vals)[0])
         top.append(vals[-1])
