@@ -7,7 +7,19 @@ stiffness mode (extra key "mode"): real-time factor and time per 1 ms step, on t
 machine disturbs less),
 ink-to-command RMS (pooled over all ink points) and max, share of regulated pen-down time with
 the force within ±25 % of the target (pooled), ink laid while the pen should be up (total),
-torque-limit violations (total). The learned/fixed ratio of the ink RMS is the in-run baseline.
+torque-limit violations (total), and the ink RMS split by part (variance_parts.py). The
+learned/fixed ratio of the ink RMS is the in-run baseline.
+
+Section "disturbed" (what learned stiffness buys, robustness.py), per letter and mode, each run
+seeded by the letter's index: an ink run with the sheet's friction μ = 0.25 against the μ̂ =
+0.15 the feed-forward assumes plus a 5 % paper-drag ripple below 2 Hz
+(`DisturbanceParams.bench_drag`), and a push run with a 3 N, 100 ms finger push at a random
+moment of a compliant part (`bench_push`). The fixed mode there uses the letter's matched
+stiffness (`stiffness.matched_fixed`: the median of the learned profile's eigenvalues over the
+writing samples, as applied), so both modes have the same median stiffness. Rows: ink RMS in
+the stiff and in the compliant parts (pooled over ink points), the push's peak and mean finger
+force and peak deviation (means over letters), the median across-path stiffness per part
+(mean over letters), the share of letters where learned beats fixed, and learned/fixed ratios.
 """
 
 from __future__ import annotations
@@ -20,7 +32,10 @@ from pathlib import Path
 
 import numpy as np
 
+from services.controller import robustness
+from services.controller.disturbance import DisturbanceParams
 from services.controller.letters import bench_letters
+from services.controller.stiffness import matched_fixed
 from services.controller.writer import WriteOutcome, Writer
 from shared.bench.common import row
 from shared.messages.controller import Placement
@@ -75,6 +90,7 @@ def _pooled(outs: list[WriteOutcome]) -> dict[str, float]:
         wall, cpu, sim_t = wall + o.sim.wall_s, cpu + o.sim.cpu_s, sim_t + m["duration_s"]
         steps += o.sim.steps
     ran = [o for o in outs if o.sim is not None]
+    parts = [robustness.part_ink_errors(o.plan, o.sim) for o in ran]
     return {
         "rtf": sim_t / wall if wall else 0.0,
         "rtf_cpu": sim_t / cpu if cpu else 0.0,
@@ -89,9 +105,17 @@ def _pooled(outs: list[WriteOutcome]) -> dict[str, float]:
         "ink_coverage_share": float(np.mean([o.metrics["ink_coverage_share"] for o in ran]))
         if ran
         else float("nan"),
+        "ink_rms_mm_stiff_parts": _rms([p["stiff"] for p in parts]),
+        "ink_rms_mm_compliant_parts": _rms([p["compliant"] for p in parts]),
         "faults": sum(o.fault is not None for o in outs),
         "sim_s": sim_t,
     }
+
+
+def _rms(groups: list[np.ndarray]) -> float:
+    """RMS over all values of all groups (NaN if there are none)."""
+    d = np.concatenate([np.zeros(0), *groups])
+    return float(np.sqrt(np.mean(d**2))) if len(d) else float("nan")
 
 
 UNITS = {
@@ -108,7 +132,29 @@ UNITS = {
     "ink_coverage_share": "",
     "faults": "",
     "sim_s": "s",
+    "ink_rms_mm_stiff_parts": "mm",
+    "ink_rms_mm_compliant_parts": "mm",
+    "ink_rms_mm_disturbed_stiff_parts": "mm",
+    "ink_rms_mm_disturbed_compliant_parts": "mm",
+    "ink_rms_mm_disturbed_stiff_cores": "mm",
+    "ink_rms_mm_disturbed_compliant_cores": "mm",
+    "push_peak_force_n": "N",
+    "push_mean_force_n": "N",
+    "push_peak_dev_mm": "mm",
+    "k_across_stiff_parts_n_per_m": "N/m",
+    "k_across_compliant_parts_n_per_m": "N/m",
+    "fixed_k_n_per_m": "N/m",
+    "disturbed_faults": "",
 }
+RATIOS = (
+    "ink_rms_mm_disturbed_stiff_parts",
+    "ink_rms_mm_disturbed_compliant_parts",
+    "ink_rms_mm_disturbed_stiff_cores",
+    "ink_rms_mm_disturbed_compliant_cores",
+    "push_peak_force_n",
+    "push_mean_force_n",
+    "push_peak_dev_mm",
+)
 
 
 def run(args: argparse.Namespace) -> Iterator[dict]:
@@ -139,3 +185,99 @@ def run(args: argparse.Namespace) -> Iterator[dict]:
             yield row(metric, value, UNITS[metric], **extra)
     lr, fr = pooled["learned"]["ink_rms_mm"], pooled["fixed"]["ink_rms_mm"]
     yield row("ink_rms_ratio_learned_over_fixed", lr / fr if fr else float("nan"), "", **info)
+    yield from disturbed_rows(writer, letters, info)
+
+
+def disturbed_rows(writer: Writer, letters: list[Trajectory], info: dict) -> Iterator[dict]:
+    """The "disturbed" section (module docstring): rows per mode, then learned/fixed ratios."""
+    runs = [
+        compare_disturbed(writer, t, placement_for(t, i), seed=i) for i, t in enumerate(letters)
+    ]
+    runs = [r for r in runs if r is not None]
+    extra = {**info, "section": "disturbed", "n_compared": len(runs)}
+    figures = {mode: _disturbed_pool([r[mode] for r in runs]) for mode in ("learned", "fixed")}
+    for mode, fig in figures.items():
+        for metric, value in fig.items():
+            yield row(metric, value, UNITS[metric], **extra, mode=mode)
+    for metric in RATIOS:
+        lv, fv = figures["learned"][metric], figures["fixed"][metric]
+        yield row(
+            f"{metric}_ratio_learned_over_fixed", lv / fv if fv else float("nan"), "", **extra
+        )
+    for part in ("stiff_parts", "compliant_parts", "stiff_cores", "compliant_cores"):
+        key = f"ink_rms_mm_disturbed_{part}"
+        better = [r["learned"][key] < r["fixed"][key] for r in runs if _finite(r, key)]
+        yield row(f"{part}_letters_learned_better_share", np.mean(better), "", **extra)
+    better = [
+        r["learned"]["push_peak_force_n"] < r["fixed"]["push_peak_force_n"]
+        for r in runs
+        if _finite(r, "push_peak_force_n")
+    ]
+    yield row("push_letters_learned_lower_force_share", np.mean(better), "", **extra)
+
+
+def _finite(run: dict, key: str) -> bool:
+    return bool(np.isfinite(run["learned"][key]) and np.isfinite(run["fixed"][key]))
+
+
+def compare_disturbed(
+    writer: Writer, traj: Trajectory, placement: Placement, seed: int = 0
+) -> dict[str, dict] | None:
+    """Learned vs matched-fixed stiffness on one letter: ink run and push run (None: no Σ).
+
+    Per mode: the per-part ink errors of the ink run (arrays, mm), the push response, the
+    median across-path stiffness per part, the fixed K used and the faults.
+    """
+    if not all(s.cov is not None for s in traj.strokes):
+        return None
+    learned = writer.plan(traj, placement, "learned")
+    if writer.check_reachable(learned):
+        return None
+    k_fixed = matched_fixed(learned.stiffness[learned.writing])
+    fixed = writer.plan(traj, placement, "fixed", fixed_k=k_fixed)
+    out: dict[str, dict] = {}
+    for mode, plan in (("learned", learned), ("fixed", fixed)):
+        ink = writer.run(plan, stiffness=mode, disturbance=DisturbanceParams.bench_drag(seed))
+        push = writer.run(plan, stiffness=mode, disturbance=DisturbanceParams.bench_push(seed))
+        errs = robustness.part_ink_errors(plan, ink.sim)
+        resp = robustness.push_response(plan, push.sim, push.disturbance) or {}
+        k = robustness.across_stiffness(plan)
+        out[mode] = {
+            "errors": errs,
+            **{key: _rms([errs[g]]) for g, key in _GROUPS.items()},
+            "push_peak_force_n": resp.get("peak_force_n", float("nan")),
+            "push_mean_force_n": resp.get("mean_force_n", float("nan")),
+            "push_peak_dev_mm": resp.get("peak_dev_mm", float("nan")),
+            "k_across_stiff_parts_n_per_m": k["stiff"],
+            "k_across_compliant_parts_n_per_m": k["compliant"],
+            "fixed_k_n_per_m": k_fixed,
+            "disturbed_faults": int(ink.fault is not None) + int(push.fault is not None),
+        }
+    return out
+
+
+_GROUPS = {  # robustness.part_ink_errors group -> metric
+    "stiff": "ink_rms_mm_disturbed_stiff_parts",
+    "compliant": "ink_rms_mm_disturbed_compliant_parts",
+    "stiff_core": "ink_rms_mm_disturbed_stiff_cores",
+    "compliant_core": "ink_rms_mm_disturbed_compliant_cores",
+}
+
+
+def _disturbed_pool(per_letter: list[dict]) -> dict[str, float]:
+    """Pool one mode's letters: ink RMS over all ink points, the rest means over letters."""
+
+    def mean(key: str) -> float:
+        v = np.array([r[key] for r in per_letter], float)
+        return float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
+
+    return {
+        **{key: _rms([r["errors"][g] for r in per_letter]) for g, key in _GROUPS.items()},
+        "push_peak_force_n": mean("push_peak_force_n"),
+        "push_mean_force_n": mean("push_mean_force_n"),
+        "push_peak_dev_mm": mean("push_peak_dev_mm"),
+        "k_across_stiff_parts_n_per_m": mean("k_across_stiff_parts_n_per_m"),
+        "k_across_compliant_parts_n_per_m": mean("k_across_compliant_parts_n_per_m"),
+        "fixed_k_n_per_m": mean("fixed_k_n_per_m"),
+        "disturbed_faults": float(sum(r["disturbed_faults"] for r in per_letter)),
+    }

@@ -14,9 +14,17 @@ with Λ = (J M⁻¹ Jᵀ)⁻¹, e_f = f* − f_measured, D_t = 2ξ Λ^½ (Λ^-½
 diagonalization on the in-plane block), d = 2ξ√(Λ k) on the other axes, b the URDF viscous
 damping (compensated). Λ, the projector and the normal/rotational dampers depend on q only
 and are refreshed every `refresh_every` steps (10 ms by default; q hardly moves in that time);
-D_t is recomputed whenever K_t changes; J, J̇q̇, C q̇ + g and the errors every 1 ms step, from
-one forwardKinematics (q̈ = 0) + computeJointJacobians + nonLinearEffects (cheaper than
+D_t is recomputed on a refresh and whenever K_t has moved by more than `damping_rtol` since
+(0.5 %: the damping ratio is off by < 0.25 %); J, J̇q̇, C q̇ + g and the errors every 1 ms step,
+from one forwardKinematics (q̈ = 0) + computeJointJacobians + nonLinearEffects (cheaper than
 computeAllTerms, which also builds M, the centre of mass and the energies).
+
+Speed: the controller's Pinocchio model is `rebased` on the paper frame, so poses, Jacobians
+and accelerations come out in paper axes with no rotation per step; the tip pose is read from
+views into Data; the torque is one product τ = A z + (C q̇ + g) with A = [Jᵀ | −k Nᵀ |
+b − d Nᵀ | 0 | Nᵀ k q_rest] and z = [F + Λ(a_d − J̇q̇); q; q̇; q̈; 1] (stored transposed, A's
+null-space blocks set on refresh). (q, q̇, q̈) are slots of z that the simulation integrates in
+place, so the state is never copied in.
 """
 
 from __future__ import annotations
@@ -29,7 +37,7 @@ import pinocchio as pin
 
 from services.controller.limits import LimitGains, LimitGuard
 from services.controller.pen_plane import PenPlane
-from services.controller.robot_model import RobotModel
+from services.controller.robot_model import RobotModel, rebased
 
 
 @dataclass(frozen=True)
@@ -49,7 +57,19 @@ class ImpedanceGains:
     friction_ff: float = 0.15  # μ̂ of the friction feed-forward (0 disables it)
     friction_v_eps: float = 3.0e-3  # m/s
     refresh_every: int = 10  # steps between Λ / damping refreshes
+    damping_rtol: float = 5e-3  # recompute D_t when K_t moved by more than this share
     compensate_viscous: bool = True
+
+
+try:  # the bare LAPACK gufunc: np.linalg.inv minus ~5 µs of argument checks per call
+    from numpy.linalg import _umath_linalg
+
+    def _inv(a: np.ndarray) -> np.ndarray:
+        """a⁻¹ for a square float64 matrix (NaN, not an exception, if singular)."""
+        return _umath_linalg.inv(a, signature="d->d")
+
+except ImportError:  # pragma: no cover - a NumPy without the private module
+    _inv = np.linalg.inv
 
 
 def _sqrt2(a: float, b: float, c: float) -> tuple[float, float, float]:
@@ -101,26 +121,31 @@ class ImpedanceController:
         gains: ImpedanceGains | None = None,
         limit_gains: LimitGains | None = None,
     ) -> None:
-        self.robot, self.model, self.data = robot, robot.model, robot.data()
+        self.robot = robot
+        self.model = rebased(robot.model, plane.world_T_paper.inverse())  # world := paper
+        self.data = self.model.createData()
         self.fid = robot.pen_frame_id
         self.g = gains or ImpedanceGains()
         self.guard = LimitGuard(robot.limits, limit_gains or LimitGains())
         self.target_force = float(target_force_n)
-        R = plane.world_T_paper.rotation
-        self.paper_T_world = plane.world_T_paper.inverse().homogeneous.copy()
-        self.R6 = np.zeros((6, 6))
-        self.R6[:3, :3] = self.R6[3:, 3:] = R.T  # world axes -> paper axes, for twists
         self.R_d = np.asarray(paper_R_pen, float).tolist()  # desired paper_R_pen
         self.kq_rest = self.g.k_null * np.asarray(q_rest, float)
         self.b = robot.viscous_damping.copy() if self.g.compensate_viscous else np.zeros(7)
         self.n = n = robot.nq
-        # τ = B x + c + nle with x = [F; a_d − J̇q̇; q; q̇] and B = [Jᵀ | JᵀΛ | −k Nᵀ | b − d Nᵀ]
-        self.B = np.zeros((n, 12 + 2 * n))
-        self.x = np.zeros(12 + 2 * n)
-        self.F = self.x[:6]  # view: the task wrench, paper axes
-        self.c = np.zeros(n)  # Nᵀ k q_rest
-        self._eye, self._diag_b = np.eye(n), np.diag(self.b)
+        self._frame = frame = self.data.oMf[self.fid]
+        self._tip_p, self._tip_R = frame.translation, frame.rotation  # views into Data
+        self.nle = self.data.nle  # view: C(q, q̇) q̇ + g(q) after nonLinearEffects
+        # τ = A z + nle with z = [w; q; q̇; q̈; 1], w = F + Λ(a_d − J̇q̇) (module docstring)
+        self.At = np.zeros((7 + 3 * n, n))  # Aᵀ: row blocks J, −k N, b − d N, 0, (Nᵀ k q_rest)ᵀ
+        self.z = np.zeros(7 + 3 * n)
+        self.z[-1] = 1.0
+        self._w, self._u = self.z[:6], np.zeros(6)
+        # the state slots of z: a caller that keeps (q, q̇, q̈) in these views saves the copies
+        self.qva = self.z[6 : 6 + 3 * n]
+        self.q, self.v, self.a = self.qva[:n], self.qva[n : 2 * n], self.qva[2 * n :]
         self._zero = np.zeros(n)
+        self._eye, self._diag_b = np.eye(n), np.diag(self.b)
+        self._check_every = self.guard.gains.check_every
         self.step_count = 0
         self.integral = 0.0
         self.force_mode = False
@@ -129,7 +154,8 @@ class ImpedanceController:
         self.J = np.zeros((6, n))  # pen Jacobian in paper axes
         self.p = [0.0, 0.0, 0.0]  # tip in paper frame, m
         self.xdot = [0.0] * 6  # tip twist in paper axes
-        self.R_tip: list[list[float]] = np.eye(4).tolist()  # paper_T_tip rows (R | p)
+        self.R_tip: list[list[float]] = np.eye(3).tolist()  # rows of paper_R_tip
+        self._acc = pin.Motion.Zero()
         self.jdot_v = np.zeros(6)  # J̇ q̇ of the tip, paper axes (classical acceleration, q̈ = 0)
         self.Lam = np.eye(6)
         self.NT = np.eye(n)  # dynamically consistent null-space projector for torques
@@ -144,36 +170,47 @@ class ImpedanceController:
         pin.forwardKinematics(model, data, q, v, self._zero)
         pin.computeJointJacobians(model, data)
         pin.nonLinearEffects(model, data, q, v)
-        world_T_tip = pin.updateFramePlacement(model, data, fid)
-        self.J = J = np.dot(self.R6, pin.getFrameJacobian(model, data, fid, lwa))
-        self.xdot = np.dot(J, v).tolist()
-        acc = pin.getFrameClassicalAcceleration(model, data, fid, lwa).vector
-        self.jdot_v = np.dot(self.R6, acc)
-        T = np.dot(self.paper_T_world, world_T_tip.homogeneous).tolist()
-        self.p = [T[0][3], T[1][3], T[2][3]]
-        self.R_tip = T
-        if self.step_count % self.g.refresh_every == 0:
+        pin.updateFramePlacement(model, data, fid)
+        self.J = J = pin.getFrameJacobian(model, data, fid, lwa)
+        self.xdot = J.dot(v).tolist()
+        self._acc = pin.getFrameClassicalAcceleration(model, data, fid, lwa)  # keeps the view alive
+        self.jdot_v = self._acc.vector
+        self.p = self._tip_p.tolist()
+        self.R_tip = self._tip_R.tolist()
+        step = self.step_count
+        if step % self.g.refresh_every == 0:
             self._refresh_inertia(q)
-        self.guard.update(self.step_count, q, v)
+        if step % self._check_every == 0:
+            self.guard.update(step, q, v)
 
     def _refresh_inertia(self, q: np.ndarray) -> None:
-        """Λ = (J M⁻¹ Jᵀ)⁻¹, Nᵀ = I − Jᵀ Λ J M⁻¹, the null-space blocks of B, the damping."""
-        g, n = self.g, self.robot.nq
+        """Λ = (J M⁻¹ Jᵀ)⁻¹, Nᵀ = I − Jᵀ Λ J M⁻¹, the null-space blocks of Aᵀ, the damping."""
+        g, n = self.g, self.n
         minv = pin.computeMinverse(self.model, self.data, q)
-        jm = np.dot(self.J, minv)
-        self.Lam = lam = np.linalg.inv(np.dot(jm, self.J.T))
-        self.NT = NT = self._eye - np.dot(self.J.T, np.dot(lam, jm))
-        self.B[:, 12 : 12 + n] = -g.k_null * NT
-        self.B[:, 12 + n :] = self._diag_b - g.d_null * NT
-        self.c = np.dot(NT, self.kq_rest)
-        self.d_z = 2.0 * g.xi_normal * math.sqrt(max(lam[2, 2], 0.0) * g.k_normal)
-        self.d_rot = tuple(
-            2.0 * g.xi_rot * math.sqrt(max(lam[i, i], 0.0) * g.k_rot) for i in (3, 4, 5)
+        jm = self.J.dot(minv)
+        self.Lam = lam = _inv(jm.dot(self.J.T))
+        self.NT = NT = self._eye - self.J.T.dot(lam.dot(jm))
+        At = self.At  # row blocks of Aᵀ, written in place (contiguous rows)
+        np.multiply(NT.T, -g.k_null, out=At[6 : 6 + n])
+        np.multiply(NT.T, -g.d_null, out=At[6 + n : 6 + 2 * n])
+        At[6 + n : 6 + 2 * n] += self._diag_b
+        NT.dot(self.kq_rest, out=At[-1])
+        l2, l3, l4, l5 = lam[2, 2], lam[3, 3], lam[4, 4], lam[5, 5]
+        self.d_z = 2.0 * g.xi_normal * math.sqrt(max(l2, 0.0) * g.k_normal)
+        c = 2.0 * g.xi_rot
+        kr = g.k_rot
+        self.d_rot = (
+            c * math.sqrt(max(l3, 0.0) * kr),
+            c * math.sqrt(max(l4, 0.0) * kr),
+            c * math.sqrt(max(l5, 0.0) * kr),
         )
         self._k_used = (-1.0, -1.0, -1.0)  # force the in-plane damping to be recomputed
 
     def _inplane_damping(self, k: tuple[float, float, float]) -> tuple[float, float, float]:
-        if self._k_used != k:
+        """D_t for K_t = k, reused while K_t stays within `damping_rtol` of the K it was for."""
+        u = self._k_used
+        tol = self.g.damping_rtol * (k[0] + k[2])
+        if abs(k[0] - u[0]) + abs(k[1] - u[1]) + abs(k[2] - u[2]) > tol:
             lam = self.Lam
             self.Dxy = double_diag_damping(
                 (lam[0, 0], 0.5 * (lam[0, 1] + lam[1, 0]), lam[1, 1]), k, self.g.xi
@@ -185,22 +222,24 @@ class ImpedanceController:
         self,
         q: np.ndarray,
         v: np.ndarray,
-        pos_d: np.ndarray,
-        vel_d: np.ndarray,
+        pos_d: list[float],
+        vel_d: list[float],
         acc_d: np.ndarray,
-        k_row: np.ndarray,
+        k: tuple[float, float, float],
         force_on: bool,
         f_measured: float,
         dt: float,
     ) -> np.ndarray:
-        """Joint torque (before saturation) for reference (pos, vel, acc) in paper axes."""
-        g, p, xd, x = self.g, self.p, self.xdot, self.x
+        """Joint torque (before saturation) for a reference in paper axes.
+
+        pos_d, vel_d: 3 floats; acc_d: (6,) array [a_d; 0]; k: (kxx, kxy, kyy) N/m.
+        """
+        g, p, xd, z, w = self.g, self.p, self.xdot, self.z, self._w
         self.step_count += 1
-        kxx, kxy, kyy = k = tuple(k_row.tolist())
+        kxx, kxy, kyy = k
         dxx, dxy, dyy = self._inplane_damping(k)
-        px, py, pz = pos_d.tolist()
-        vxd, vyd, vzd = vel_d.tolist()
-        ex, ey = px - p[0], py - p[1]
+        vxd, vyd, vzd = vel_d
+        ex, ey = pos_d[0] - p[0], pos_d[1] - p[1]
         evx, evy = vxd - xd[0], vyd - xd[1]
         fx = kxx * ex + kxy * ey + dxx * evx + dxy * evy
         fy = kxy * ex + kyy * ey + dxy * evx + dyy * evy
@@ -208,24 +247,20 @@ class ImpedanceController:
             s = g.friction_ff * f_measured / math.sqrt(vxd * vxd + vyd * vyd + g.friction_v_eps**2)
             fx += s * vxd
             fy += s * vyd
-        x[0], x[1] = fx, fy
-        x[2] = self._normal(pz, vzd, force_on, f_measured, dt)
-        ex, ey, ez = self._orientation_error()
+        fz = self._normal(pos_d[2], vzd, force_on, f_measured, dt)
+        ox, oy, oz = self._orientation_error()
         kr, (d3, d4, d5) = g.k_rot, self.d_rot
-        x[3] = kr * ex - d3 * xd[3]
-        x[4] = kr * ey - d4 * xd[4]
-        x[5] = kr * ez - d5 * xd[5]
-        np.negative(self.jdot_v, out=x[6:12])
-        x[6:9] += acc_d
-        x[12 : 12 + self.n] = q
-        x[12 + self.n :] = v
-        Jt = self.J.T
-        B = self.B
-        B[:, :6] = Jt
-        B[:, 6:12] = np.dot(Jt, self.Lam)
-        tau = np.dot(B, x)
-        tau += self.c
-        tau += self.data.nle
+        np.subtract(acc_d, self.jdot_v, out=self._u)
+        self.Lam.dot(self._u, out=w)
+        w += (fx, fy, fz, kr * ox - d3 * xd[3], kr * oy - d4 * xd[4], kr * oz - d5 * xd[5])
+        if q is not self.q:
+            self.q[:] = q
+        if v is not self.v:
+            self.v[:] = v
+        At = self.At
+        At[:6] = self.J
+        tau = z.dot(At)
+        tau += self.nle
         if self.guard.active:
             tau += self.guard.torque(q, v)
         return tau
@@ -233,8 +268,8 @@ class ImpedanceController:
     def _orientation_error(self) -> tuple[float, float, float]:
         """e = ½ vee(R_e − R_eᵀ) = sin θ · axis with R_e = R_d R_tipᵀ (paper axes)."""
         (d00, d01, d02), (d10, d11, d12), (d20, d21, d22) = self.R_d
-        r = self.R_tip  # rows of paper_R_tip; (R_d R_tipᵀ)_ij = d_i · r_j
-        (r00, r01, r02, _), (r10, r11, r12, _), (r20, r21, r22, _) = r[0], r[1], r[2]
+        # rows of paper_R_tip; (R_d R_tipᵀ)_ij = d_i · r_j
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self.R_tip
         e21 = d20 * r10 + d21 * r11 + d22 * r12
         e12 = d10 * r20 + d11 * r21 + d12 * r22
         e02 = d00 * r20 + d01 * r21 + d02 * r22

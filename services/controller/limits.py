@@ -10,6 +10,7 @@ The barrier and brake are switched on by `LimitGuard`, which looks at (q, q̇) e
 from __future__ import annotations
 
 from dataclasses import dataclass
+from operator import gt, lt
 
 import numpy as np
 
@@ -60,18 +61,23 @@ class LimitGuard:
         self.lim, self.gains = lim, gains
         self.active = False
         self.violations = 0  # guard checks that found q or q̇ outside its limit
-        self._lo = lim.q_min + 2.0 * gains.q_margin
-        self._hi = lim.q_max - 2.0 * gains.q_margin
-        self._v_arm = 0.7 * gains.v_fraction * lim.v_max
+        self._lo = (lim.q_min + 2.0 * gains.q_margin).tolist()
+        self._hi = (lim.q_max - 2.0 * gains.q_margin).tolist()
+        self._v_arm = (0.7 * gains.v_fraction * lim.v_max).tolist()
+        self._v_neg = [-x for x in self._v_arm]
 
     def update(self, step: int, q: np.ndarray, v: np.ndarray) -> None:
-        """Every `check_every` steps: arm/disarm, count violations."""
+        """Every `check_every` steps: arm/disarm, count violations (Python floats: 7 joints)."""
         if step % self.gains.check_every:
             return
-        lim = self.lim
-        self.active = bool(
-            (q < self._lo).any() or (q > self._hi).any() or (np.abs(v) > self._v_arm).any()
+        ql, vl = q.tolist(), v.tolist()
+        self.active = (
+            any(map(lt, ql, self._lo))
+            or any(map(gt, ql, self._hi))
+            or any(map(gt, vl, self._v_arm))
+            or any(map(lt, vl, self._v_neg))
         )
+        lim = self.lim
         if self.active and not (lim.within(q) and bool((np.abs(v) <= lim.v_max).all())):
             self.violations += 1
 

@@ -141,3 +141,24 @@ def _add_pen_frame(model: pin.Model, pen_length_m: float) -> int:
         pin.FrameType.OP_FRAME,
     )
     return model.addFrame(frame)
+
+
+def rebased(model: pin.Model, new_T_world: pin.SE3) -> pin.Model:
+    """A copy of `model` whose world frame is `new` (e.g. the paper): same dynamics, new axes.
+
+    The placements of the joints and frames hung on the universe are premultiplied by
+    new_T_world and gravity is rotated into the new axes, so M(q), C(q, q̇) and g(q) are
+    unchanged while every pose, Jacobian and acceleration comes out in the new frame.
+    """
+    out = pin.Model(model)
+    for j in range(1, out.njoints):
+        if out.parents[j] == 0:
+            out.jointPlacements[j] = new_T_world * out.jointPlacements[j]
+    for f in range(out.nframes):
+        frame = out.frames[f]
+        if frame.parentJoint == 0 and f > 0:
+            frame.placement = new_T_world * frame.placement
+            out.frames[f] = frame
+    R = new_T_world.rotation
+    out.gravity = pin.Motion(R @ model.gravity.linear, R @ model.gravity.angular)
+    return out

@@ -6,6 +6,11 @@ K_i = s·W_i keeps the *relative* precision along the letter and its median eige
 k_nominal N/m; the eigenvalues are then clipped to [k_min, k_max] and K is smoothed in time
 (a Gaussian on the entries, a convex combination, so the bounds still hold).
 Matrices are stored as rows [kxx, kxy, kyy].
+
+A fair fixed baseline for a letter is `matched_fixed`: the isotropic k·I whose k is the median
+of the learned profile's eigenvalues as the controller applies it (after clipping and
+smoothing), pooled over both eigenvalues and every 1 kHz writing sample — so both modes have
+the same median stiffness and differ only in where the stiffness goes.
 """
 
 from __future__ import annotations
@@ -25,6 +30,11 @@ class StiffnessParams:
     k_max: float = 1500.0  # N/m
     eps_mm2: float = 0.01  # ε (mm²): caps the precision of near-deterministic points
     smooth_s: float = 0.03  # Gaussian σ (s) of the temporal smoothing
+    fixed: float | None = None  # N/m of the fixed mode while writing (None: nominal)
+
+    @property
+    def fixed_k(self) -> float:
+        return self.nominal if self.fixed is None else self.fixed
 
 
 def _eig2(k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -80,3 +90,9 @@ def smooth(k: np.ndarray, dt: float, sigma_s: float) -> np.ndarray:
 def eigen_axes(k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(λ_big, λ_small, angle rad of the stiff axis) per row, for plots and checks."""
     return _eig2(np.asarray(k, dtype=float))
+
+
+def matched_fixed(k: np.ndarray) -> float:
+    """median(λ₁, λ₂ over the rows) of a stiffness profile: the comparable isotropic k, N/m."""
+    l1, l2, _ = _eig2(np.asarray(k, dtype=float))
+    return float(np.median(np.concatenate([l1, l2])))

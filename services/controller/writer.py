@@ -12,6 +12,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from services.controller.contact import ContactParams
+from services.controller.disturbance import Disturbance, DisturbanceParams, realize
 from services.controller.faults import Fault, FaultLimits
 from services.controller.ik import solve_ik
 from services.controller.impedance import ImpedanceController, ImpedanceGains
@@ -46,6 +47,7 @@ class WriteOutcome:
     metrics: dict[str, float | int | None] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     char: str = ""
+    disturbance: Disturbance | None = None  # what was applied (None: an undisturbed write)
 
     @property
     def ok(self) -> bool:
@@ -121,6 +123,7 @@ class WriterConfig:
     plan: PlanParams = field(default_factory=PlanParams)
     contact: ContactParams = field(default_factory=ContactParams)
     faults: FaultLimits = field(default_factory=FaultLimits)
+    disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)  # off
     ink_threshold_n: float = 0.5
     sheet_margin_mm: float = 2.0
     ik_check_every_s: float = 0.02
@@ -167,9 +170,11 @@ class Writer:
         stiffness: StiffnessMode = "learned",
         target_force_n: float = 2.0,
         time_scale: float = 1.0,
+        fixed_k: float | None = None,
     ) -> WritingPlan:
-        """The 1 kHz reference for a letter (raises PlanError)."""
+        """The 1 kHz reference for a letter (raises PlanError); fixed_k overrides the fixed K."""
         cfg = self.config
+        sp = cfg.stiffness if fixed_k is None else replace(cfg.stiffness, fixed=fixed_k)
         return build_plan(
             trajectory,
             placement or Placement(),
@@ -178,7 +183,7 @@ class Writer:
             ready_mm=self.ready_mm,
             time_scale=time_scale,
             params=replace(cfg.plan, press_stiffness=cfg.gains.k_normal),
-            stiffness_params=cfg.stiffness,
+            stiffness_params=sp,
         )
 
     def write(
@@ -191,8 +196,14 @@ class Writer:
         time_scale: float = 1.0,
         request_id: str = "",
         observer: Observer | None = None,
+        fixed_k: float | None = None,
+        disturbance: DisturbanceParams | None = None,
     ) -> WriteOutcome:
-        """Plan, check, simulate and measure one letter; a fault is a result, not a raise."""
+        """Plan, check, simulate and measure one letter; a fault is a result, not a raise.
+
+        fixed_k: N/m of the fixed mode (None: the configured one); disturbance: overrides the
+        configured (by default: none) disturbance for this write.
+        """
 
         def refused(code: str, detail: str, plan: WritingPlan | None = None) -> WriteOutcome:
             return WriteOutcome(
@@ -207,13 +218,19 @@ class Writer:
             )
 
         try:
-            plan = self.plan(trajectory, placement, stiffness, target_force_n, time_scale)
+            plan = self.plan(trajectory, placement, stiffness, target_force_n, time_scale, fixed_k)
         except PlanError as exc:
             return refused(Fault.BAD_REQUEST, f"{exc.code}: {exc}")
         problem = self.check_reachable(plan)
         if problem:
             return refused(Fault.UNREACHABLE, problem, plan)
-        out = self.run(plan, request_id=request_id, stiffness=stiffness, observer=observer)
+        out = self.run(
+            plan,
+            request_id=request_id,
+            stiffness=stiffness,
+            observer=observer,
+            disturbance=disturbance,
+        )
         out.char = trajectory.char
         return out
 
@@ -224,9 +241,11 @@ class Writer:
         request_id: str = "",
         stiffness: StiffnessMode = "learned",
         observer: Observer | None = None,
+        disturbance: DisturbanceParams | None = None,
     ) -> WriteOutcome:
         """Simulate an already-checked plan from the ready pose and measure it."""
         cfg = self.config
+        dist = realize(plan, cfg.disturbance if disturbance is None else disturbance)
         ctrl = ImpedanceController(
             self.robot,
             self.plane,
@@ -244,6 +263,7 @@ class Writer:
             ink=InkRecorder(cfg.ink_threshold_n),
             faults=cfg.faults,
             observer=observer,
+            disturbance=dist,
         )
         out = WriteOutcome(
             request_id,
@@ -254,6 +274,7 @@ class Writer:
             None if sim.fault is None else str(sim.fault),
             sim.fault_detail,
             warnings=list(plan.warnings),
+            disturbance=dist,
         )
         out.metrics = measure(plan, sim)
         return out

@@ -14,7 +14,10 @@ first and last `ramp_s` the clock speed w = dτ/du rises from 0 to 1 (and falls 
 quintic smoothstep, so the pen starts and stops at rest on the path without changing it;
 each stroke lasts `ramp_s` longer than its time stamps say. v = w·x'(τ), a = w'·x'(τ) + w²·x''(τ).
 Positions are in the paper frame (m; z = height above the sheet); strokes come from paper
-millimetres: p = placement offset + scale · trajectory point.
+millimetres: p = placement offset + scale · trajectory point. Where the trajectory carries a
+covariance Σ (both stiffness modes), every writing sample also gets the variance across the
+path σ⊥² = n̂ᵀΣn̂ (n̂ the unit normal of the spline, Σ interpolated, paper mm²): it tells the
+stiff (consistent) parts of a letter from the compliant ones (variance_parts.py).
 """
 
 from __future__ import annotations
@@ -79,6 +82,8 @@ class WritingPlan:
     ready_m: np.ndarray  # (3,) ready pose above the sheet, paper frame
     time_scale: float = 1.0  # the stroke clocks were slowed this many times
     warnings: list[str] = field(default_factory=list)
+    writing: np.ndarray | None = None  # (n,) bool: tracing a stroke (force_on minus the dwell)
+    var_across_mm2: np.ndarray | None = None  # (n,) σ⊥² = n̂ᵀΣn̂ while writing, NaN elsewhere
 
     def __len__(self) -> int:
         return len(self.t)
@@ -216,11 +221,14 @@ class _Builder:
         self.dt, self.k_travel = dt, k_travel
         self.parts: list[tuple] = []
 
-    def add(self, pos, vel, acc, k=None, down=False, force=False, stroke=-1) -> None:
+    def add(
+        self, pos, vel, acc, k=None, down=False, force=False, stroke=-1, var=None, writing=False
+    ) -> None:
         n = len(pos)
         kk = fixed_stiffness(n, self.k_travel) if k is None else k
-        flags = (np.full(n, down), np.full(n, force), np.full(n, stroke))
-        self.parts.append((pos, vel, acc, kk, *flags))
+        vv = np.full(n, np.nan) if var is None else var
+        flags = (np.full(n, down), np.full(n, force), np.full(n, stroke), np.full(n, writing))
+        self.parts.append((pos, vel, acc, kk, vv, *flags))
 
     def move(self, p0, p1, duration, **kw) -> None:
         self.add(*_min_jerk(p0, p1, duration, self.dt), **kw)
@@ -231,7 +239,7 @@ class _Builder:
         self.add(np.repeat(p[None, :], n, 0), z, z.copy(), **kw)
 
     def arrays(self) -> tuple:
-        return tuple(np.concatenate([part[i] for part in self.parts]) for i in range(7))
+        return tuple(np.concatenate([part[i] for part in self.parts]) for i in range(9))
 
 
 def build_plan(
@@ -253,6 +261,7 @@ def build_plan(
     offset = np.array([placement.x_mm, placement.y_mm])
     warnings: list[str] = []
     k_knots = _knot_stiffness(traj, scale, stiffness_mode, sp, warnings)
+    cov_knots = _knot_covariance(traj, scale)
     press = -target_force_n / pp.press_stiffness
     ready = np.array([ready_mm[0] / 1e3, ready_mm[1] / 1e3, pp.ready_height_m])
     curves = [_stroke_curve(s, scale, offset) for s in traj.strokes]
@@ -262,7 +271,7 @@ def build_plan(
             f"slowed down {ts:.2f}x (asked {time_scale:g}x) to keep the pen within "
             f"{pp.max_speed} m/s and {pp.max_acc} m/s²"
         )
-    b = _Builder(dt, sp.nominal)
+    b = _Builder(dt, sp.nominal)  # pen-up moves: the nominal stiffness in both modes
     b.hold(ready, pp.hold_s)
     here = ready
     for i, curve in enumerate(curves):
@@ -287,7 +296,8 @@ def build_plan(
             stroke=i,
         )
         pos[:, 2] = press
-        b.add(pos, vel, acc, k=ks, down=True, force=True, stroke=i)
+        var = None if cov_knots is None else _across_variance(curve, tau, cov_knots[i])
+        b.add(pos, vel, acc, k=ks, down=True, force=True, stroke=i, var=var, writing=True)
         end = np.array([xy_knots[-1, 0] * 1e-3, xy_knots[-1, 1] * 1e-3, press])
         top = end + np.array([0.0, 0.0, pp.lift_m - press])
         b.move(end, top, pp.lift_s)
@@ -295,7 +305,7 @@ def build_plan(
     dist = float(np.linalg.norm(ready - here))
     b.move(here, ready, max(pp.min_move_s, 1.875 * dist / pp.travel_speed))
     b.hold(ready, pp.hold_s)
-    pos, vel, acc, k, down, force, idx = b.arrays()
+    pos, vel, acc, k, var, down, force, idx, writing = b.arrays()
     t = np.arange(len(pos)) * dt
     return WritingPlan(
         t=t,
@@ -311,6 +321,8 @@ def build_plan(
         ready_m=ready,
         time_scale=ts,
         warnings=warnings,
+        writing=writing.astype(bool),
+        var_across_mm2=var,
     )
 
 
@@ -319,6 +331,7 @@ def _knot_stiffness(
 ) -> list[np.ndarray]:
     """Per stroke, stiffness rows at the trajectory's own points (learned or fixed)."""
     sizes = [len(s.x) for s in traj.strokes]
+    k_fixed = sp.fixed_k
     if mode == "learned":
         if all(s.cov is not None for s in traj.strokes):
             cov = np.concatenate([np.asarray(s.cov, float) for s in traj.strokes]) * scale**2
@@ -326,6 +339,32 @@ def _knot_stiffness(
             return np.split(k, np.cumsum(sizes)[:-1])
         warnings.append(
             "stiffness 'learned' asked for but the trajectory has no covariance; "
-            f"used the fixed {sp.nominal:.0f} N/m"
+            f"used the fixed {k_fixed:.0f} N/m"
         )
-    return [fixed_stiffness(n, sp.nominal) for n in sizes]
+    return [fixed_stiffness(n, k_fixed) for n in sizes]
+
+
+def _knot_covariance(traj: Trajectory, scale: float) -> list[np.ndarray] | None:
+    """Per stroke, covariance rows [sxx, sxy, syy] in paper mm² at the points; None if absent."""
+    if not all(s.cov is not None for s in traj.strokes):
+        return None
+    return [np.asarray(s.cov, float) * scale**2 for s in traj.strokes]
+
+
+def _across_variance(curve: _StrokeCurve, tau: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """σ⊥² at stroke times tau (module docstring): Σ interpolated, n̂ ⟂ the spline (mm²).
+
+    Where the path has no direction (the spline stops), tr Σ / 2 stands in.
+    """
+    c = _interp_rows(tau, curve.t, cov[curve.keep])
+    d = curve.spline(tau, 1)
+    norm2 = d[:, 0] ** 2 + d[:, 1] ** 2
+    var = 0.5 * (c[:, 0] + c[:, 2])
+    ok = norm2 > 1e-18
+    nx2, nxy, ny2 = (
+        d[ok, 1] ** 2 / norm2[ok],
+        -d[ok, 0] * d[ok, 1] / norm2[ok],
+        d[ok, 0] ** 2 / norm2[ok],
+    )
+    var[ok] = c[ok, 0] * nx2 + 2.0 * c[ok, 1] * nxy + c[ok, 2] * ny2
+    return var

@@ -122,4 +122,18 @@ def test_bench_quick_reports_every_metric(uji_v1_dir):
         assert got["torque_violations"] == 0 and got["faults"] == 0
         assert got["ink_rms_mm"] < 0.5 and got["force_in_band_share"] > 0.95
         assert got["ink_between_strokes_mm"] < 0.5
+    disturbed = [r for r in rows if r.get("section") == "disturbed"]
+    for mode in ("learned", "fixed"):
+        got = {r["metric"]: r["value"] for r in disturbed if r.get("mode") == mode}
+        assert {
+            "ink_rms_mm_disturbed_stiff_parts",
+            "ink_rms_mm_disturbed_compliant_parts",
+            "push_peak_force_n",
+            "push_peak_dev_mm",
+            "fixed_k_n_per_m",
+        } <= set(got)
+        assert got["disturbed_faults"] == 0 and 0 < got["push_peak_force_n"] <= 3.2
+    ratios = {r["metric"] for r in disturbed if r["metric"].endswith("_ratio_learned_over_fixed")}
+    assert "push_peak_force_n_ratio_learned_over_fixed" in ratios
+    assert "ink_rms_mm_disturbed_stiff_parts_ratio_learned_over_fixed" in ratios
     assert all(json.dumps(r) for r in rows)

@@ -84,3 +84,21 @@ def test_non_finite_state_stops_at_once(writer, line_traj):
     sim = simulate(writer.robot, plan, ctrl, q0)
     assert sim.fault == Fault.NAN_STATE and sim.steps == 0
     assert sim.torque_violations == 0
+
+
+def test_dynamics_turning_non_finite_mid_write_stop_it(writer, line_traj, monkeypatch):
+    import services.controller.simulation as simulation
+
+    plan = writer.plan(line_traj, PLACE, "fixed")
+    real, calls = simulation.pin.aba, []
+
+    def aba(*args):
+        calls.append(1)
+        a = real(*args)
+        return a * np.nan if len(calls) == 500 else a
+
+    monkeypatch.setattr(simulation.pin, "aba", aba)
+    out = writer.run(plan, stiffness="fixed")
+    assert out.fault == Fault.NAN_STATE and "non-finite" in out.fault_detail
+    assert out.sim.steps == 500  # caught by the next step's command check
+    assert np.isfinite(out.sim.log.q).all() and np.isfinite(out.sim.log.tau).all()
