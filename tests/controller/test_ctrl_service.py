@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -19,27 +17,10 @@ from shared import keys
 from shared.config import load_settings
 from shared.messages.controller import Placement, WriteRequest, WriteResult
 from shared.messages.trajectory import StrokeMsg, Trajectory
+from shared.ports import free_port_range
 
 ROOT = Path(__file__).resolve().parents[2]
 SLOTS = 4
-
-
-def _free_base(n: int) -> int:
-    for _ in range(200):
-        base = random.randrange(20000, 60000 - n)
-        socks = []
-        try:
-            for port in range(base, base + n):
-                s = socket.socket()
-                s.bind(("127.0.0.1", port))
-                socks.append(s)
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
 
 
 class Inbox:
@@ -73,7 +54,7 @@ def _wait(pred, timeout: float) -> bool:
 def service():
     env = {
         **os.environ,
-        "QUILL_PORT_BASE": str(_free_base(SLOTS)),
+        "QUILL_PORT_BASE": str(free_port_range(SLOTS)),
         "QUILL_PEER_SLOTS": str(SLOTS),
         "QUILL_MODE": "peer",
     }
