@@ -20,9 +20,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.extraction import Fit, extract, refit
+from shared.gaussian import LowRankGaussian
 from shared.lognormal import PHASE_GRID, position_jacobian
 from shared.preprocessing import stroke_points
 
+MAX_FACTOR_RANK = 32  # leading directions of a leaf's spread kept for the push-forward
 WARM_ACCEPT_DB = 20.0  # a warm refit this good is kept; below it the leaf is extracted afresh
 JACOBIAN_RIDGE = 1e-2  # rho, relative to the largest eigenvalue of J^T J (see push_forward)
 
@@ -114,7 +116,15 @@ def fit_leaf(fit: Fit, factor: np.ndarray):
 
 
 def fit_kinematics(leaves) -> StrokeKinematics:
-    """Extract and push forward every leaf (LowRankGaussians of the members, unshrunk)."""
+    """Extract and push forward every leaf (LowRankGaussians of the members, unshrunk).
+
+    Each leaf's covariance factor keeps its MAX_FACTOR_RANK leading directions (singular values
+    come sorted), which bounds the snapshot size for leaves of thousands of members.
+    """
+    leaves = [
+        LowRankGaussian(g.mean, g.basis[:, :MAX_FACTOR_RANK], g.spread[:MAX_FACTOR_RANK])
+        for g in leaves
+    ]
     fits = [
         fit_leaf(fit, g.factor)
         for fit, g in zip(leaf_fits(np.array([g.mean for g in leaves])), leaves, strict=True)

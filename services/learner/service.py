@@ -35,7 +35,7 @@ from services.learner.options import LearnerOptions
 from services.learner.retrain import Retrainer
 from shared import keys
 from shared.config import Settings, load_settings
-from shared.messages.base import MAX_PAYLOAD_BYTES, Message, MessageError
+from shared.messages.base import Message, MessageError
 from shared.messages.demo import MAX_DEMO_BYTES, DemoAck, Demonstration, DemoRejected
 from shared.messages.events import ErrorReply
 from shared.messages.model import (
@@ -231,7 +231,7 @@ class Learner:
         with self._lock:
             self.models[char] = loaded
         message = ModelSnapshot.of(payload).to_json()
-        if len(message) > MAX_PAYLOAD_BYTES:
+        if len(message) > ModelSnapshot.MAX_BYTES:
             log.error("snapshot of %r is %d bytes, over the wire limit", char, len(message))
             return
         try:

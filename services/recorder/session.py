@@ -20,7 +20,7 @@ from typing import Any, BinaryIO
 
 from services.recorder.mcap_writer import McapWriter
 from services.recorder.registry import message_types, schema_bytes
-from shared.messages.base import MAX_PAYLOAD_BYTES
+from shared.messages.base import MAX_SNAPSHOT_MESSAGE_BYTES
 
 RAW_JSON = "json"
 RAW_BYTES = "application/octet-stream"
@@ -61,7 +61,7 @@ def file_name(session_id: str, part: int, started: datetime) -> str:
 
 def classify(payload: bytes) -> tuple[str, Any]:
     """(schema name | RAW_JSON | RAW_BYTES, decoded JSON or None) of one payload."""
-    if len(payload) > MAX_PAYLOAD_BYTES:
+    if len(payload) > MAX_SNAPSHOT_MESSAGE_BYTES:  # the largest message quill sends
         return RAW_BYTES, None
     try:
         obj = json.loads(payload)

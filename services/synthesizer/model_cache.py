@@ -10,7 +10,7 @@ from __future__ import annotations
 import threading
 
 from shared import keys
-from shared.messages.base import MAX_PAYLOAD_BYTES, MessageError
+from shared.messages.base import MessageError
 from shared.messages.model import ModelInfo, ModelSnapshot, SnapshotStatus
 from shared.model_store import LoadedModel
 from shared.snapshot import SnapshotError
@@ -66,7 +66,7 @@ class ModelCache:
 
     @staticmethod
     def _decode(key: str, payload: bytes) -> ModelSnapshot:
-        if len(payload) > MAX_PAYLOAD_BYTES:
+        if len(payload) > ModelSnapshot.MAX_BYTES:
             raise MessageError("too_large", f"snapshot message of {len(payload)} bytes")
         message = ModelSnapshot.from_json(payload)
         if _char_of(key) != message.char:

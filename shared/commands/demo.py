@@ -25,6 +25,7 @@ DEFORMED = (
 )
 SERVICES = ("learner", "synthesizer", "controller", "recorder")
 HEIGHT_MM = 30.0
+MAX_PER_CHAR = 200  # demonstrations per demo letter (UNIPEN has ~1,500 of each)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -53,9 +54,22 @@ def _train_missing(samples, chars: str, model_dir: Path) -> None:
     todo = "".join(c for c in chars if c not in have or not have[c].model.kinematics_)
     if todo:
         _say(f"training {len(todo)} letters ({todo}) with the sigma-lognormal stage ...")
-        out = train(select(samples, todo), {"kinematics": True})
+        out = train(_subset(select(samples, todo), MAX_PER_CHAR), {"kinematics": True})
         for char, payload in out.snapshots.items():
             model_store.save(model_dir, payload, char)
+
+
+def _subset(samples, n: int, seed: int = 0):
+    """At most n samples per character, drawn reproducibly (keeps the demo's training short)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for char in sorted({s.char for s in samples}):
+        mine = [s for s in samples if s.char == char]
+        keep = rng.permutation(len(mine))[:n]
+        out.extend(mine[i] for i in sorted(keep))
+    return out
 
 
 def _start(fleet, model_dir: Path, rec_dir: Path, timeout: float = 120.0) -> None:
@@ -137,6 +151,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     except (NoDataError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    # The paper's data (UJI) when it is there: mixing datasets mixes pen resolutions and styles.
+    samples = [s for s in samples if s.source.startswith("uji")] or samples
     chars = "".join(c for c in args.chars if any(s.char == c for s in samples))
     if not chars:
         print(f"error: the data has none of {args.chars!r}", file=sys.stderr)

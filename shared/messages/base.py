@@ -6,7 +6,8 @@ from typing import Any, ClassVar, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-MAX_PAYLOAD_BYTES = 8 * 1024 * 1024  # hard cap for any JSON message we decode
+MAX_PAYLOAD_BYTES = 8 * 1024 * 1024  # hard cap for a JSON message we decode (see MAX_BYTES)
+MAX_SNAPSHOT_MESSAGE_BYTES = 48 * 1024 * 1024  # model snapshots of thousands of demos: ~10 MB
 
 
 class MessageError(ValueError):
@@ -23,6 +24,7 @@ class Message(BaseModel):
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
     SCHEMA: ClassVar[str] = "quill.Message"
     SCHEMA_VERSION: ClassVar[int] = 1
+    MAX_BYTES: ClassVar[int] = MAX_PAYLOAD_BYTES
 
     schema_: str = Field(default="", alias="schema")
     schema_version: int = 0
@@ -51,10 +53,8 @@ class Message(BaseModel):
     @classmethod
     def from_json(cls, payload: bytes | str) -> Self:
         """Decode and validate; raise MessageError('too_large'|'bad_json'|'invalid', ...)."""
-        if len(payload) > MAX_PAYLOAD_BYTES:
-            raise MessageError(
-                "too_large", f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}"
-            )
+        if len(payload) > cls.MAX_BYTES:
+            raise MessageError("too_large", f"payload of {len(payload)} bytes > {cls.MAX_BYTES}")
         try:
             return cls.model_validate_json(payload)
         except ValueError as exc:  # pydantic.ValidationError is a ValueError

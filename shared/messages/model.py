@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from shared.messages.base import Message
+from shared.messages.base import MAX_SNAPSHOT_MESSAGE_BYTES, Message
 from shared.messages.synth import check_char
 from shared.snapshot import SnapshotError, canonical
 
@@ -30,6 +30,7 @@ class ModelSnapshot(Message):
     """One character's model as published by the learner (document: shared.snapshot format)."""
 
     SCHEMA = "quill.ModelSnapshot"
+    MAX_BYTES = MAX_SNAPSHOT_MESSAGE_BYTES
     char: str = Field(min_length=1, max_length=1)
     version: int = Field(ge=1)
     hash: str = Field(pattern=HASH_PATTERN)
