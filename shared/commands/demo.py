@@ -73,13 +73,13 @@ def _subset(samples, n: int, seed: int = 0):
 
 
 def _start(fleet, model_dir: Path, rec_dir: Path, timeout: float = 120.0) -> None:
-    from shared.commands.services import _watch
+    from shared.commands.services import watch_services
 
     os.environ["QUILL_MODEL_DIR"] = str(model_dir)
     os.environ["QUILL_RECORDINGS_DIR"] = str(rec_dir)
     for name in SERVICES:
         fleet.start(name, [])
-    session, _sub, alive = _watch(list(SERVICES))
+    session, _sub, alive = watch_services(list(SERVICES))
     deadline = time.monotonic() + timeout
     while alive() != set(SERVICES):
         if fleet.exited() or time.monotonic() > deadline:

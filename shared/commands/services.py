@@ -301,9 +301,6 @@ def watch_services(names: list[str]):
     return session, subscriber, lambda: {n for n in names if n in seen}
 
 
-_watch = watch_services  # the name shared.commands.demo imports
-
-
 def _wait_ready(fleet: Fleet, alive, names: list[str], stop: threading.Event, timeout: float):
     """Block until every service is alive (True), one exits, a stop is asked, or timeout."""
     deadline = time.monotonic() + timeout
