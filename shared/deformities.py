@@ -10,8 +10,10 @@ and stroke starts (x0, y0), in normalized units:
               starts rotated about their centroid rotation of every stroke and of their layout
   curvature   dtheta *= 2**(1.5 a) about the     too curly (a > 0) or too straight (a < 0)
               midpoint of (ths, the), all comps
-  continuity  t0_j += a * 0.12 * rank_j,         halting motion: speed drops to ~0 between
-              sigma *= 1 - 0.4 a                 successive components (rank_j by t0 order)
+  continuity  t0_j += a * 0.12 * rank_j,         halting, jerky motion: speed drops between
+              sigma *= 1 - 0.4 a                 successive components (rank_j by the time of
+                                                 their speed peaks, t0 + exp(mu - sigma^2))
+
   placement   start of stroke target (default    strokes that do not meet: shifted by
               last) += a * 0.35 along others'    a * 0.35 letter units
               centroid -> its centroid
@@ -110,7 +112,9 @@ def apply_component(params: np.ndarray, d: Deformity) -> np.ndarray:
         p[..., THS_COL] = np.where(sel, mid - half, p[..., THS_COL])
         p[..., THE_COL] = np.where(sel, mid + half, p[..., THE_COL])
     elif d.kind == "continuity":
-        order = np.argsort(np.where(valid, p[..., T0_COL], np.inf), axis=-1)
+        peak = p[..., T0_COL] + np.exp(p[..., MU_COL] - p[..., SIGMA_COL] ** 2)
+        order = np.argsort(np.where(valid, peak, np.inf), axis=-1)
+
         rank = np.argsort(order, axis=-1)
         p[..., T0_COL] += np.where(valid, a * CONTINUITY_DELAY * rank, 0.0)
         p[..., SIGMA_COL] *= np.where(valid, 1.0 - 0.4 * a, 1.0)

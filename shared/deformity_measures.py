@@ -5,7 +5,8 @@ Each measure reads only the output trajectory (points and time stamps), never th
   alignment   largest per-point direction change (deg) between natural and deformed paths
   slant       clockwise rotation (deg) of the best rigid (Procrustes) fit natural -> deformed
   curvature   straightening: absolute turning without cusps, natural / deformed (amount < 0)
-  continuity  halting: share of the strokes' interior time below 15% of the peak speed
+  continuity  jerkiness: rise of the log dimensionless jerk (T^5/L^2 int |p'''|^2 dt, the
+              judge's smoothness feature) over the natural letter, mean over strokes
   placement   mean distance (mm) from the last stroke to the others, minus natural
   size        bounding-box height ratio
 """
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from shared.evaluation.features import dimensionless_jerk
 from shared.messages.trajectory import Trajectory
 
 # Direction in which benchmarks and tests sweep each kind. Curvature is swept toward "too
@@ -60,17 +62,11 @@ def direction_change_deg(natural: Trajectory, deformed: Trajectory) -> float:
     return float(np.degrees(np.percentile(np.concatenate(diffs), 95)))
 
 
-def halting(tr: Trajectory, level: float = 0.15) -> float:
-    """Share of the interior of the strokes' time spent below `level` of the peak speed."""
-    slow, total = 0.0, 0.0
-    for st in tr.strokes:
-        t, p = np.asarray(st.t), np.column_stack([st.x, st.y])
-        v = np.linalg.norm(np.gradient(p, t, axis=0), axis=1)
-        inner = slice(len(v) // 10, len(v) - len(v) // 10)
-        dt = np.gradient(t)[inner]
-        slow += float(dt[v[inner] < level * v.max()].sum())
-        total += float(dt.sum())
-    return slow / max(total, 1e-12)
+def jerk(tr: Trajectory) -> float:
+    """Mean over strokes of the log dimensionless jerk (see shared.evaluation.features)."""
+    durations = [float(np.ptp(s.t)) for s in tr.strokes]
+    values = [dimensionless_jerk(p, T) for p, T in zip(_pts(tr), durations, strict=True)]
+    return float(np.mean(values))
 
 
 def stroke_gap(tr: Trajectory) -> float:
@@ -97,7 +93,7 @@ def measure(kind: str, natural: Trajectory, deformed: Trajectory) -> float:
     if kind == "curvature":  # swept toward too straight: see SWEEP_SIGN
         return turning(natural, CUSP) / max(turning(deformed, CUSP), 1e-9)
     if kind == "continuity":
-        return halting(deformed)
+        return jerk(deformed) - jerk(natural)
     if kind == "placement":
         return stroke_gap(deformed) - stroke_gap(natural)
     if kind == "size":

@@ -55,6 +55,9 @@ EDGE_FRACTION = 0.01  # t1 / t5: speed below 1% of the peak
 SPEED_SMOOTH = 1.0  # Gaussian sigma (samples) of the speed used for peak detection
 PEAK_SEARCH = 3  # samples a peak may move once the other components are removed
 POSITION_WEIGHT = 1.0  # weight of the position residual (unit box, tau in [0, 1]); > 0
+LENGTH_SLACK = 1.2  # sum_j D_j may exceed the path length L by this factor at no cost
+LENGTH_WEIGHT = 1.0  # beyond it, an excess of x L costs (LENGTH_WEIGHT x)^2 of sum |v|^2
+
 GREEDY_TRIES = 3  # residual maxima tried, largest first, until one gains MIN_GAIN_DB
 MIN_GAIN_DB = 0.1  # a greedy addition must improve the SNR by at least this much
 MAX_NFEV = 50  # per least-squares call
@@ -178,6 +181,8 @@ class _Signal:
     t_scale: float
     origin: np.ndarray  # caller position = origin + length * internal position
     length: float
+    path: float  # path length L in the unit box
+    energy: float  # sum |v|^2 of the observed velocity
 
     @property
     def dtau(self) -> float:
@@ -223,6 +228,8 @@ def _signal(xy: np.ndarray, t: np.ndarray | None) -> _Signal | str:
         span,
         xy[0].copy(),
         length,
+        max(float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum()), 1e-12),
+        float(np.sum(vel**2)),
     )
 
 
@@ -456,9 +463,18 @@ def _residuals(x: np.ndarray, sig: _Signal) -> np.ndarray:
     """U e (x-block, y-block) for the position error e: |U e|^2 = |dv|^2 + w^2 |e|^2.
 
     dv = diff(e)/dtau is the velocity residual; U (bidiagonal, `_whitener`) halves the rows.
+    Then one row, `_length_excess`: components that cancel one another (sum D >> L at the same
+    SNR, meaningless to deform) lose to a plain decomposition.
     """
+
     err = lgn.positions(_from_solver(x[2:].reshape(-1, 6)), x[:2], sig.tau) - sig.xy
-    return _apply_whitener(sig, err).T.ravel()
+    return np.concatenate([_apply_whitener(sig, err).T.ravel(), [_length_excess(x, sig)]])
+
+
+def _length_excess(x: np.ndarray, sig: _Signal) -> float:
+    """LENGTH_WEIGHT sqrt(E) max(sum_j D_j / L - LENGTH_SLACK, 0), E = sum |v|^2."""
+    ratio = float(x[2::6].sum()) / sig.path
+    return LENGTH_WEIGHT * np.sqrt(sig.energy) * max(ratio - LENGTH_SLACK, 0.0)
 
 
 def _jacobian(x: np.ndarray, sig: _Signal) -> np.ndarray:
@@ -466,7 +482,10 @@ def _jacobian(x: np.ndarray, sig: _Signal) -> np.ndarray:
     q = x[2:].reshape(-1, 6)
     n = len(sig.tau)
     jac = _apply_whitener(sig, lgn.position_jacobian(_from_solver(q), sig.tau).reshape(2, n, -1))
-    return _chain(jac.reshape(2 * n, -1), q)
+    length = np.zeros((1, len(x)))
+    if _length_excess(x, sig) > 0:
+        length[0, 2::6] = LENGTH_WEIGHT * np.sqrt(sig.energy) / sig.path
+    return np.vstack([_chain(jac.reshape(2 * n, -1), q), length])
 
 
 @dataclass(frozen=True)

@@ -82,55 +82,60 @@ def velocity(params: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.stack([(sp * np.cos(phi)).sum(-2), (sp * np.sin(phi)).sum(-2)], axis=-1)
 
 
-def positions(params: np.ndarray, start: np.ndarray, t: np.ndarray = PHASE_GRID) -> np.ndarray:
+def positions(
+    params: np.ndarray,
+    start: np.ndarray,
+    t: np.ndarray = PHASE_GRID,
+    trig_dtype: type = np.float64,
+) -> np.ndarray:
     """zeta(t) = start + sum_j arc_j(t) in closed form; (..., K, 6), (..., 2) -> (..., N, 2).
 
     Batched: params (B, K, 6) padded with D = 0 rows (see `pad`), start (B, 2), t (N,) shared
     (or broadcastable to (B, K, N), e.g. (B, 1, N)). zeta(t) equals `start` exactly wherever
-    no component has begun. For |dtheta| < STRAIGHT_EPS the arc is evaluated
-    by its series D Lambda e^{i ths} (1 + ix/2 - x^2/6), x = dtheta Lambda (error < 1e-13 D),
-    which at dtheta = 0 is the straight-line limit D Lambda [cos theta_s, sin theta_s].
+    no component has begun. The arc is evaluated without cancellation as
+        arc_j = D Lambda sinc(y) e^{i (ths + y)},  y = dtheta Lambda / 2,  sinc(y) = sin(y) / y,
+    and for |dtheta| < STRAIGHT_EPS by the series sinc(y) = 1 - y^2/6 (error < 1e-13 D), which
+    at dtheta = 0 is the straight line D Lambda [cos theta_s, sin theta_s]. trig_dtype=float32
+    evaluates the three sines/cosines in single precision (SIMD, ~10x faster; error < 1e-6 D).
     """
     p = np.asarray(params, dtype=float)
     start = np.asarray(start, dtype=float)
     if p.ndim != 3 or len(p) <= _CHUNK or np.ndim(t) != 1:
-        return _positions(p, start, t)
+        return _positions(p, start, t, trig_dtype)
     start = np.broadcast_to(start, (len(p), 2))
     out = np.empty((len(p), np.shape(t)[-1], 2))
     for i in range(0, len(p), _CHUNK):  # cache-sized blocks of strokes: ~20% faster
-        out[i : i + _CHUNK] = _positions(p[i : i + _CHUNK], start[i : i + _CHUNK], t)
+        out[i : i + _CHUNK] = _positions(p[i : i + _CHUNK], start[i : i + _CHUNK], t, trig_dtype)
     return out
 
 
-def _positions(params: np.ndarray, start: np.ndarray, t: np.ndarray) -> np.ndarray:
+def _positions(params: np.ndarray, start: np.ndarray, t: np.ndarray, trig_dtype) -> np.ndarray:
     """`positions` for one block of strokes."""
     d, t0, mu, sigma, ths, the = _columns(params)
-    u = np.asarray(t, dtype=float) - t0
-    lam = np.log(np.maximum(u, _U_MIN))
+    lam = np.subtract(t, t0)  # u = t - t0, then Lambda in place
+    started = lam > _U_MIN
+    np.log(np.maximum(lam, _U_MIN, out=lam), out=lam)
     lam -= mu
     lam /= sigma
-    lam = ndtr(lam, out=lam)
-    lam *= u > _U_MIN
-    dth = the - ths
-    curved = np.abs(dth) >= STRAIGHT_EPS
-    radius = np.where(curved, d / np.where(curved, dth, 1.0), 0.0)  # D / dtheta, 0 if straight
-    cs, ss = np.cos(ths), np.sin(ths)
-    phi = dth * lam
-    phi += ths
-    x = np.sin(phi)
-    x -= ss
-    x *= radius
-    y = np.cos(phi)
-    np.subtract(cs, y, out=y)
-    y *= radius
-    if not curved.all():  # series for (near-)straight components: line = D Lambda if straight
+    ndtr(lam, out=lam)
+    lam *= started
+    half = 0.5 * (the - ths)
+    y = np.multiply(half.astype(trig_dtype), lam, dtype=trig_dtype)
+    phase = np.add(ths.astype(trig_dtype), y)
+    amp = np.sin(y)
+    if np.abs(half).min(initial=np.inf) >= 0.5 * STRAIGHT_EPS:  # D Lambda sin(y)/y = sin(y) D/half
+        amp *= (d / half).astype(trig_dtype)
+    else:
+        curved = np.abs(half) >= 0.5 * STRAIGHT_EPS
+        amp *= np.where(curved, d / np.where(curved, half, 1.0), 0.0).astype(trig_dtype)
         line = np.where(curved, 0.0, d) * lam
-        a = dth * lam  # x of the series
-        c2 = 1.0 - a * a / 6.0
-        a *= 0.5
-        x += line * (c2 * cs - a * ss)
-        y += line * (c2 * ss + a * cs)
-    return np.stack([x.sum(-2), y.sum(-2)], axis=-1) + start[..., None, :]
+        line *= 1.0 - y * y / 6.0
+        amp += line.astype(trig_dtype)
+    out = np.empty(lam.shape[:-2] + lam.shape[-1:] + (2,))
+    out[..., 0] = np.einsum("...kn,...kn->...n", amp, np.cos(phase))
+    out[..., 1] = np.einsum("...kn,...kn->...n", amp, np.sin(phase, out=phase))
+    out += start[..., None, :]
+    return out
 
 
 def pad(params: Sequence[np.ndarray], k: int | None = None) -> np.ndarray:

@@ -35,6 +35,7 @@ SIGMA_RANGE = (0.02, 1.5)
 D_MIN = 1e-4
 LOG_SIGMA = True  # read sigma's spread in log space (see sample_features); False: linear
 TIMING_NOISE = 0.5  # default timing_noise: the t0, mu, sigma variance as a share of noise
+TRIG_DTYPE = np.float32  # closed-form sines in single precision: error < 1e-6 D, ~10x faster
 
 
 @dataclass(frozen=True)
@@ -65,20 +66,46 @@ def sample_features(
     component toward sigma -> 0 (whose speed peak is a spike); LOG_SIGMA = False adds d.
     """
     t_noise = TIMING_NOISE if timing_noise is None else timing_noise
-    eps = rng.standard_normal((len(leaves), kin.factor.shape[2]))
-    dev = np.sqrt(noise) * np.einsum("bpr,br->bp", kin.factor[leaves], eps)
-    if t_noise != 1.0:
-        comp = dev[:, 2:].reshape(len(leaves), kin.k_max, 6)  # a view into dev
-        comp[..., 1:4] *= np.sqrt(t_noise)
-    f = kin.mean[leaves] + dev
-    params = f[:, 2:].reshape(len(leaves), kin.k_max, 6)
-    real = np.arange(kin.k_max) < kin.n_components[leaves][:, None]
-    params[..., 0] = np.where(real, np.maximum(params[..., 0], D_MIN), 0.0)
-    if LOG_SIGMA:
-        s_k = np.maximum(kin.mean[leaves][:, 2:].reshape(params.shape)[..., 3], SIGMA_RANGE[0])
-        params[..., 3] = np.where(real, s_k * np.exp((params[..., 3] - s_k) / s_k), 0.0)
-    params[..., 3] = np.clip(params[..., 3], *SIGMA_RANGE)
-    return params, f[:, :2].copy()
+    n_comp = kin.n_components[leaves]
+    k = int(n_comp.max())  # components beyond every drawn leaf's count are padding: dropped
+    P = 2 + 6 * k
+    eps = rng.standard_normal((len(leaves), kin.factor.shape[2], 1))
+    f = np.matmul(kin.factor[leaves, :P], eps)[..., 0]
+    f *= _row_scale(P, noise, t_noise)
+    f += kin.mean[leaves, :P]
+    params = f[:, 2:].reshape(len(leaves), k, 6)
+    D = params[..., 0]
+    np.maximum(D, D_MIN, out=D)
+    if n_comp.min() < k:
+        D *= np.arange(k) < n_comp[:, None]  # padded rows of shorter leaves stay at D = 0
+    sigma = params[..., 3]
+    if LOG_SIGMA:  # s exp(sigma / s - 1), s the leaf's own sigma
+        s = _sigma_ref(kin)[leaves, :k]
+        sigma /= s
+        sigma -= 1.0
+        np.exp(sigma, out=sigma)
+        sigma *= s
+    np.minimum(np.maximum(sigma, SIGMA_RANGE[0], out=sigma), SIGMA_RANGE[1], out=sigma)
+    return params, f[:, :2]
+
+
+def _row_scale(P: int, noise: float, t_noise: float) -> np.ndarray:
+    """sqrt(noise) for f = [x0, y0, p_1..], times sqrt(t_noise) on every (t0, mu, sigma)."""
+    cache = _row_scale.__dict__.setdefault("cache", {})
+    key = (P, noise, t_noise)
+    if key not in cache:
+        comp = np.array([1.0, *[np.sqrt(t_noise)] * 3, 1.0, 1.0])
+        cache[key] = np.sqrt(noise) * np.concatenate([[1.0, 1.0], np.tile(comp, (P - 2) // 6)])
+    return cache[key]
+
+
+def _sigma_ref(kin: StrokeKinematics) -> np.ndarray:
+    """(L, K) each leaf's mean sigma, >= SIGMA_RANGE[0]: the centre of LOG_SIGMA's spread."""
+    cache = kin.__dict__
+    if "_sigma_ref" not in cache:
+        sig = kin.mean[:, 2:].reshape(len(kin.mean), kin.k_max, 6)[..., 3]
+        cache["_sigma_ref"] = np.maximum(sig, SIGMA_RANGE[0])
+    return cache["_sigma_ref"]
 
 
 def point_covariances(model, lam: float) -> np.ndarray:
@@ -128,23 +155,36 @@ def draw(
     TIMING_NOISE); see sample_features."""
     rng = np.random.default_rng(random_state)
     specs = list(deform)
-    cdf = model.__dict__.setdefault("_count_cdf", np.cumsum(model.stroke_count_probs_))
-    counts = model.stroke_counts_[_choose(cdf, n, rng)]
+    counts = _stroke_counts(model, n, rng)
     out: list[Draw | None] = [None] * n
-    for S in np.unique(counts).tolist():
-        idx = np.flatnonzero(counts == S)
+    for S in sorted(set(counts.tolist())):
+        idx = np.flatnonzero(counts == S) if len(counts) > 1 else [0]
         per_stroke = [
             _draw_stroke(model, S, j, len(idx), rng, specs, noise, timing_noise) for j in range(S)
         ]
         _letter_deform(per_stroke, specs)
-        for a, i in enumerate(idx.tolist()):
+        pts = [ps["pts"] for ps in per_stroke]
+        durations = np.stack([ps["durations"] for ps in per_stroke], axis=1)
+        covs = [ps["covs"] for ps in per_stroke]
+        params = [ps["params"] for ps in per_stroke]
+        for a, i in enumerate(idx):
             out[i] = Draw(
-                [_points(ps, a) for ps in per_stroke],
-                np.array([ps["durations"][a] for ps in per_stroke]),
-                [ps["covs"][a] for ps in per_stroke],
-                [None if ps["params"] is None else ps["params"][a] for ps in per_stroke],
+                [p[a] for p in pts],
+                durations[a],
+                [c[a] for c in covs],
+                [None if p is None else p[a] for p in params],
             )
     return out  # type: ignore[return-value]
+
+
+def _stroke_counts(model: CharacterModel, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n,) stroke counts S ~ P(S) (no draw when the character has one count)."""
+    if len(model.stroke_counts_) == 1:
+        return np.repeat(model.stroke_counts_, n)
+    cache = model.__dict__
+    if "_count_cdf" not in cache:
+        cache["_count_cdf"] = np.cumsum(model.stroke_count_probs_)
+    return model.stroke_counts_[_choose(cache["_count_cdf"], n, rng)]
 
 
 def _draw_stroke(
@@ -198,15 +238,12 @@ def _letter_deform(per_stroke: list[dict], specs: list[Deformity]) -> None:
                 apply_letter(params, starts, d)
     for ps in per_stroke:
         if ps["params"] is not None:
-            ps["pts"] = lgn.positions(ps["params"], ps["start"], _grid(ps["grid_end"]))
+            ps["pts"] = lgn.positions(ps["params"], ps["start"], _grid(ps["grid_end"]), TRIG_DTYPE)
+
     if kinematic:
         for d in specs:
             if d.kind == "placement":
                 apply_placement([ps["pts"] for ps in per_stroke], d)
-
-
-def _points(ps: dict, a: int) -> np.ndarray:
-    return ps["pts"][a]
 
 
 def synthesize(

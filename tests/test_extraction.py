@@ -185,6 +185,19 @@ def test_real_uji_strokes(uji_v1):
         assert np.allclose(lgn.positions(fit.params, fit.start)[-1], xy[-1], atol=0.05)
 
 
+def test_components_do_not_cancel_on_real_strokes(uji_v1):
+    """sum D stays near the path length: no pair of long arcs that undo each other."""
+    from shared.preprocessing import prepare_all, stroke_points
+
+    prepared, _ = prepare_all([s for s in uji_v1.samples if s.char in "aegs"][:24])
+    ratios = []
+    for xy in (stroke_points(v) for p in prepared for v in p.strokes[:1]):
+        fit = ex.extract(xy)
+        length = np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()
+        ratios.append(fit.params[:, 0].sum() / length)
+    assert np.median(ratios) < 1.6 and np.max(ratios) < 3.0, np.round(ratios, 2)
+
+
 def test_refit_warm_starts_from_a_neighbour_fit():
     """A fit of one stroke, refined on a nearby stroke, keeps K and reaches a good SNR."""
     from shared.extraction import refit

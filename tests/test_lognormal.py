@@ -157,7 +157,20 @@ def test_batched_positions_and_padding():
     assert np.allclose(lgn.positions(padded, START)[0], lgn.positions(PARAMS[:1], START))
 
 
+def test_single_precision_trig_stays_within_1e_6_of_the_length():
+    rng = np.random.default_rng(3)
+    batch = lgn.pad([PARAMS[rng.permutation(4)[: 1 + b % 4]] for b in range(150)])
+    batch[..., 0] *= rng.uniform(0.5, 2.0, batch.shape[:2])
+    starts = rng.normal(size=(150, 2))
+    exact = lgn.positions(batch, starts)
+    fast = lgn.positions(batch, starts, lgn.PHASE_GRID, np.float32)
+    err = np.abs(fast - exact).max(axis=(1, 2))
+    assert np.all(err <= 1e-6 * batch[..., 0].sum(axis=1))
+    assert np.all(err > 0)  # really evaluated in single precision
+
+
 def test_masked_evaluation_has_no_warnings_or_nans():
+
     p = PARAMS.copy()
     p[:, 1] = 2.0  # no component has started on the grid
     t = np.concatenate([lgn.PHASE_GRID, [2.0, 2.0 + 1e-320]])

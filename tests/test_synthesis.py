@@ -1,5 +1,7 @@
 """Kinematic model, feature-space synthesis and named deformities on real UJI letters."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -31,7 +33,8 @@ def test_push_forward_reproduces_the_leaf_spread(model_A):
     kin, est = model_A.kinematics_[key], model_A.models_[key]
     k = int(np.argmax(np.where(kin.ok, [len(m) for m in est.leaf_members_], -1)))
     leaves = np.full(4000, k)
-    params, start = sample_features(kin, leaves, np.random.default_rng(0), noise=0.05)
+    rng = np.random.default_rng(0)
+    params, start = sample_features(kin, leaves, rng, noise=0.05, timing_noise=1.0)
     pts = positions(params, start, PHASE_GRID)
     synth_sd = pts.reshape(len(pts), -1).std(axis=0)
     Z = est.X_[est.leaf_members_[k]]
@@ -42,7 +45,24 @@ def test_push_forward_reproduces_the_leaf_spread(model_A):
     assert 0.3 < ratio < 1.5  # ridge damping shrinks it somewhat, never inflates it
 
 
+def test_features_drop_shared_padding_and_zero_the_rest(model_A):
+    kin = max(model_A.kinematics_.values(), key=lambda k: k.n_components.max())
+    short, long_ = np.flatnonzero(kin.ok)[:2]
+    counts = kin.n_components.copy()
+    counts[short] = counts[long_] - 1  # a leaf with one component fewer than its neighbour
+    kin = dataclasses.replace(kin, n_components=counts)
+
+    params, _ = sample_features(kin, np.array([short]), np.random.default_rng(1), noise=1.0)
+    assert params.shape == (1, kin.n_components[short], 6) and np.all(params[..., 0] > 0)
+    mixed, _ = sample_features(kin, np.array([short, long_]), np.random.default_rng(1), 1.0)
+    k_s = kin.n_components[short]
+    assert mixed.shape[1] == kin.n_components[long_]
+    assert np.all(mixed[0, k_s:, 0] == 0) and np.all(mixed[0, :k_s, 0] > 0)
+    assert np.all((mixed[..., 3] >= 0.02) & (mixed[..., 3] <= 1.5))
+
+
 def test_seeded_reproducible_and_amount_zero_is_natural(model_A):
+
     a = synthesize(model_A, 3, seed=11)
     b = synthesize(model_A, 3, seed=11, deform={"slant": 0.0, "curvature": 0.0})
     assert [s.x for t in a for s in t.strokes] == [s.x for t in b for s in t.strokes]
@@ -79,7 +99,37 @@ def test_each_deformity_rises_with_its_amount(model_A, kind):
     assert rhos and np.median(rhos) >= 0.9
 
 
+# (deformity, measure) pairs that must not move: |change| <= 0.25 x the measure's own effect.
+# Component kinds change the blend of overlapping arcs, so they interact (a longer component
+# makes the letter larger, a halting one has sharper corners); rigid kinds and placement do not.
+INDEPENDENT = {
+    "slant": ("proportion", "curvature", "continuity"),
+    "size": ("alignment", "curvature", "continuity", "slant"),
+    "placement": ("proportion", "alignment", "curvature", "continuity", "slant", "size"),
+    "continuity": ("size",),
+    "curvature": ("proportion", "continuity"),
+    "proportion": ("curvature", "continuity"),
+    "alignment": ("proportion", "continuity"),
+}
+NEUTRAL = {"proportion": 1.0, "curvature": 1.0, "size": 1.0}  # ratios; the rest are differences
+
+
+def test_each_deformity_leaves_the_independent_measures_unchanged(model_A):
+    def change(kind: str, measured: str, seed: int) -> float:
+        nat = synthesize(model_A, 1, seed)[0]
+        deformed = synthesize(model_A, 1, seed, [Deformity(kind, SWEEP_SIGN.get(kind, 1.0))])[0]
+        return measure(measured, nat, deformed) - NEUTRAL.get(measured, 0.0)
+
+    seeds = range(4)
+    own = {k: np.median([change(k, k, s) for s in seeds]) for k in KINDS if k != "placement"}
+    assert all(abs(v) > 0 for v in own.values())
+    for kind, measured in ((k, m) for k, ms in INDEPENDENT.items() for m in ms):
+        cross = np.median([change(kind, measured, s) for s in seeds])
+        assert abs(cross) <= 0.25 * abs(own[measured]), (kind, measured, cross, own[measured])
+
+
 def test_deformities_keep_parameters_valid_and_others_unchanged(model_A):
+
     nat = synthesize(model_A, 1, 5)[0]
     big = synthesize(model_A, 1, 5, {"size": 1.0})[0]
     assert abs(rotation_deg(nat, big)) < 1.0  # size does not rotate
