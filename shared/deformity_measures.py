@@ -22,7 +22,8 @@ from shared.messages.trajectory import Trajectory
 # straight": making arcs curlier does not raise the path's total turning monotonically once
 # overlapping components fold (measured on UNIPEN 'a'), straightening does.
 SWEEP_SIGN = {"curvature": -1.0}
-CUSP = 1.0  # rad per sample: a reversal at a junction (a cusp) turns by ~pi, whatever the arcs
+CUSP = 1.5  # rad per coarse step: a reversal at a junction (a cusp) turns by ~pi, whatever the arcs
+COARSE = 24  # points per stroke (by arc length) for the curvature measure
 
 
 def _pts(tr: Trajectory) -> list[np.ndarray]:
@@ -33,11 +34,22 @@ def arc_length(tr: Trajectory) -> float:
     return float(sum(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() for p in _pts(tr)))
 
 
-def turning(tr: Trajectory, cusp: float = np.inf) -> float:
-    """Total absolute turning (rad) over all strokes; steps above `cusp` rad are left out."""
+def by_arc_length(p: np.ndarray, n: int) -> np.ndarray:
+    """(n, 2) points equally spaced along the polyline p (N, 2)."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    u = np.linspace(0.0, s[-1], n)
+    return np.column_stack([np.interp(u, s, p[:, 0]), np.interp(u, s, p[:, 1])])
+
+
+def turning(tr: Trajectory, cusp: float = np.inf, n: int | None = None) -> float:
+    """Total absolute turning (rad) over all strokes; steps above `cusp` rad are left out.
+
+    n: first resample every stroke to n points by arc length (the letter's gross turning,
+    without the small wiggles of a human path)."""
     total = 0.0
     for p in _pts(tr):
-        d = np.diff(p, axis=0)
+        d = np.diff(p if n is None else by_arc_length(p, n), axis=0)
+
         keep = np.linalg.norm(d, axis=1) > 1e-9
         step = np.abs(np.diff(np.unwrap(np.arctan2(d[keep, 1], d[keep, 0]))))
         total += float(step[step < cusp].sum())
@@ -91,7 +103,7 @@ def measure(kind: str, natural: Trajectory, deformed: Trajectory) -> float:
     if kind == "slant":
         return rotation_deg(natural, deformed)
     if kind == "curvature":  # swept toward too straight: see SWEEP_SIGN
-        return turning(natural, CUSP) / max(turning(deformed, CUSP), 1e-9)
+        return turning(natural, CUSP, COARSE) / max(turning(deformed, CUSP, COARSE), 1e-9)
     if kind == "continuity":
         return jerk(deformed) - jerk(natural)
     if kind == "placement":

@@ -11,6 +11,15 @@ We use the push-forward, not Eq. 8's information form G^T Sigma_zeta^-1 G: with 
 leaf covariance is singular and the information form measures the ridge, not the data (§4.1).
 We keep the low-rank factor G_k = J^+ F (P x r), so Sigma_f = G G^T is full and sampling is
 f = f_k + sqrt(s) G eps. Leaves whose extraction fails keep position-space sampling.
+
+What the lognormal draw misses is kept in position space, from the members' own trajectories:
+    offset    o_k = mu_k - g(f_k)                     (the fit's error on the leaf mean)
+    residual  R_k = F - J S G,  S = diag(1, .., sqrt(RESIDUAL_TIMING) on t0, mu, sigma, ..)
+so a draw g(f_k + sqrt(s) S G eps) + o_k + sqrt(s) R_k eps has, to first order, exactly the
+leaf's mean and spread F eps. R_k is smooth (built from real strokes) and carries the timing
+part of the spread linearly: drawing (t0, mu, sigma) of each component independently through
+g makes speed profiles jerkier than human ones. R_k keeps RESIDUAL_RANK leading directions
+(R_k ~ U_q (V_q^T eps)), which bounds the snapshot.
 """
 
 from __future__ import annotations
@@ -21,12 +30,15 @@ import numpy as np
 
 from shared.extraction import Fit, extract, refit
 from shared.gaussian import LowRankGaussian
-from shared.lognormal import PHASE_GRID, position_jacobian
+from shared.lognormal import PHASE_GRID, position_jacobian, positions
 from shared.preprocessing import stroke_points
 
+N_GRID = len(PHASE_GRID)
 MAX_FACTOR_RANK = 32  # leading directions of a leaf's spread kept for the push-forward
 WARM_ACCEPT_DB = 20.0  # a warm refit this good is kept; below it the leaf is extracted afresh
 JACOBIAN_RIDGE = 1e-2  # rho, relative to the largest eigenvalue of J^T J (see push_forward)
+RESIDUAL_TIMING = 0.0  # share of the timing spread drawn through g (= synthesis.TIMING_NOISE)
+RESIDUAL_RANK = 8  # leading directions of the position-space residual kept per leaf
 
 
 @dataclass(frozen=True)
@@ -34,7 +46,10 @@ class StrokeKinematics:
     """Padded per-leaf arrays for one (S, j) stroke model, L leaves, at most K components.
 
     mean (L, 6K + 2) = [x0, y0, p_1..p_K] with padded components at D = 0; factor (L, 6K + 2, r);
-    n_components (L,); ok (L,) False where extraction failed; snr_db (L,).
+    n_components (L,); ok (L,) False where extraction failed; snr_db (L,). Position-space
+    terms on the phase grid (None in snapshots from before them): offset (L, 100, 2),
+    residual (L, 100, 2, q) and residual_map (L, q, r), the residual being
+    residual @ (residual_map @ eps) for the eps of the factor.
     """
 
     mean: np.ndarray
@@ -42,19 +57,29 @@ class StrokeKinematics:
     n_components: np.ndarray
     ok: np.ndarray
     snr_db: np.ndarray
+    offset: np.ndarray | None = None
+    residual: np.ndarray | None = None
+    residual_map: np.ndarray | None = None
 
     @property
     def k_max(self) -> int:
         return (self.mean.shape[1] - 2) // 6
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {
+        out = {
             "kin_mean": self.mean,
             "kin_factor": self.factor,
             "kin_k": self.n_components,
             "kin_ok": self.ok,
             "kin_snr": self.snr_db,
         }
+        if self.offset is not None:
+            out.update(
+                kin_offset=self.offset,
+                kin_residual=self.residual,
+                kin_residual_map=self.residual_map,
+            )
+        return out
 
     @classmethod
     def from_arrays(cls, a: dict[str, np.ndarray]) -> StrokeKinematics:
@@ -64,11 +89,28 @@ class StrokeKinematics:
             a["kin_k"].astype(int),
             a["kin_ok"].astype(bool),
             a["kin_snr"],
+            a.get("kin_offset"),
+            a.get("kin_residual"),
+            a.get("kin_residual_map"),
         )
         L, P = kin.mean.shape
         if kin.factor.shape[:2] != (L, P) or (P - 2) % 6 or len(kin.ok) != L:
             raise ValueError("kinematic arrays have inconsistent shapes")
+        if kin.offset is not None and not _residual_shapes_ok(kin):
+            raise ValueError("kinematic residual arrays have inconsistent shapes")
         return kin
+
+
+def _residual_shapes_ok(kin: StrokeKinematics) -> bool:
+    L, _, r = kin.factor.shape
+    if kin.residual is None or kin.residual_map is None:
+        return False
+    q = kin.residual.shape[-1]
+    return (
+        kin.offset.shape == (L, N_GRID, 2)
+        and kin.residual.shape == (L, N_GRID, 2, q)
+        and kin.residual_map.shape == (L, q, r)
+    )
 
 
 def push_forward(params: np.ndarray, start: np.ndarray, factor: np.ndarray) -> np.ndarray:
@@ -78,10 +120,38 @@ def push_forward(params: np.ndarray, start: np.ndarray, factor: np.ndarray) -> n
     components trade t0, mu, sigma and D): with a tiny ridge a full-spread draw leaves the range
     where the linearization holds and letters break up.
     """
-    J = position_jacobian(params, PHASE_GRID)
+    return _push_forward(position_jacobian(params, PHASE_GRID), factor)
+
+
+def _push_forward(J: np.ndarray, factor: np.ndarray) -> np.ndarray:
+    """(J^T J + rho I)^-1 J^T F for a Jacobian J (200, P)."""
     JtJ = J.T @ J
     rho = JACOBIAN_RIDGE * max(float(np.linalg.eigvalsh(JtJ)[-1]), 1e-12)
     return np.linalg.solve(JtJ + rho * np.eye(len(JtJ)), J.T @ factor)
+
+
+def timing_scale(n_components: int, timing: float = RESIDUAL_TIMING) -> np.ndarray:
+    """S = diag(1, 1, [1, sqrt(timing) x 3, 1, 1] per component): the drawn share of G."""
+    comp = np.array([1.0, *[np.sqrt(timing)] * 3, 1.0, 1.0])
+    return np.concatenate([[1.0, 1.0], np.tile(comp, n_components)])
+
+
+def residual_factor(
+    J: np.ndarray, factor: np.ndarray, G: np.ndarray, rank: int = RESIDUAL_RANK
+) -> tuple[np.ndarray, np.ndarray]:
+    """(U (200, q), V^T (q, r)) with R = F - J S G ~ U V^T: the spread g's draw misses."""
+    K = (J.shape[1] - 2) // 6
+    R = factor - J @ (timing_scale(K)[:, None] * G)
+    if R.shape[1] == 0:
+        return R, np.zeros((0, 0))
+    U, s, Vt = np.linalg.svd(R, full_matrices=False)
+    q = min(rank, len(s))
+    return U[:, :q] * s[:q], Vt[:q]
+
+
+def grid_points(vec: np.ndarray) -> np.ndarray:
+    """(..., 200) x-block then y-block -> (..., 100, 2)."""
+    return np.moveaxis(vec.reshape(*vec.shape[:-1], 2, N_GRID), -2, -1)
 
 
 def leaf_fits(means: np.ndarray) -> list[Fit]:
@@ -107,16 +177,38 @@ def leaf_fits(means: np.ndarray) -> list[Fit]:
     return fits  # type: ignore[return-value]
 
 
-def fit_leaf(fit: Fit, factor: np.ndarray):
-    """(f, G, K, ok, snr) for one leaf's fit and covariance factor (200, r)."""
+@dataclass(frozen=True)
+class LeafKinematics:
+    """One leaf's parameters f (6K + 2), factor G (6K + 2, r), offset (200,) and residual."""
+
+    f: np.ndarray | None
+    G: np.ndarray | None
+    k: int
+    ok: bool
+    snr_db: float
+    offset: np.ndarray | None = None
+    residual: tuple[np.ndarray, np.ndarray] | None = None
+
+
+def fit_leaf(fit: Fit, factor: np.ndarray, mean: np.ndarray | None = None) -> LeafKinematics:
+    """Parameters, push-forward and position-space residual of one leaf's fit (mean (200,),
+    covariance factor (200, r)); offset and residual only with the mean."""
     if not fit.ok or fit.n_components == 0:
-        return None, None, 0, False, fit.snr_db
+        return LeafKinematics(None, None, 0, False, fit.snr_db)
     f = np.concatenate([fit.start, fit.params.reshape(-1)])
-    return f, push_forward(fit.params, fit.start, factor), fit.n_components, True, fit.snr_db
+    J = position_jacobian(fit.params, PHASE_GRID)
+    G = _push_forward(J, factor)
+    if mean is None:
+        return LeafKinematics(f, G, fit.n_components, True, fit.snr_db)
+    g_k = positions(fit.params, fit.start, PHASE_GRID)  # (100, 2)
+    offset = mean - g_k.T.reshape(-1)
+    res = residual_factor(J, factor, G)
+    return LeafKinematics(f, G, fit.n_components, True, fit.snr_db, offset, res)
 
 
 def fit_kinematics(leaves) -> StrokeKinematics:
-    """Extract and push forward every leaf (LowRankGaussians of the members, unshrunk).
+    """Extract, push forward and take the residual of every leaf (LowRankGaussians of the
+    members, unshrunk).
 
     Each leaf's covariance factor keeps its MAX_FACTOR_RANK leading directions (singular values
     come sorted), which bounds the snapshot size for leaves of thousands of members.
@@ -126,19 +218,26 @@ def fit_kinematics(leaves) -> StrokeKinematics:
         for g in leaves
     ]
     fits = [
-        fit_leaf(fit, g.factor)
+        fit_leaf(fit, g.factor, g.mean)
         for fit, g in zip(leaf_fits(np.array([g.mean for g in leaves])), leaves, strict=True)
     ]
-    k_max = max([k for _, _, k, _, _ in fits] + [1])
+    k_max = max([lk.k for lk in fits] + [1])
     r_max = max([g.factor.shape[1] for g in leaves] + [1])
-    P = 6 * k_max + 2
-    mean = np.zeros((len(leaves), P))
-    fac = np.zeros((len(leaves), P, r_max))
-    for i, (f, G, _k, ok, _) in enumerate(fits):
-        if ok:
-            mean[i, : len(f)] = f
-            fac[i, : len(f), : G.shape[1]] = G
-    ks = np.array([k for _, _, k, _, _ in fits])
-    ok = np.array([o for _, _, _, o, _ in fits], dtype=bool)
-    snr = np.array([s for _, _, _, _, s in fits], dtype=float)
-    return StrokeKinematics(mean, fac, ks, ok, snr)
+    q_max = max([lk.residual[0].shape[1] for lk in fits if lk.ok] + [1])
+    L, P = len(leaves), 6 * k_max + 2
+    mean, fac = np.zeros((L, P)), np.zeros((L, P, r_max))
+    offset, res = np.zeros((L, 2 * N_GRID)), np.zeros((L, 2 * N_GRID, q_max))
+    res_map = np.zeros((L, q_max, r_max))
+    for i, lk in enumerate(fits):
+        if lk.ok:
+            n, r = len(lk.f), lk.G.shape[1]
+            mean[i, :n], fac[i, :n, :r], offset[i] = lk.f, lk.G, lk.offset
+            U, Vt = lk.residual
+            res[i, :, : U.shape[1]], res_map[i, : Vt.shape[0], : Vt.shape[1]] = U, Vt
+    ks = np.array([lk.k for lk in fits])
+    ok = np.array([lk.ok for lk in fits], dtype=bool)
+    snr = np.array([lk.snr_db for lk in fits], dtype=float)
+    res_pts = res.reshape(L, 2, N_GRID, q_max).transpose(0, 2, 1, 3)  # (L, 100, 2, q)
+    offset_pts = np.ascontiguousarray(grid_points(offset))
+    res_pts = np.ascontiguousarray(res_pts)
+    return StrokeKinematics(mean, fac, ks, ok, snr, offset_pts, res_pts, res_map)

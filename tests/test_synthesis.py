@@ -101,14 +101,16 @@ def test_each_deformity_rises_with_its_amount(model_A, kind):
 
 # (deformity, measure) pairs that must not move: |change| <= 0.25 x the measure's own effect.
 # Component kinds change the blend of overlapping arcs, so they interact (a longer component
-# makes the letter larger, a halting one has sharper corners); rigid kinds and placement do not.
+# makes the letter larger and moves its corners, a halting one has sharper corners); rigid kinds
+# and placement do not.
+
 INDEPENDENT = {
     "slant": ("proportion", "curvature", "continuity"),
     "size": ("alignment", "curvature", "continuity", "slant"),
     "placement": ("proportion", "alignment", "curvature", "continuity", "slant", "size"),
     "continuity": ("size",),
     "curvature": ("proportion", "continuity"),
-    "proportion": ("curvature", "continuity"),
+    "proportion": ("continuity",),
     "alignment": ("proportion", "continuity"),
 }
 NEUTRAL = {"proportion": 1.0, "curvature": 1.0, "size": 1.0}  # ratios; the rest are differences
@@ -161,3 +163,17 @@ def test_deformities_need_kinematics(uji_v1):
     m = CharacterModel(n_estimators=3).fit(items)
     with pytest.raises(ValueError, match="kinematic"):
         synthesize(m, 1, 0, {"slant": 0.5})
+
+
+def test_row_interpolation_matches_np_interp():
+    from shared.synthesis import _interp_rows
+
+    rng = np.random.default_rng(4)
+    x = np.sort(rng.uniform(0, 1, (5, 30)), axis=1)
+    x[:, :3] = x[:, :1]  # repeated abscissae (a stroke that has not started)
+    y = rng.normal(size=(5, 30, 2))
+    x_new = rng.uniform(-0.1, 1.1, (5, 40))
+    got = _interp_rows(x_new, x, y)
+    for b in range(5):
+        for d in range(2):
+            np.testing.assert_allclose(got[b, :, d], np.interp(x_new[b], x[b], y[b, :, d]))

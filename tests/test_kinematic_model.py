@@ -1,0 +1,64 @@
+"""Per-leaf kinematic model: the position-space offset and residual restore the leaf's spread."""
+
+import numpy as np
+import pytest
+
+from shared.character_model import CharacterModel
+from shared.kinematic_model import RESIDUAL_RANK, StrokeKinematics, timing_scale
+from shared.lognormal import PHASE_GRID, positions
+from shared.preprocessing import prepare_all, stroke_points
+
+NOISE = 0.05  # small enough that the lognormal map is close to its linearization
+
+
+@pytest.fixture(scope="module")
+def model_B(uji_v1):
+    items, _ = prepare_all([s for s in uji_v1.samples if s.char == "B"])
+    return CharacterModel(kinematics=True, n_estimators=4).fit(items)
+
+
+def _largest_leaf(model):
+    key = max(model.kinematics_, key=lambda k: len(model.models_[k].X_))
+    kin, est = model.kinematics_[key], model.models_[key]
+    k = int(np.argmax(np.where(kin.ok, [len(m) for m in est.leaf_members_], -1)))
+    return kin, est.X_[est.leaf_members_[k]], k
+
+
+def _draw(kin: StrokeKinematics, k: int, n: int, residual: bool) -> np.ndarray:
+    """(n, 100, 2) g(f_k + sqrt(s) S G eps) [+ offset + sqrt(s) R eps] of leaf k."""
+    K = int(kin.n_components[k])
+    P = 6 * K + 2
+    eps = np.random.default_rng(0).standard_normal((n, kin.factor.shape[2]))
+    f = kin.mean[k, :P] + np.sqrt(NOISE) * (eps @ kin.factor[k, :P].T) * timing_scale(K)
+    pts = positions(f[:, 2:].reshape(n, K, 6), f[:, :2], PHASE_GRID)
+    if residual:
+        coef = eps @ kin.residual_map[k].T  # (n, q)
+        pts = pts + kin.offset[k] + np.sqrt(NOISE) * np.einsum("nar,br->bna", kin.residual[k], coef)
+    return pts
+
+
+def test_offset_and_residual_reproduce_the_leaf_mean_and_spread(model_B):
+    kin, Z, k = _largest_leaf(model_B)
+    members = stroke_points(Z)  # (N_k, 100, 2)
+    leaf_sd = np.sqrt(NOISE) * members.std(axis=0, ddof=1)
+    full = _draw(kin, k, 4000, residual=True)
+    bare = _draw(kin, k, 4000, residual=False)
+    np.testing.assert_allclose(full.mean(axis=0), members.mean(axis=0), atol=0.1 * leaf_sd.max())
+    ratio = np.median(full.std(axis=0)) / np.median(leaf_sd)
+    assert 0.93 < ratio < 1.05  # residual = F alone (no J S G removed) gives ~1.09
+    # without the residual the lognormal draw (no timing spread) misses most of the spread
+    assert np.median(bare.std(axis=0)) < 0.7 * np.median(full.std(axis=0))
+
+
+def test_residual_arrays_round_trip_and_stay_bounded(model_B):
+    for kin in model_B.kinematics_.values():
+        assert kin.residual.shape[-1] <= RESIDUAL_RANK
+        back = StrokeKinematics.from_arrays(kin.arrays())
+        for name in ("offset", "residual", "residual_map"):
+            np.testing.assert_array_equal(getattr(back, name), getattr(kin, name))
+        old = {k: v for k, v in kin.arrays().items() if "offset" not in k and "resid" not in k}
+        assert StrokeKinematics.from_arrays(old).residual is None  # older snapshots still load
+        bad = {**kin.arrays(), "kin_residual_map": kin.residual_map[:, :, :1]}
+        if kin.factor.shape[2] > 1:
+            with pytest.raises(ValueError, match="residual"):
+                StrokeKinematics.from_arrays(bad)
