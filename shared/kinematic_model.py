@@ -149,11 +149,6 @@ def residual_factor(
     return U[:, :q] * s[:q], Vt[:q]
 
 
-def grid_points(vec: np.ndarray) -> np.ndarray:
-    """(..., 200) x-block then y-block -> (..., 100, 2)."""
-    return np.moveaxis(vec.reshape(*vec.shape[:-1], 2, N_GRID), -2, -1)
-
-
 def leaf_fits(means: np.ndarray) -> list[Fit]:
     """Lognormal fits of every leaf mean (L, 200): warm-started from the nearest fitted leaf.
 
@@ -238,6 +233,6 @@ def fit_kinematics(leaves) -> StrokeKinematics:
     ok = np.array([lk.ok for lk in fits], dtype=bool)
     snr = np.array([lk.snr_db for lk in fits], dtype=float)
     res_pts = res.reshape(L, 2, N_GRID, q_max).transpose(0, 2, 1, 3)  # (L, 100, 2, q)
-    offset_pts = np.ascontiguousarray(grid_points(offset))
+    offset_pts = np.ascontiguousarray(stroke_points(offset))
     res_pts = np.ascontiguousarray(res_pts)
     return StrokeKinematics(mean, fac, ks, ok, snr, offset_pts, res_pts, res_map)

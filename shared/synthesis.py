@@ -34,7 +34,7 @@ from shared.deformities import (
     extra_time,
     normalize,
 )
-from shared.kinematic_model import StrokeKinematics
+from shared.kinematic_model import StrokeKinematics, timing_scale
 from shared.messages.trajectory import Trajectory
 from shared.placement import place
 
@@ -107,8 +107,7 @@ def _row_scale(P: int, noise: float, t_noise: float) -> np.ndarray:
     cache = _row_scale.__dict__.setdefault("cache", {})
     key = (P, noise, t_noise)
     if key not in cache:
-        comp = np.array([1.0, *[np.sqrt(t_noise)] * 3, 1.0, 1.0])
-        cache[key] = np.sqrt(noise) * np.concatenate([[1.0, 1.0], np.tile(comp, (P - 2) // 6)])
+        cache[key] = np.sqrt(noise) * timing_scale((P - 2) // 6, t_noise)
     return cache[key]
 
 

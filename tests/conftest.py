@@ -32,3 +32,28 @@ def uji_v1(uji_v1_dir):
     from shared.datasets import load_paths
 
     return load_paths([uji_v1_dir])
+
+
+@pytest.fixture
+def proc_class():
+    """The kind of child process `spawn` starts (folders with their own harness override it)."""
+    from proc_harness import Proc
+
+    return Proc
+
+
+@pytest.fixture
+def spawn(proc_class):
+    """Start child processes `python ARGS`; any still running at teardown is killed."""
+    procs = []
+
+    def _spawn(args: list[str], env: dict[str, str]):
+        proc = proc_class(args, env)
+        procs.append(proc)
+        return proc
+
+    yield _spawn
+    for p in procs:
+        if p.proc.poll() is None:
+            p.proc.kill()
+            p.proc.wait(10)

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import os
-
 import pytest
+from proc_harness import quill_env as clean_env
 from recorder_harness import Proc
 
 from shared.ports import free_port_range
@@ -12,30 +11,18 @@ from shared.ports import free_port_range
 
 @pytest.fixture
 def quill_env(tmp_path) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("QUILL_")}
-    env.update(
+    return clean_env(
         QUILL_MODE="peer",
         QUILL_PORT_BASE=str(free_port_range(6)),
         QUILL_PEER_SLOTS="6",
         QUILL_RECORDINGS_DIR=str(tmp_path / "rec"),
     )
-    return env
 
 
 @pytest.fixture
-def spawn():
-    procs: list[Proc] = []
-
-    def _spawn(args: list[str], env: dict[str, str]) -> Proc:
-        proc = Proc(args, env)
-        procs.append(proc)
-        return proc
-
-    yield _spawn
-    for p in procs:
-        if p.proc.poll() is None:
-            p.proc.kill()
-            p.proc.wait(10)
+def proc_class() -> type[Proc]:
+    """`spawn` (tests/conftest.py) starts JSON-line processes here."""
+    return Proc
 
 
 @pytest.fixture

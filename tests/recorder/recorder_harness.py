@@ -1,57 +1,35 @@
-"""Recorder test harness: free loopback ports, child processes speaking JSON lines, MCAP reads."""
+"""Recorder test harness: child processes speaking JSON lines, recorder start-up, MCAP reads."""
 
 from __future__ import annotations
 
 import json
 import queue
-import signal
-import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
 from mcap.reader import make_reader
+from proc_harness import ROOT
+from proc_harness import Proc as BaseProc
 
-ROOT = Path(__file__).resolve().parents[2]
+__all__ = ["ROOT", "Proc", "start_recorder", "actor", "read_mcap", "recordings"]
 ACTORS = Path(__file__).with_name("actors.py")
 TIMEOUT = 30.0
 
 
-class Proc:
-    """A child process; stdout JSON lines (other lines as {"ev": "text"}) are queued."""
+class Proc(BaseProc):
+    """A child process whose stdout JSON lines (other lines as {"ev": "text"}) are queued."""
 
     def __init__(self, args: list[str], env: dict[str, str]) -> None:
-        self.args = args
-        self.proc = subprocess.Popen(
-            [sys.executable, *args],
-            cwd=ROOT,
-            env=env,
-            text=True,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            stdin=subprocess.DEVNULL,
-        )
-        self.lines: queue.Queue[dict] = queue.Queue()
-        self.seen: list[dict] = []
-        self.stderr: list[str] = []
-        threading.Thread(target=self._read, daemon=True).start()
-        threading.Thread(target=self._read_err, daemon=True).start()
+        self.seen: list[dict] = []  # rows read but not yet matched by `expect`
+        super().__init__(args, env)
 
-    def _read(self) -> None:
-        for line in self.proc.stdout:
+    def parse(self, line: str) -> dict:
+        if line.startswith("{"):
             try:
-                self.lines.put(
-                    json.loads(line)
-                    if line.startswith("{")
-                    else {"ev": "text", "text": line.strip()}
-                )
+                return json.loads(line)
             except ValueError:
-                self.lines.put({"ev": "text", "text": line.strip()})
-
-    def _read_err(self) -> None:
-        for line in self.proc.stderr:
-            self.stderr.append(line)
+                pass
+        return {"ev": "text", "text": line.strip()}
 
     def expect(self, timeout: float = TIMEOUT, **match: object) -> dict:
         def ok(row: dict) -> bool:
@@ -75,9 +53,10 @@ class Proc:
             if ok(row):
                 return row
             self.seen.append(row)
+        err = "\n".join(self.err)[-2000:]
         raise AssertionError(
             f"{self.args}: no {match} within {timeout} s (exit {self.proc.poll()}); "
-            f"saw {self.seen[-5:]}; stderr: {''.join(self.stderr)[-2000:]}"
+            f"saw {self.seen[-5:]}; stderr: {err}"
         )
 
     def rows(self, ev: str) -> list[dict]:
@@ -88,11 +67,6 @@ class Proc:
             except queue.Empty:
                 break
         return [r for r in self.seen if r.get("ev") == ev]
-
-    def stop(self, sig: int = signal.SIGTERM, timeout: float = 30.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-        return self.proc.wait(timeout)
 
 
 def start_recorder(spawn, env: dict[str, str]) -> Proc:

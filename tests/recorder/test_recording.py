@@ -221,7 +221,7 @@ def test_unwritable_folder_gives_error_and_nonzero_exit(spawn, quill_env, tmp_pa
     event = ErrorReply.from_json(bytes.fromhex(errors.expect(ev="sample")["hex"]))
     assert event.code == "not_writable" and str(blocker) in event.message
     assert rec.stop() != 0  # non-zero health at exit
-    assert "failed" in "".join(rec.stderr)
+    assert "failed" in "\n".join(rec.err)
 
 
 def test_export_draws_letters_and_ink(quill_env, tmp_path):

@@ -49,20 +49,9 @@ def env(tmp_path, model_dir, uji_v1_dir) -> dict[str, str]:
 
 
 @pytest.fixture
-def spawn():
-    """Start child processes; any still running at teardown is killed."""
-    procs: list[Proc] = []
-
-    def _spawn(args: list[str], env: dict[str, str]) -> Proc:
-        proc = Proc(args, env)
-        procs.append(proc)
-        return proc
-
-    yield _spawn
-    for p in procs:
-        if p.proc.poll() is None:
-            p.proc.kill()
-            p.proc.wait(10)
+def proc_class() -> type[Proc]:
+    """`spawn` (tests/conftest.py) starts regex-awaited service processes here."""
+    return Proc
 
 
 @pytest.fixture
