@@ -6,14 +6,12 @@ phase grid; without one (or for a leaf whose extraction failed, when no leaf of 
 kinematics) it is drawn in position space from the leaf's Gaussian. Real time: t = z T / 0.99,
 so a natural stroke lasts its drawn duration T. Batched over samples with the same stroke count.
 
-Kinematic strokes get back, in position space, what the lognormal draw misses (the leaf's
-offset and residual spread, shared.kinematic_model), so a natural draw has the leaf's mean and
-spread; the timing part of that spread comes through the residual (TIMING_NOISE = 0), which
-keeps speed profiles as smooth as the human ones. Every letter then gets its own writer style:
-a linear map A = I + E, E ~ N(0, STYLE_NOISE^2) per entry, about the character's centre (slant,
-width, rotation). A leaf's draw stays in the span of its few members and so near them; a new
-writer is not: held-out writers' linear maps to the training mean spread about 0.25-0.35 per
-entry (training members' to their own mean about 0.25, robust SD, UJI v1).
+Kinematic strokes also get, in position space, what the lognormal draw misses: the leaf's
+offset and residual spread (shared.kinematic_model). The residual carries the timing spread
+too (TIMING_NOISE = 0), which keeps speed profiles as smooth as human ones. Each letter then
+gets a writer style, a linear map A = I + E, E ~ N(0, STYLE_NOISE^2) per entry, in the
+normalized frame (slant, width, shear): a leaf's draw alone stays near its few members, while
+held-out UJI writers' maps to the training mean spread about 0.2-0.35 per entry.
 """
 
 from __future__ import annotations
