@@ -128,25 +128,30 @@ def extra_time(specs: list[Deformity], k_max: int) -> float:
     )
 
 
-def _rotate(v: np.ndarray, angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return v @ np.array([[c, s], [-s, c]])
+def linear_map(d: Deformity) -> np.ndarray:
+    """M (2, 2) on column vectors: slant rotates by -amount SLANT_MAX, size scales by 2**a."""
+    if d.kind == "slant":
+        c, s = np.cos(-d.amount * SLANT_MAX), np.sin(-d.amount * SLANT_MAX)
+        return np.array([[c, -s], [s, c]])
+    if d.kind == "size":
+        return 2.0**d.amount * np.eye(2)
+    raise ValueError(f"{d.kind} has no linear map (only slant and size)")
 
 
 def apply_letter(params: list[np.ndarray], starts: list[np.ndarray], d: Deformity) -> None:
-    """One letter-level deformity in place on per-stroke (B, K, 6) params and (B, 2) starts."""
+    """One letter-level deformity in place on per-stroke (B, K, 6) params and (B, 2) starts.
+
+    Starts move by `linear_map(d)` about their centroid; components turn or grow with it."""
     centre = np.mean(starts, axis=0)  # (B, 2) centroid of the stroke starts
-    if d.kind == "slant":
-        angle = -d.amount * SLANT_MAX
-        for p, s in zip(params, starts, strict=True):
+    M = linear_map(d)
+    for p, s in zip(params, starts, strict=True):
+        if d.kind == "slant":
+            angle = -d.amount * SLANT_MAX
             p[..., THS_COL] += np.where(p[..., D_COL] > 0, angle, 0.0)
             p[..., THE_COL] += np.where(p[..., D_COL] > 0, angle, 0.0)
-            s[:] = centre + _rotate(s - centre, angle)
-    elif d.kind == "size":
-        k = 2.0**d.amount
-        for p, s in zip(params, starts, strict=True):
-            p[..., D_COL] *= k
-            s[:] = centre + k * (s - centre)
+        else:
+            p[..., D_COL] *= 2.0**d.amount
+        s[:] = centre + (s - centre) @ M.T
 
 
 def apply_placement(points: list[np.ndarray], d: Deformity) -> None:

@@ -30,6 +30,7 @@ from shared.deformities import (
     apply_letter,
     apply_placement,
     extra_time,
+    linear_map,
     normalize,
 )
 from shared.kinematic_model import StrokeKinematics, timing_scale
@@ -174,11 +175,10 @@ def draw(
         per_stroke = [
             _draw_stroke(model, S, j, len(idx), rng, specs, noise, timing_noise) for j in range(S)
         ]
-        _letter_deform(per_stroke, specs)
-        _style(per_stroke, rng, STYLE_NOISE if style_noise is None else style_noise, specs)
+        M = _letter_deform(per_stroke, specs)
+        _style(per_stroke, rng, STYLE_NOISE if style_noise is None else style_noise, M)
         pts = [ps["pts"] for ps in per_stroke]
         durations = np.array([ps["durations"] for ps in per_stroke]).T
-
         covs = [ps["covs"] for ps in per_stroke]
         params = [ps["params"] for ps in per_stroke]
         for a, i in enumerate(idx):
@@ -201,22 +201,9 @@ def _stroke_counts(model: CharacterModel, n: int, rng: np.random.Generator) -> n
     return model.stroke_counts_[_choose(cache["_count_cdf"], n, rng)]
 
 
-def _letter_map(d: Deformity) -> np.ndarray:
-    """M (2, 2): the linear part of a letter-level deformity, read from how it moves starts."""
-    starts = [np.zeros((1, 2)), np.array([[1.0, 0.0]]), np.array([[0.0, 1.0]])]
-    apply_letter([np.zeros((1, 1, 6)) for _ in starts], starts, d)
-    return np.column_stack([starts[1][0] - starts[0][0], starts[2][0] - starts[0][0]])
-
-
-def _map_residuals(per_stroke: list[dict], d: Deformity) -> None:
-    """Residuals are displacements: a slanted or resized letter maps them by its M."""
-    M = _letter_map(d)
-    for ps in per_stroke:
-        if ps.get("residual") is not None:
-            ps["residual"] = ps["residual"] @ M.T
-
-
-def _style(per_stroke: list[dict], rng: np.random.Generator, sd: float, specs=()) -> None:
+def _style(
+    per_stroke: list[dict], rng: np.random.Generator, sd: float, M: np.ndarray | None = None
+) -> None:
     """Points p -> A p and covariances C -> A C A^T, A = I + E, E ~ N(0, sd^2) per letter.
 
     A letter slanted or resized by M (in parameter space, before this) gets M A M^-1, so it is
@@ -226,9 +213,7 @@ def _style(per_stroke: list[dict], rng: np.random.Generator, sd: float, specs=()
     A = sd * rng.standard_normal((len(per_stroke[0]["pts"]), 2, 2))
     A[:, 0, 0] += 1.0
     A[:, 1, 1] += 1.0
-    linear = [_letter_map(d) for d in specs if d.kind in ("slant", "size")]
-    if linear:
-        M = np.linalg.multi_dot([*linear[::-1], np.eye(2)])
+    if M is not None:
         A = M @ A @ np.linalg.inv(M)
     At = A.transpose(0, 2, 1)
     AA = (A[:, :, None, :, None] * A[:, None, :, None, :]).reshape(len(A), 4, 4)  # A (x) A
@@ -329,16 +314,24 @@ def _covs(est, leaves: np.ndarray, lam: float) -> np.ndarray:
     return point_covariances(est, lam)[leaves]
 
 
-def _letter_deform(per_stroke: list[dict], specs: list[Deformity]) -> None:
-    """Letter-level kinds (slant, placement, size), then evaluate the closed form."""
+def _letter_deform(per_stroke: list[dict], specs: list[Deformity]) -> np.ndarray | None:
+    """Letter-level kinds (slant, placement, size), then evaluate the closed form.
+
+    Returns M, the product of the slant and size maps applied (None: none applied); residuals
+    are displacements, so they are mapped by each of them too."""
     kinematic = all(ps["params"] is not None for ps in per_stroke)
+    M = None
     if kinematic:
         params = [ps["params"] for ps in per_stroke]
         starts = [ps["start"] for ps in per_stroke]
         for d in specs:
             if d.kind in ("slant", "size"):
                 apply_letter(params, starts, d)
-                _map_residuals(per_stroke, d)
+                L = linear_map(d)
+                M = L if M is None else L @ M
+                for ps in per_stroke:
+                    if ps["residual"] is not None:
+                        ps["residual"] = ps["residual"] @ L.T
     for ps in per_stroke:
         if ps["params"] is not None:
             ps["pts"] = lgn.positions(ps["params"], ps["start"], _grid(ps["grid_end"]), TRIG_DTYPE)
@@ -349,6 +342,7 @@ def _letter_deform(per_stroke: list[dict], specs: list[Deformity]) -> None:
         for d in specs:
             if d.kind == "placement":
                 apply_placement([ps["pts"] for ps in per_stroke], d)
+    return M
 
 
 def synthesize(
