@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
+from proc_harness import JsonProc
 
 from shared.ports import free_port_range
 
@@ -114,50 +115,12 @@ def _commands(runner, name: str) -> None:
 # --- test side ---------------------------------------------------------------------------
 
 
-class Child:
-    """A child process speaking JSON lines; `expect` waits for a matching line."""
+class Child(JsonProc):
+    """This file run as a child in a role, speaking JSON lines, taking commands on stdin."""
 
-    def __init__(self, role: str, name: str, env: dict[str, str]) -> None:
-        self.name = name
-        self.proc = subprocess.Popen(
-            [sys.executable, __file__, role, name],
-            cwd=ROOT,
-            env=env,
-            text=True,
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-        )
-        self.lines: queue.Queue[dict] = queue.Queue()
-        self.seen: list[dict] = []
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            if line.startswith("{"):
-                self.lines.put(json.loads(line))
-            elif line.strip():
-                self.lines.put({"ev": "text", "text": line.strip()})
-
-    def send(self, command: str) -> None:
-        self.proc.stdin.write(command + "\n")
-        self.proc.stdin.flush()
-
-    def expect(self, timeout: float = TIMEOUT, **match: object) -> dict:
-        for row in self.seen:
-            if all(row.get(k) == v for k, v in match.items()):
-                self.seen.remove(row)
-                return row
-        deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                row = self.lines.get(timeout=left)
-            except queue.Empty:
-                break
-            if all(row.get(k) == v for k, v in match.items()):
-                return row
-            self.seen.append(row)
-        raise AssertionError(f"{self.name}: no {match} within {timeout} s; saw {self.seen[-10:]}")
+    def __init__(self, args: list[str], env: dict[str, str]) -> None:
+        super().__init__(args, env, stdin=True)
+        self.name = args[-1]
 
     def wait_info(self, predicate, timeout: float = TIMEOUT) -> dict:
         deadline = time.monotonic() + timeout
@@ -169,26 +132,20 @@ class Child:
             time.sleep(0.1)
         raise AssertionError(f"{self.name}: condition on info never held; last {row}")
 
-    def stop(self, sig: int = signal.SIGTERM, timeout: float = 10.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-        return self.proc.wait(timeout)
+
+@pytest.fixture
+def proc_class() -> type[Child]:
+    return Child
 
 
 @pytest.fixture
-def spawn():
-    children: list[Child] = []
+def spawn(spawn):
+    """spawn(role, name, **env): this file as a child (tests/conftest.py's spawn kills it)."""
 
     def _spawn(role: str, name: str, **env: str) -> Child:
-        child = Child(role, name, {**os.environ, **env})
-        children.append(child)
-        return child
+        return spawn([__file__, role, name], {**os.environ, **env})
 
-    yield _spawn
-    for child in children:
-        if child.proc.poll() is None:
-            child.proc.kill()
-            child.proc.wait(5)
+    return _spawn
 
 
 @pytest.fixture
@@ -337,8 +294,8 @@ def test_client_without_router_fails_clearly(spawn):
         QUILL_CONNECT=f"tcp/127.0.0.1:{port}",
         QUILL_CONNECT_TIMEOUT="0.5",
     )
-    assert kid.proc.wait(TIMEOUT) != 0
-    assert "could not connect to a zenoh router" in kid.proc.stderr.read()
+    assert kid.wait(TIMEOUT) != 0
+    assert "could not connect to a zenoh router" in "\n".join(kid.err)
 
 
 def test_sigterm_and_sigint_close_cleanly(spawn, embedded_env):

@@ -123,7 +123,7 @@ def test_quill_up_stops_every_service_on_sigint(spawn, env):
     assert set(pids) == set(SERVICES)
     up.expect(r"up: all 4 services alive", timeout=180)
     up.proc.send_signal(signal.SIGINT)
-    assert up.proc.wait(60) == 0, up.err[-20:]
+    assert up.wait(60) == 0, up.err[-20:]
     stopped = up.expect(r"up: stopped \((.*)\)").group(1)
     assert all(f"{name}=0" in stopped for name in SERVICES), stopped
     assert wait_until(lambda: all(pid_gone(p) for p in pids.values()), 10)
@@ -131,6 +131,6 @@ def test_quill_up_stops_every_service_on_sigint(spawn, env):
 
 def test_up_refuses_an_unknown_service(spawn, env):
     up = spawn(["-m", "shared.cli", "up", "--services", "learner", "nonesuch"], env)
-    assert up.proc.wait(60) == 2
+    assert up.wait(60) == 2
     assert any("nonesuch" in line for line in up.err)
     assert not any(line.startswith("up: started") for line in up.out)
