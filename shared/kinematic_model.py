@@ -25,11 +25,11 @@ g makes speed profiles jerkier than human ones. R_k keeps RESIDUAL_RANK leading 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from shared.extraction import Fit, extract, refit
-from shared.gaussian import LowRankGaussian
 from shared.lognormal import PHASE_GRID, position_jacobian, positions
 from shared.preprocessing import stroke_points
 
@@ -64,6 +64,11 @@ class StrokeKinematics:
     @property
     def k_max(self) -> int:
         return (self.mean.shape[1] - 2) // 6
+
+    @cached_property
+    def sigma(self) -> np.ndarray:
+        """(L, K) every unit's sigma of each component (0 for padding)."""
+        return self.mean[:, 2:].reshape(len(self.mean), self.k_max, 6)[..., 3]
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {
@@ -201,25 +206,20 @@ def fit_leaf(fit: Fit, factor: np.ndarray, mean: np.ndarray | None = None) -> Le
     return LeafKinematics(f, G, fit.n_components, True, fit.snr_db, offset, res)
 
 
-def fit_kinematics(leaves) -> StrokeKinematics:
-    """Extract, push forward and take the residual of every leaf (LowRankGaussians of the
-    members, unshrunk).
+def fit_kinematics(means: np.ndarray, factors: np.ndarray) -> StrokeKinematics:
+    """Extract, push forward and take the residual of every anchor (or leaf): means (L, 200),
+    spread factors (L, 200, r) with Sigma_k = F_k F_k^T (zero columns are padding).
 
-    Each leaf's covariance factor keeps its MAX_FACTOR_RANK leading directions (singular values
-    come sorted), which bounds the snapshot size for leaves of thousands of members.
+    Each factor keeps its MAX_FACTOR_RANK leading columns, which bounds the snapshot size.
     """
-    leaves = [
-        LowRankGaussian(g.mean, g.basis[:, :MAX_FACTOR_RANK], g.spread[:MAX_FACTOR_RANK])
-        for g in leaves
-    ]
+    factors = factors[:, :, :MAX_FACTOR_RANK]
     fits = [
-        fit_leaf(fit, g.factor, g.mean)
-        for fit, g in zip(leaf_fits(np.array([g.mean for g in leaves])), leaves, strict=True)
+        fit_leaf(fit, F, mu) for fit, F, mu in zip(leaf_fits(means), factors, means, strict=True)
     ]
     k_max = max([lk.k for lk in fits] + [1])
-    r_max = max([g.factor.shape[1] for g in leaves] + [1])
+    r_max = max(factors.shape[2], 1)
     q_max = max([lk.residual[0].shape[1] for lk in fits if lk.ok] + [1])
-    L, P = len(leaves), 6 * k_max + 2
+    L, P = len(means), 6 * k_max + 2
     mean, fac = np.zeros((L, P)), np.zeros((L, P, r_max))
     offset, res = np.zeros((L, 2 * N_GRID)), np.zeros((L, 2 * N_GRID, q_max))
     res_map = np.zeros((L, q_max, r_max))

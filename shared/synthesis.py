@@ -1,23 +1,29 @@
-"""Synthesis: stroke count, leaf, features, closed-form trajectory, placed in mm (Algorithm 2).
+"""Synthesis: stroke count, anchor, features, closed-form trajectory, placed in mm (Algorithm 2).
 
-With a kinematic model (sigma-lognormal per leaf) a stroke is drawn in feature space,
-f ~ N(f_k, s Sigma_f), deformed by name (shared.deformities) and evaluated in closed form on the
-phase grid; without one (or for a leaf whose extraction failed, when no leaf of that stroke has
-kinematics) it is drawn in position space from the leaf's Gaussian. Real time: t = z T / 0.99,
-so a natural stroke lasts its drawn duration T. Batched over samples with the same stroke count.
+A letter of S strokes starts from one anchor of the joint model (shared.anchors: a small,
+single-style neighbourhood inside a leaf of the ensemble) and one standard normal draw eps that
+all its strokes share, so stroke j's placement, size and shape keep the style of stroke 1.
+With a kinematic model (sigma-lognormal per anchor stroke) each stroke is drawn in feature
+space, f = f_a + sqrt(noise) G_a eps, deformed by name (shared.deformities) and evaluated in
+closed form on the phase grid; without one it is drawn in position space from a leaf of the
+joint model. Real time: t = z T / 0.99, so a natural stroke lasts its drawn duration T.
+Batched over letters with the same stroke count.
 
-Kinematic strokes also get, in position space, what the lognormal draw misses: the leaf's
+Kinematic strokes also get, in position space, what the lognormal draw misses: the anchor's
 offset and residual spread (shared.kinematic_model). The residual carries the timing spread
-too (TIMING_NOISE = 0), which keeps speed profiles as smooth as human ones. Each letter then
-gets a writer style, a linear map A = I + E, E ~ N(0, STYLE_NOISE^2) per entry, in the
-normalized frame (slant, width, shear): a leaf's draw alone stays near its few members, while
-held-out UJI writers' maps to the training mean spread about 0.2-0.35 per entry.
+too (TIMING_NOISE = 0), which keeps speed profiles as smooth as human ones. noise (NOISE by
+default) is the neatness knob, the share of the neighbourhood's covariance drawn, like the bias
+of Graves-style synthesis: 0 redraws the anchor, 1 its whole neighbourhood's spread. Each
+letter then gets a writer style, a linear map A = I + E, E ~ N(0, STYLE_NOISE^2) per entry, in
+the normalized frame (slant, width, shear). NOISE and STYLE_NOISE were chosen with the
+evaluation's judges and memorization measure (`quill eval`; the table is in the README).
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -36,6 +42,7 @@ from shared.deformities import (
 from shared.kinematic_model import StrokeKinematics, timing_scale
 from shared.messages.trajectory import Trajectory
 from shared.placement import place
+from shared.preprocessing import stroke_points
 
 N_GRID = 100
 PHASE_END = 0.99
@@ -44,6 +51,7 @@ D_MIN = 1e-4
 LOG_SIGMA = True  # read sigma's spread in log space (see sample_features); False: linear
 TIMING_NOISE = 0.0  # default timing_noise: the t0, mu, sigma variance as a share of noise
 STYLE_NOISE = 0.2  # default style_noise: SD of each entry of a letter's style map A - I
+NOISE = 0.4  # default noise: the share of an anchor's neighbourhood covariance drawn (neatness)
 TRIG_DTYPE = np.float32  # closed-form sines in single precision: error < 1e-6 D, ~10x faster
 
 
@@ -57,6 +65,22 @@ class Draw:
     params: list[np.ndarray | None]  # (K, 6) phase-domain components per stroke, or None
 
 
+@dataclass
+class StrokeBatch:
+    """Stroke j of B letters while they are drawn: lognormal components (B, K, 6) and start
+    (B, 2) (None in position space), the position-space residual (B, 100, 2), the points
+    (B, 100, 2) once evaluated, the grid's end in phase units, durations (B,), covs (B, 100, 2,
+    2)."""
+
+    params: np.ndarray | None
+    start: np.ndarray | None
+    residual: np.ndarray | None
+    pts: np.ndarray | None
+    grid_end: float
+    durations: np.ndarray
+    covs: np.ndarray
+
+
 def sample_features(
     kin: StrokeKinematics,
     leaves: np.ndarray,
@@ -67,18 +91,19 @@ def sample_features(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(params (B, K, 6), start (B, 2)) with f = f_k + sqrt(noise) G_k eps; D > 0, sigma bounded.
 
-    The timing parameters (t0, mu, sigma) of every component move by sqrt(noise timing_noise)
-    times their part of G_k eps (the same eps), the rest (start, D, angles) by sqrt(noise):
-    timing_noise = 1 is the plain draw of Algorithm 2 (None: TIMING_NOISE, 0: the timing spread
-    comes through the position-space residual, see _residual). Timing spread drawn through g
-    makes speed profiles jerkier than human ones (the evaluation's judge spots it). eps (B, r):
-    the standard normal draw, drawn here when None. With LOG_SIGMA the sigma deviation
-    d is applied as sigma_k exp(d / sigma_k), equal to first order but never pushing a narrow
-    component toward sigma -> 0 (whose speed peak is a spike); LOG_SIGMA = False adds d.
+    k indexes the kinematic units of the stroke (anchors, shared.anchors). The timing
+    parameters (t0, mu, sigma) of every component move by sqrt(noise timing_noise) times their
+    part of G_k eps (the same eps), the rest (start, D, angles) by sqrt(noise): timing_noise = 1
+    is the plain draw of Algorithm 2 (None: TIMING_NOISE, 0: the timing spread comes through
+    the position-space residual, see _residual). Timing spread drawn through g makes speed
+    profiles jerkier than human ones (the evaluation's judge spots it). eps (B, r): the
+    standard normal draw, drawn here when None. With LOG_SIGMA the sigma deviation d is applied
+    as sigma_k exp(d / sigma_k), equal to first order but never pushing a narrow component
+    toward sigma -> 0 (whose speed peak is a spike); LOG_SIGMA = False adds d.
     """
     t_noise = TIMING_NOISE if timing_noise is None else timing_noise
     n_comp = kin.n_components[leaves]
-    k = int(n_comp.max())  # components beyond every drawn leaf's count are padding: dropped
+    k = int(n_comp.max())  # components beyond every drawn unit's count are padding: dropped
     P = 2 + 6 * k
     if eps is None:
         eps = rng.standard_normal((len(leaves), kin.factor.shape[2]))
@@ -89,10 +114,10 @@ def sample_features(
     D = params[..., 0]
     np.maximum(D, D_MIN, out=D)
     if n_comp.min() < k:
-        D *= np.arange(k) < n_comp[:, None]  # padded rows of shorter leaves stay at D = 0
+        D *= np.arange(k) < n_comp[:, None]  # padded rows of shorter units stay at D = 0
     sigma = params[..., 3]
-    if LOG_SIGMA:  # s exp(sigma / s - 1), s the leaf's own sigma
-        s = _sigma_ref(kin)[leaves, :k]
+    if LOG_SIGMA:  # s exp(sigma / s - 1), s the unit's own sigma
+        s = np.maximum(kin.sigma[leaves, :k], SIGMA_RANGE[0])
         sigma /= s
         sigma -= 1.0
         np.exp(sigma, out=sigma)
@@ -101,35 +126,10 @@ def sample_features(
     return params, f[:, :2]
 
 
+@lru_cache(maxsize=64)
 def _row_scale(P: int, noise: float, t_noise: float) -> np.ndarray:
     """sqrt(noise) for f = [x0, y0, p_1..], times sqrt(t_noise) on every (t0, mu, sigma)."""
-    cache = _row_scale.__dict__.setdefault("cache", {})
-    key = (P, noise, t_noise)
-    if key not in cache:
-        cache[key] = np.sqrt(noise) * timing_scale((P - 2) // 6, t_noise)
-    return cache[key]
-
-
-def _sigma_ref(kin: StrokeKinematics) -> np.ndarray:
-    """(L, K) each leaf's mean sigma, >= SIGMA_RANGE[0]: the centre of LOG_SIGMA's spread."""
-    cache = kin.__dict__
-    if "_sigma_ref" not in cache:
-        sig = kin.mean[:, 2:].reshape(len(kin.mean), kin.k_max, 6)[..., 3]
-        cache["_sigma_ref"] = np.maximum(sig, SIGMA_RANGE[0])
-    return cache["_sigma_ref"]
-
-
-def point_covariances(model, lam: float) -> np.ndarray:
-    """(L, N, 2, 2) marginal x-y covariance of every leaf at every phase sample (+ lam I)."""
-    cache = model.__dict__.setdefault("_point_covs", {})
-    if lam not in cache:
-        out = []
-        for g in model.leaves_:
-            F = g.factor.reshape(2, N_GRID, -1)  # x-block then y-block
-            c = np.einsum("anr,bnr->nab", F, F)
-            out.append(c + lam * np.eye(2))
-        cache[lam] = np.array(out)
-    return cache[lam]
+    return np.sqrt(noise) * timing_scale((P - 2) // 6, t_noise)
 
 
 def _choose(cdf: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -137,19 +137,9 @@ def _choose(cdf: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     return np.minimum(np.searchsorted(cdf, rng.random(n) * cdf[-1], side="right"), len(cdf) - 1)
 
 
-def _kinematic_leaves(model, kin: StrokeKinematics, n: int, rng: np.random.Generator):
-    """Leaves drawn as Eq. 4 implies, restricted to (renormalized over) kinematic ones."""
-    cache = kin.__dict__.setdefault("_cdf", {})
-    if "leaves" not in cache:
-        cache["leaves"] = np.cumsum(np.where(kin.ok, model.leaf_weights_, 0.0))
-    return _choose(cache["leaves"], n, rng)
-
-
+@lru_cache(maxsize=16)
 def _grid(end: float) -> np.ndarray:
-    cache = _grid.__dict__.setdefault("cache", {})
-    if end not in cache:
-        cache[end] = np.linspace(0.0, end, N_GRID)
-    return cache[end]
+    return np.linspace(0.0, end, N_GRID)
 
 
 def draw(
@@ -157,36 +147,34 @@ def draw(
     n: int,
     random_state=None,
     deform: Iterable[Deformity] = (),
-    noise: float = 1.0,
+    noise: float | None = None,
     timing_noise: float | None = None,
     style_noise: float | None = None,
 ) -> list[Draw]:
-    """n letters in normalized units; deformities apply where the stroke has kinematics.
+    """n letters in normalized units; deformities apply where the letter has kinematics.
 
-    noise scales the feature-space spread, timing_noise that of (t0, mu, sigma) (None:
-    TIMING_NOISE), see sample_features; style_noise the letter's style map (None:
-    STYLE_NOISE, 0: none), see _style."""
+    noise scales the feature-space spread (None: NOISE), timing_noise that of (t0, mu,
+    sigma) (None: TIMING_NOISE), see sample_features; style_noise the letter's style map
+    (None: STYLE_NOISE, 0: none), see _style."""
     rng = np.random.default_rng(random_state)
+    noise = NOISE if noise is None else noise
     specs = list(deform)
     counts = _stroke_counts(model, n, rng)
     out: list[Draw | None] = [None] * n
     for S in sorted(set(counts.tolist())):
         idx = np.flatnonzero(counts == S) if len(counts) > 1 else [0]
-        per_stroke = [
-            _draw_stroke(model, S, j, len(idx), rng, specs, noise, timing_noise) for j in range(S)
-        ]
-        M = _letter_deform(per_stroke, specs)
-        _style(per_stroke, rng, STYLE_NOISE if style_noise is None else style_noise, M)
-        pts = [ps["pts"] for ps in per_stroke]
-        durations = np.array([ps["durations"] for ps in per_stroke]).T
-        covs = [ps["covs"] for ps in per_stroke]
-        params = [ps["params"] for ps in per_stroke]
+        strokes = _draw_kinematic(model, S, len(idx), rng, specs, noise, timing_noise)
+        if strokes is None:
+            strokes = _draw_positions(model, S, len(idx), rng)
+        M = _letter_deform(strokes, specs)
+        _style(strokes, rng, STYLE_NOISE if style_noise is None else style_noise, M)
+        durations = np.array([b.durations for b in strokes]).T
         for a, i in enumerate(idx):
             out[i] = Draw(
-                [p[a] for p in pts],
+                [b.pts[a] for b in strokes],
                 durations[a],
-                [c[a] for c in covs],
-                [None if p is None else p[a] for p in params],
+                [b.covs[a] for b in strokes],
+                [None if b.params is None else b.params[a] for b in strokes],
             )
     return out  # type: ignore[return-value]
 
@@ -195,14 +183,11 @@ def _stroke_counts(model: CharacterModel, n: int, rng: np.random.Generator) -> n
     """(n,) stroke counts S ~ P(S) (no draw when the character has one count)."""
     if len(model.stroke_counts_) == 1:
         return np.repeat(model.stroke_counts_, n)
-    cache = model.__dict__
-    if "_count_cdf" not in cache:
-        cache["_count_cdf"] = np.cumsum(model.stroke_count_probs_)
-    return model.stroke_counts_[_choose(cache["_count_cdf"], n, rng)]
+    return model.stroke_counts_[_choose(np.cumsum(model.stroke_count_probs_), n, rng)]
 
 
 def _style(
-    per_stroke: list[dict], rng: np.random.Generator, sd: float, M: np.ndarray | None = None
+    strokes: list[StrokeBatch], rng: np.random.Generator, sd: float, M: np.ndarray | None = None
 ) -> None:
     """Points p -> A p and covariances C -> A C A^T, A = I + E, E ~ N(0, sd^2) per letter.
 
@@ -210,7 +195,7 @@ def _style(
     the styled natural letter, slanted or resized (M A p, up to a shift)."""
     if not sd:
         return
-    A = sd * rng.standard_normal((len(per_stroke[0]["pts"]), 2, 2))
+    A = sd * rng.standard_normal((len(strokes[0].pts), 2, 2))
     A[:, 0, 0] += 1.0
     A[:, 1, 1] += 1.0
     if M is not None:
@@ -218,20 +203,20 @@ def _style(
     At = A.transpose(0, 2, 1)
     AA = (A[:, :, None, :, None] * A[:, None, :, None, :]).reshape(len(A), 4, 4)  # A (x) A
     AAt = AA.transpose(0, 2, 1)
-    for ps in per_stroke:
-        ps["pts"] = np.matmul(ps["pts"], At)
-        C = np.reshape(ps["covs"], (len(A), -1, 4))  # vec(A C A^T) = (A (x) A) vec(C)
-        ps["covs"] = np.matmul(C, AAt).reshape(len(A), -1, 2, 2)
+    for b in strokes:
+        b.pts = np.matmul(b.pts, At)
+        C = np.reshape(b.covs, (len(A), -1, 4))  # vec(A C A^T) = (A (x) A) vec(C)
+        b.covs = np.matmul(C, AAt).reshape(len(A), -1, 2, 2)
 
 
 def _residual(kin: StrokeKinematics, leaves: np.ndarray, eps: np.ndarray, noise: float):
-    """(B, 100, 2) offset_k + sqrt(noise) R_k eps of the drawn leaves, or None (old snapshots)."""
+    """(B, 100, 2) offset_k + sqrt(noise) R_k eps of the drawn units, or None (old snapshots)."""
     if kin.offset is None:
         return None
     L, N, _, q = kin.residual.shape
     res = kin.residual.reshape(L, 2 * N, q)
     flat = np.empty((len(leaves), 2 * N))
-    for k in np.unique(leaves).tolist():  # per drawn leaf: no (B, 200, q) gather
+    for k in np.unique(leaves).tolist():  # per drawn unit: no (B, 200, q) gather
         sel = leaves == k
         flat[sel] = (eps[sel] @ kin.residual_map[k].T) @ res[k].T
     out = flat.reshape(len(leaves), N, 2)
@@ -267,81 +252,97 @@ def _interp_rows(x_new: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return out.reshape(y.shape[0], x_new.shape[1], -1)
 
 
-def _draw_stroke(
-    model: CharacterModel, S: int, j: int, n: int, rng, specs, noise, timing_noise=None
-) -> dict:
-    est = model.models_[S, j]
-    kin = model.kinematics_.get((S, j))
-    reg = getattr(est, "reg_covar", 1e-2)
-    if kin is None or not kin.ok.any():
-        X, leaves = est.sample(n, rng)
-        pts = X.reshape(n, 2, -1).transpose(0, 2, 1)
-        return {
-            "params": None,
-            "start": None,
-            "pts": pts,
-            "grid_end": PHASE_END,
-            "durations": model.durations(S, j, leaves, rng),
-            "covs": _covs(est, leaves, reg),
-        }
-    leaves = _kinematic_leaves(est, kin, n, rng)
-    eps = rng.standard_normal((n, kin.factor.shape[2]))
-    params, start = sample_features(kin, leaves, rng, noise, timing_noise, eps)
-    natural = params
-    for d in specs:
-        if d.kind in COMPONENT_KINDS:
-            params = apply_component(params, d)  # a copy: `natural` stays
-    grid_end = PHASE_END + extra_time(specs, kin.k_max)
-    residual = _residual(kin, leaves, eps, noise)
-    if residual is not None and grid_end != PHASE_END:  # retimed: follow the path, not the clock
-        residual = _follow_progress(residual, natural, params, _grid(grid_end))
-
-    T = model.durations(S, j, leaves, rng) * grid_end / PHASE_END
-    return {
-        "params": params,
-        "start": start,
-        "residual": residual,
-        "pts": None,
-        "grid_end": grid_end,
-        "durations": T,
-        "covs": _covs(est, leaves, reg),
-    }
+def _draw_positions(
+    model: CharacterModel, S: int, n: int, rng: np.random.Generator
+) -> list[StrokeBatch]:
+    """Position-space letters: a leaf of the joint model and a draw from its Gaussian."""
+    est = model.models_[S]
+    X, leaves = est.sample(n, rng)
+    pts = stroke_points(X.reshape(n, S, -1))
+    T = model.durations(S, leaves, rng)
+    covs = _leaf_covs(est, S, leaves)
+    return [
+        StrokeBatch(None, None, None, pts[:, j], PHASE_END, T[:, j], covs[:, j]) for j in range(S)
+    ]
 
 
-def _covs(est, leaves: np.ndarray, lam: float) -> np.ndarray:
+def _draw_kinematic(
+    model: CharacterModel, S: int, n: int, rng, specs, noise, timing_noise
+) -> list[StrokeBatch] | None:
+    """Letters from anchors: one anchor and one eps per letter, shared by all its strokes;
+    None when the stroke count has no kinematic anchors."""
+    anchors = model.anchors_.get(S)
+    kins = [model.kinematics_.get((S, j)) for j in range(S)]
+    if anchors is None or any(k is None for k in kins):
+        return None
+    usable = np.flatnonzero(np.logical_and.reduce([k.ok for k in kins]))
+    if not len(usable):
+        return None
+    units = usable[rng.integers(len(usable), size=n)]
+    eps = rng.standard_normal((n, kins[0].factor.shape[2]))
+    T = np.maximum(0.05, rng.normal(anchors.duration_mean[units], 0.1 * anchors.duration_sd[units]))
+    lam = getattr(model.models_[S], "reg_covar", 1e-2)
+    out = []
+    for j, kin in enumerate(kins):
+        params, start = sample_features(kin, units, rng, noise, timing_noise, eps)
+        natural = params
+        for d in specs:
+            if d.kind in COMPONENT_KINDS:
+                params = apply_component(params, d)  # a copy: `natural` stays
+        grid_end = PHASE_END + extra_time(specs, kin.k_max)
+        residual = _residual(kin, units, eps, noise)
+        if residual is not None and grid_end != PHASE_END:  # retimed: follow the path
+            residual = _follow_progress(residual, natural, params, _grid(grid_end))
+        covs = anchors.point_covariances(j)[units] + lam * np.eye(2)
+        out.append(
+            StrokeBatch(
+                params, start, residual, None, grid_end, T[:, j] * grid_end / PHASE_END, covs
+            )
+        )
+    return out
+
+
+def _leaf_covs(est, S: int, leaves: np.ndarray) -> np.ndarray:
+    """(B, S, 100, 2, 2) marginal x-y covariance of the drawn leaves (+ lam I); models
+    without leaves give lam I."""
+    lam = getattr(est, "reg_covar", 1e-2)
+    out = np.broadcast_to(lam * np.eye(2), (len(leaves), S, N_GRID, 2, 2)).copy()
     if not hasattr(est, "leaves_"):
-        return np.broadcast_to(lam * np.eye(2), (len(leaves), N_GRID, 2, 2))
-    return point_covariances(est, lam)[leaves]
+        return out
+    for k in np.unique(leaves).tolist():
+        F = est.leaves_[k].factor.reshape(S, 2, N_GRID, -1)  # per stroke: x-block, y-block
+        out[leaves == k] += np.einsum("sanr,sbnr->snab", F, F)
+    return out
 
 
-def _letter_deform(per_stroke: list[dict], specs: list[Deformity]) -> np.ndarray | None:
+def _letter_deform(strokes: list[StrokeBatch], specs: list[Deformity]) -> np.ndarray | None:
     """Letter-level kinds (slant, placement, size), then evaluate the closed form.
 
     Returns M, the product of the slant and size maps applied (None: none applied); residuals
     are displacements, so they are mapped by each of them too."""
-    kinematic = all(ps["params"] is not None for ps in per_stroke)
+    kinematic = all(b.params is not None for b in strokes)
     M = None
     if kinematic:
-        params = [ps["params"] for ps in per_stroke]
-        starts = [ps["start"] for ps in per_stroke]
+        params = [b.params for b in strokes]
+        starts = [b.start for b in strokes]
         for d in specs:
             if d.kind in ("slant", "size"):
                 apply_letter(params, starts, d)
                 L = linear_map(d)
                 M = L if M is None else L @ M
-                for ps in per_stroke:
-                    if ps["residual"] is not None:
-                        ps["residual"] = ps["residual"] @ L.T
-    for ps in per_stroke:
-        if ps["params"] is not None:
-            ps["pts"] = lgn.positions(ps["params"], ps["start"], _grid(ps["grid_end"]), TRIG_DTYPE)
-            if ps["residual"] is not None:  # on the grid's 100 points, however long it runs
-                ps["pts"] += ps["residual"]
+                for b in strokes:
+                    if b.residual is not None:
+                        b.residual = b.residual @ L.T
+    for b in strokes:
+        if b.params is not None:
+            b.pts = lgn.positions(b.params, b.start, _grid(b.grid_end), TRIG_DTYPE)
+            if b.residual is not None:  # on the grid's 100 points, however long it runs
+                b.pts += b.residual
 
     if kinematic:
         for d in specs:
             if d.kind == "placement":
-                apply_placement([ps["pts"] for ps in per_stroke], d)
+                apply_placement([b.pts for b in strokes], d)
     return M
 
 
@@ -352,13 +353,13 @@ def synthesize(
     deform: Mapping[str, float] | Iterable[Deformity | str] | None = None,
     height_mm: float | None = None,
     speed: float = 1.0,
-    noise: float = 1.0,
+    noise: float | None = None,
     timing_noise: float | None = None,
     style_noise: float | None = None,
 ) -> list[Trajectory]:
     """`count` letters in mm, seeded and reproducible, with optional named deformities.
 
-    noise / timing_noise: feature-space spread, see sample_features (timing_noise None:
+    noise / timing_noise: feature-space spread, see sample_features (None: NOISE and
     TIMING_NOISE = 0); style_noise: the letter's style map, see _style (None: STYLE_NOISE)."""
     specs = normalize(deform)
     if specs and not model.kinematics_:

@@ -1,4 +1,5 @@
-"""Per-leaf kinematic model: the position-space offset and residual restore the leaf's spread."""
+"""Per-anchor kinematic model: the position-space offset and residual restore the anchor's
+spread."""
 
 import numpy as np
 import pytest
@@ -17,11 +18,14 @@ def model_B(uji_v1):
     return CharacterModel(kinematics=True, n_estimators=4).fit(items)
 
 
-def _largest_leaf(model):
-    key = max(model.kinematics_, key=lambda k: len(model.models_[k].X_))
-    kin, est = model.kinematics_[key], model.models_[key]
-    k = int(np.argmax(np.where(kin.ok, [len(m) for m in est.leaf_members_], -1)))
-    return kin, est.X_[est.leaf_members_[k]], k
+def _widest_anchor(model):
+    """(kinematics, centre (100, 2), spread SD (100, 2), index) of the anchor stroke with the
+    largest neighbourhood spread."""
+    key = max(model.kinematics_, key=lambda k: len(model.models_[k[0]].X_))
+    kin, (centre, F) = model.kinematics_[key], model.anchors_[key[0]].stroke(key[1])
+    k = int(np.argmax(np.where(kin.ok, np.linalg.norm(F, axis=(1, 2)), -1)))
+    sd = np.sqrt((F[k] ** 2).sum(axis=1))
+    return kin, stroke_points(centre[k]), stroke_points(sd), k
 
 
 def _draw(kin: StrokeKinematics, k: int, n: int, residual: bool) -> np.ndarray:
@@ -37,17 +41,16 @@ def _draw(kin: StrokeKinematics, k: int, n: int, residual: bool) -> np.ndarray:
     return pts
 
 
-def test_offset_and_residual_reproduce_the_leaf_mean_and_spread(model_B):
-    kin, Z, k = _largest_leaf(model_B)
-    members = stroke_points(Z)  # (N_k, 100, 2)
-    leaf_sd = np.sqrt(NOISE) * members.std(axis=0, ddof=1)
+def test_offset_and_residual_reproduce_the_anchor_centre_and_spread(model_B):
+    kin, centre, sd, k = _widest_anchor(model_B)
+    leaf_sd = np.sqrt(NOISE) * sd
     full = _draw(kin, k, 4000, residual=True)
     bare = _draw(kin, k, 4000, residual=False)
-    np.testing.assert_allclose(full.mean(axis=0), members.mean(axis=0), atol=0.1 * leaf_sd.max())
+    np.testing.assert_allclose(full.mean(axis=0), centre, atol=0.1 * leaf_sd.max())
     ratio = np.median(full.std(axis=0)) / np.median(leaf_sd)
     assert 0.93 < ratio < 1.05  # residual = F alone (no J S G removed) gives ~1.09
-    # without the residual the lognormal draw (no timing spread) misses most of the spread
-    assert np.median(bare.std(axis=0)) < 0.7 * np.median(full.std(axis=0))
+    # without the residual the lognormal draw (no timing spread) misses part of the spread
+    assert np.median(bare.std(axis=0)) < 0.9 * np.median(full.std(axis=0))
 
 
 def test_residual_arrays_round_trip_and_stay_bounded(model_B):

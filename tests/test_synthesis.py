@@ -28,20 +28,16 @@ def test_every_leaf_has_a_good_kinematic_fit(model_A):
         assert np.median(kin.snr_db[kin.ok]) >= 20
 
 
-def test_push_forward_reproduces_the_leaf_spread(model_A):
+def test_push_forward_reproduces_the_anchor_spread(model_A):
     key = (2, 0) if (2, 0) in model_A.kinematics_ else next(iter(model_A.kinematics_))
-    kin, est = model_A.kinematics_[key], model_A.models_[key]
-    k = int(np.argmax(np.where(kin.ok, [len(m) for m in est.leaf_members_], -1)))
-    leaves = np.full(4000, k)
+    kin, anchors = model_A.kinematics_[key], model_A.anchors_[key[0]]
+    F = anchors.stroke(key[1])[1]  # (A, 200, r): x-block then y-block
+    k = int(np.argmax(np.where(kin.ok, np.linalg.norm(F, axis=(1, 2)), -1)))
     rng = np.random.default_rng(0)
-    params, start = sample_features(kin, leaves, rng, noise=0.05, timing_noise=1.0)
-    pts = positions(params, start, PHASE_GRID)
-    synth_sd = pts.reshape(len(pts), -1).std(axis=0)
-    Z = est.X_[est.leaf_members_[k]]
-    leaf_sd = np.sqrt(0.05) * Z.reshape(len(Z), 2, -1).transpose(0, 2, 1).reshape(len(Z), -1).std(
-        axis=0, ddof=1
-    )
-    ratio = np.median(synth_sd) / np.median(leaf_sd)
+    params, start = sample_features(kin, np.full(4000, k), rng, noise=0.05, timing_noise=1.0)
+    synth_sd = positions(params, start, PHASE_GRID).std(axis=0)  # (100, 2)
+    own_sd = np.sqrt(0.05 * (F[k] ** 2).sum(axis=1)).reshape(2, -1).T
+    ratio = np.median(synth_sd) / np.median(own_sd)
     assert 0.3 < ratio < 1.5  # ridge damping shrinks it somewhat, never inflates it
 
 
