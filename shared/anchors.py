@@ -18,7 +18,9 @@ inside a leaf instead of from the leaf mean:
   200 j .. 200 j + 199 of F_a);
 - its durations: the mean and the standard deviation over N_a of every stroke's duration.
 
-With more members than max_anchors, a seeded uniform subset of them anchors.
+Members the ensemble finds least likely (the outlier_share of lowest Eq. 4 log-density: a
+letter cut from a word, a slip, another character) anchor nothing; with more members left than
+max_anchors, a seeded uniform subset of them anchors.
 """
 
 from __future__ import annotations
@@ -104,6 +106,8 @@ def find_anchors(
     leaf_members: list[np.ndarray],
     leaf_of: np.ndarray | None,
     *,
+    log_density: np.ndarray | None = None,
+    outlier_share: float = 0.0,
     max_anchors: int,
     anchor_size: int,
     n_neighbours: int,
@@ -112,11 +116,16 @@ def find_anchors(
     """Anchors of the letters X (n, 200 S) with durations (n, S) (see the module docstring).
 
     leaf_members / leaf_of: the fitted ensemble's leaves and each member's leaf per tree
-    (leaf_of None: one leaf holding everything, as for the single-Gaussian baseline).
+    (leaf_of None: one leaf holding everything, as for the single-Gaussian baseline);
+    log_density (n,): the model's log-density of each member, for outlier_share.
     """
     n = len(X)
     rng = np.random.default_rng(random_state)
-    members = np.arange(n) if n <= max_anchors else np.sort(rng.choice(n, max_anchors, False))
+    members = np.arange(n)
+    if log_density is not None and outlier_share > 0 and n >= 10:
+        members = np.sort(np.argsort(log_density)[int(outlier_share * n) :])
+    if len(members) > max_anchors:
+        members = np.sort(rng.choice(members, max_anchors, replace=False))
     if leaf_of is None:
         home = np.zeros(n, dtype=int)
         leaf_members = [np.arange(n)]

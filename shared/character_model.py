@@ -27,6 +27,7 @@ LAYOUT = "letters/2"  # one joint model per stroke count, with anchors (state["l
 MAX_ANCHORS = 160  # anchors per stroke count (a seeded subset of larger groups)
 ANCHOR_SIZE = 3  # members averaged into an anchor's centre (no one person's letter)
 N_NEIGHBOURS = 6  # members whose spread an anchor carries
+OUTLIER_SHARE = 0.1  # least likely members, which anchor nothing
 
 ESTIMATORS: dict[str, type] = {
     "ensemble": EnsembleIOC,
@@ -129,6 +130,8 @@ class CharacterModel:
                 self.durations_[S],
                 getattr(model, "leaf_members_", [np.arange(len(model.X_))]),
                 getattr(model, "leaf_of_", None),
+                log_density=model.score_samples(model.X_),
+                outlier_share=OUTLIER_SHARE,
                 max_anchors=self.max_anchors,
                 anchor_size=self.anchor_size,
                 n_neighbours=self.n_neighbours,
