@@ -18,11 +18,12 @@ from typing import Any, TypeVar
 
 import numpy as np
 import zenoh
+from pydantic import ValidationError
 
 from shared import keys
 from shared.config import Settings, load_settings
 from shared.deformities import Deformity, normalize
-from shared.messages.base import Message
+from shared.messages.base import Message, error_code
 from shared.messages.demo import DemoAck, Demonstration
 from shared.messages.model import (
     LEARNER_MODELS_KEY,
@@ -157,6 +158,8 @@ class QuillClient:
                 height_mm=None if height_mm is None else float(height_mm),
                 speed=float(speed),
             )
+        except ValidationError as exc:  # a limit broken keeps its code (out_of_range, ...)
+            raise RequestError(error_code(exc), f"bad synthesis request: {exc}") from None
         except ValueError as exc:
             raise RequestError("invalid", f"bad synthesis request: {exc}") from None
         return self.call(keys.SYNTH, req, SynthReply, timeout)

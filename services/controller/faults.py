@@ -19,11 +19,17 @@ class Fault(StrEnum):
     PLANE_UNREACHABLE = "plane_unreachable"
     UNREACHABLE = "unreachable"  # the plan leaves the sheet or the arm's workspace
     BAD_REQUEST = "bad_request"
+    TOO_LONG = "too_long"  # the motion would exceed PlanParams.max_duration_s (not sampled)
+    TOO_LARGE = "too_large"  # the letter has more points than the message limits allow
     NAN_COMMAND = "nan_command"
     NAN_STATE = "nan_state"
     EXCESSIVE_FORCE = "excessive_force"
     TRACKING_ERROR = "tracking_error"
     ABORTED = "aborted"  # stopped on request (service shutting down)
+
+
+# Faults that refuse a request before anything moved (the service answers an ErrorReply).
+REFUSALS = frozenset({Fault.BAD_REQUEST, Fault.TOO_LONG, Fault.TOO_LARGE})
 
 
 @dataclass(frozen=True)

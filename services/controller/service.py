@@ -5,7 +5,10 @@
 - `quill/controller/state` (JointState), `quill/controller/pen` (PenState) every 10 ms of
   simulated time (100 Hz), `quill/controller/ink` (InkChunk) when new ink was laid,
   `quill/controller/result` (WriteResult) after every write.
-One arm: writes run one at a time on a worker thread; a full queue answers `busy`. On
+One arm: writes run one at a time on a worker thread; up to WRITE_QUEUE more wait their turn
+and a write beyond that is answered `busy`. Letters and plans over the limits of
+shared.messages.trajectory / writing_plan.PlanParams (`too_long`, `too_large`) are refused
+before anything is sampled, so no request can hold the arm for long. On
 SIGINT/SIGTERM a write in progress lifts the pen and ends with fault `aborted`.
 """
 
@@ -17,7 +20,7 @@ import time
 
 import zenoh
 
-from services.controller.faults import Fault
+from services.controller.faults import REFUSALS
 from services.controller.simulation import StepView
 from services.controller.writer import Writer
 from shared import keys
@@ -27,6 +30,7 @@ from shared.messages.controller import InkChunk, JointState, PenState, WriteRequ
 from shared.transport import ServiceRunner, WorkQueue, serve
 
 SERVICE = "controller"
+WRITE_QUEUE = 4  # writes waiting behind the one in progress; more are refused `busy`
 log = logging.getLogger("quill.controller")
 
 
@@ -123,8 +127,8 @@ class ControllerService:
                 self.session, self.writer, request.request_id, self.stopping, self.realtime
             )
             result = self.writer.handle(request, observer=observer)
-        if result.fault == Fault.BAD_REQUEST:
-            raise MessageError("bad_request", result.fault_detail)
+        if result.fault in REFUSALS:  # nothing moved: an error reply with the fault's code
+            raise MessageError(str(result.fault), result.fault_detail)
         self.session.put(self._k_result, result.to_json())
         log.info(
             "wrote %r (%s): %s",
@@ -166,7 +170,7 @@ def run(settings: Settings | None = None, *, realtime: bool = False) -> int:
     with ServiceRunner(SERVICE, settings) as runner:
         session = runner.session
         svc = ControllerService(session, writer, runner.stopping, realtime)
-        work = WorkQueue("controller-write", maxsize=4, workers=1)
+        work = WorkQueue("controller-write", maxsize=WRITE_QUEUE, workers=1)
         key = keys.controller("write")
         queryable = serve(session, SERVICE, "write", key, WriteRequest, svc.on_query, work)
         subscriber = session.declare_subscriber(key, svc.on_put(work))

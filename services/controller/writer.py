@@ -220,6 +220,8 @@ class Writer:
         try:
             plan = self.plan(trajectory, placement, stiffness, target_force_n, time_scale, fixed_k)
         except PlanError as exc:
+            if exc.code in (Fault.TOO_LONG, Fault.TOO_LARGE):
+                return refused(Fault(exc.code), str(exc))
             return refused(Fault.BAD_REQUEST, f"{exc.code}: {exc}")
         problem = self.check_reachable(plan)
         if problem:

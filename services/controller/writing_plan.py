@@ -9,6 +9,10 @@ the next stroke → … → retreat to ready. Pen-up moves are minimum-jerk.
 
 A letter whose pen speed or acceleration would exceed `max_speed` / `max_acc` is slowed down
 uniformly (all stroke clocks stretched by the same factor; a warning says so).
+Bounds, checked before any sample is allocated: the letter itself within
+shared.messages.trajectory's MAX_LETTER_S / MAX_POINTS_PER_LETTER, and the whole plan (moves,
+strokes after slowing down) within `max_duration_s` (PlanError `too_long`): at most
+`max_duration_s / dt` rows of about PLAN_ROW_BYTES each (MAX_PLAN_ALLOC_MB).
 Strokes are cubic splines through their points, evaluated at a warped time τ(u): over the
 first and last `ramp_s` the clock speed w = dτ/du rises from 0 to 1 (and falls back) as a
 quintic smoothstep, so the pen starts and stops at rest on the path without changing it;
@@ -34,7 +38,13 @@ from services.controller.stiffness import (
     smooth,
 )
 from shared.messages.controller import Placement, StiffnessMode
-from shared.messages.trajectory import StrokeMsg, Trajectory
+from shared.messages.trajectory import (
+    MAX_LETTER_S,
+    MAX_POINTS_PER_LETTER,
+    StrokeMsg,
+    Trajectory,
+    letter_span_s,
+)
 
 
 class PlanError(ValueError):
@@ -63,6 +73,11 @@ class PlanParams:
     lift_s: float = 0.30
     hold_s: float = 0.20
     press_stiffness: float = 1000.0  # N/m of the pen-up normal spring (sets the press depth)
+    max_duration_s: float = 120.0  # a longer plan is refused before it is sampled
+
+
+PLAN_ROW_BYTES = 8 * (1 + 3 * 4 + 1) + 4 + 8  # t, pos/vel/acc/stiffness, var; flags, stroke
+MAX_PLAN_ALLOC_MB = PlanParams.max_duration_s / PlanParams.dt * PLAN_ROW_BYTES / 2**20
 
 
 @dataclass
@@ -257,6 +272,7 @@ def build_plan(
     pp = params or PlanParams()
     sp = stiffness_params or StiffnessParams()
     dt = pp.dt
+    check_letter(traj)
     scale = placement_scale(traj, placement)
     offset = np.array([placement.x_mm, placement.y_mm])
     warnings: list[str] = []
@@ -266,6 +282,13 @@ def build_plan(
     ready = np.array([ready_mm[0] / 1e3, ready_mm[1] / 1e3, pp.ready_height_m])
     curves = [_stroke_curve(s, scale, offset) for s in traj.strokes]
     ts = effective_time_scale(curves, time_scale, pp)
+    planned = plan_duration_s(curves, ts, pp, ready, press)
+    if not planned <= pp.max_duration_s:
+        raise PlanError(
+            "too_long",
+            f"the motion would last {planned:.4g} s (the letter slowed {ts:.3g}x); at most "
+            f"{pp.max_duration_s:g} s: write it faster (time_scale) or smaller",
+        )
     if ts > time_scale * (1 + 1e-9):
         warnings.append(
             f"slowed down {ts:.2f}x (asked {time_scale:g}x) to keep the pen within "
@@ -324,6 +347,37 @@ def build_plan(
         writing=writing.astype(bool),
         var_across_mm2=var,
     )
+
+
+def check_letter(traj: Trajectory) -> None:
+    """PlanError `too_large`/`too_long` for a letter over the message limits (the Trajectory
+    may have been built without validation, e.g. by `model_construct`)."""
+    points = sum(len(s.x) for s in traj.strokes)
+    if points > MAX_POINTS_PER_LETTER:
+        raise PlanError(
+            "too_large", f"the letter has {points} points; at most {MAX_POINTS_PER_LETTER}"
+        )
+    span = letter_span_s(traj.strokes)
+    if not span <= MAX_LETTER_S:
+        raise PlanError("too_long", f"the letter lasts {span:.4g} s; at most {MAX_LETTER_S:g} s")
+
+
+def plan_duration_s(
+    curves: list[_StrokeCurve], ts: float, pp: PlanParams, ready: np.ndarray, press: float
+) -> float:
+    """Seconds `build_plan` will sample for these curves at time scale `ts` (no arrays made)."""
+
+    def move(a: np.ndarray, b: np.ndarray) -> float:
+        return max(pp.min_move_s, 1.875 * float(np.linalg.norm(b - a)) / pp.travel_speed)
+
+    total, here = 2 * pp.hold_s, ready
+    for c in curves:
+        start = np.array([c.xy[0, 0] * 1e-3, c.xy[0, 1] * 1e-3, 0.0])
+        above = start + np.array([0.0, 0.0, pp.lift_m])
+        stroke = c.duration * ts + min(pp.ramp_s, c.duration * ts)
+        total += move(here, above) + pp.descend_s + pp.touch_s + pp.dwell_s + stroke + pp.lift_s
+        here = np.array([c.xy[-1, 0] * 1e-3, c.xy[-1, 1] * 1e-3, pp.lift_m])
+    return total + move(here, ready)
 
 
 def _knot_stiffness(

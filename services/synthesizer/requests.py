@@ -6,7 +6,8 @@ Two forms:
   no payload. Parameters: `count`, `seed`, `deform` (repeatable or comma-separated,
   `KIND:AMOUNT`, `KIND=AMOUNT`, optionally `@TARGET`), `height_mm` (or `height`), `speed`.
   Unknown or repeated parameters, bad numbers and out-of-range values are errors.
-Codes: `too_large` (payload, parameters, count), `bad_json`, `invalid`.
+Codes: `too_large` (payload, parameters, count), `out_of_range` (speed, height_mm outside
+the bounds of shared.messages.synth), `bad_json`, `invalid`.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from pydantic import ValidationError
 
 from shared import keys
 from shared.deformities import parse as parse_deformity
-from shared.messages.base import MessageError
+from shared.messages.base import MessageError, error_code
 from shared.messages.synth import MAX_COUNT, DeformSpec, SynthRequest
 
 MAX_REQUEST_BYTES = 64 * 1024
@@ -38,12 +39,14 @@ def _errors_text(exc: ValidationError) -> str:
 
 
 def _classify(exc: ValidationError) -> MessageError:
+    """One line: the code (shared.messages.base.error_code) and what is wrong."""
     errors = exc.errors()
-    if any(e["type"] in ("json_invalid", "recursion_loop") for e in errors):
+    code = error_code(exc)
+    if code == "bad_json":
         return MessageError("bad_json", f"not a JSON SynthRequest: {_errors_text(exc)}")
     if any(e["loc"][:1] == ("count",) and e["type"] == "less_than_equal" for e in errors):
         return MessageError("too_large", f"count is at most {MAX_COUNT} per request")
-    return MessageError("invalid", f"{SynthRequest.SCHEMA}: {_errors_text(exc)}")
+    return MessageError(code, f"{SynthRequest.SCHEMA}: {_errors_text(exc)}")
 
 
 def from_json(payload: bytes) -> SynthRequest:

@@ -8,7 +8,8 @@ verified off the zenoh thread (model_cache.py); the outcome is an event
 
 Queries on `quill/synth` (JSON `SynthRequest`) and `quill/synth/<char>?count=..&deform=..`
 (requests.py) get a `SynthReply` or an `ErrorReply` (`bad_json`, `invalid`, `too_large`,
-`unknown_char`, `no_model`, `busy`, `internal`), run on a small bounded WorkQueue, and each
+`out_of_range`, `too_long`, `unknown_char`, `no_model`, `busy`, `internal`; limits in
+shared.messages.synth), run on a small bounded WorkQueue, and each
 publishes an `Event` on `quill/events/<name>/synth`. `quill/synthesizer/models` lists what it
 holds. It keeps serving what it holds while the learner is down.
 """
@@ -31,6 +32,7 @@ from shared.messages.base import Message, MessageError
 from shared.messages.events import ErrorReply, Event
 from shared.messages.model import SYNTH_MODELS_KEY, ModelsQuery, ModelsReply, SnapshotStatus
 from shared.messages.synth import MAX_SEED, SynthReply, SynthRequest
+from shared.messages.trajectory import MAX_LETTER_S
 from shared.synthesis import synthesize
 from shared.transport import (
     MAX_EVENT_BODY_BYTES,
@@ -184,6 +186,14 @@ class Synthesizer:
             )
         except ValueError as exc:
             raise MessageError("invalid", str(exc)) from None
+        for traj in trajectories:  # speed is bounded; a model's own timing must be too
+            span = traj.duration_s
+            if span > MAX_LETTER_S:
+                raise MessageError(
+                    "too_long",
+                    f"{request.char!r} at speed {request.speed:g} would last {span:.3g} s; at "
+                    f"most {MAX_LETTER_S:g} s: ask a higher speed",
+                )
         snap = loaded.snapshot
         return SynthReply(
             char=request.char,

@@ -4,10 +4,41 @@ from __future__ import annotations
 
 from typing import Any, ClassVar, Self
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import PydanticCustomError
 
 MAX_PAYLOAD_BYTES = 8 * 1024 * 1024  # hard cap for a JSON message we decode (see MAX_BYTES)
 MAX_SNAPSHOT_MESSAGE_BYTES = 48 * 1024 * 1024  # model snapshots of thousands of demos: ~10 MB
+
+
+# Limit codes (a request over a documented bound; see each message model for the bound):
+#   too_large    more of something than allowed (count, points, list items, bytes)
+#   too_long     a letter or a motion lasting longer than allowed (seconds)
+#   out_of_range a number outside its documented range (speed, size)
+# Validators raise `limit_error(code, message)`; `from_json` replies with that code. A list or
+# string over its `max_length` (pydantic's own `too_long`) is `too_large` too.
+LIMIT_CODES = ("too_large", "too_long", "out_of_range")
+_LIMIT_PREFIX = "quill_limit_"
+
+
+def limit_error(code: str, message: str) -> PydanticCustomError:
+    """A validation error carrying the limit `code` (one of LIMIT_CODES)."""
+    assert code in LIMIT_CODES, code
+    return PydanticCustomError(_LIMIT_PREFIX + code, message)
+
+
+def error_code(exc: ValidationError) -> str:
+    """The reply code of a failed validation: a limit code if one was broken, else bad_json
+    or invalid."""
+    errors = exc.errors()
+    if any(e["type"] in ("json_invalid", "recursion_loop") for e in errors):
+        return "bad_json"
+    for err in errors:
+        if err["type"].startswith(_LIMIT_PREFIX):
+            return err["type"][len(_LIMIT_PREFIX) :]
+    if any(e["type"] == "too_long" for e in errors):
+        return "too_large"
+    return "invalid"
 
 
 class MessageError(ValueError):
@@ -52,15 +83,15 @@ class Message(BaseModel):
 
     @classmethod
     def from_json(cls, payload: bytes | str) -> Self:
-        """Decode and validate; raise MessageError('too_large'|'bad_json'|'invalid', ...)."""
+        """Decode and validate; raise MessageError(code, ...): bad_json, invalid or a limit code."""
         if len(payload) > cls.MAX_BYTES:
             raise MessageError("too_large", f"payload of {len(payload)} bytes > {cls.MAX_BYTES}")
         try:
             return cls.model_validate_json(payload)
-        except ValueError as exc:  # pydantic.ValidationError is a ValueError
-            text = str(exc)
-            code = "bad_json" if "json_invalid" in text or "Invalid JSON" in text else "invalid"
-            raise MessageError(code, f"{cls.SCHEMA}: {text}") from None
+        except ValidationError as exc:
+            raise MessageError(error_code(exc), f"{cls.SCHEMA}: {exc}") from None
+        except ValueError as exc:  # e.g. a JSON number too large for any type
+            raise MessageError("bad_json", f"{cls.SCHEMA}: {exc}"[:4096]) from None
 
     @classmethod
     def json_schema(cls) -> dict[str, Any]:

@@ -1,4 +1,13 @@
-"""Synthesis requests and replies: `quill/synth` (JSON) and `quill/synth/<char>?...` (selector)."""
+"""Synthesis requests and replies: `quill/synth` (JSON) and `quill/synth/<char>?...` (selector).
+
+Limits of a `SynthRequest` (reply codes in shared.messages.base):
+- `count` 1..MAX_COUNT letters (`too_large` above);
+- `speed` MIN_SPEED..MAX_SPEED times the natural pace (`out_of_range`): a letter at speed s
+  lasts 1/s of its natural time, so 0.1 makes a letter of about 10-30 s, never more than
+  shared.messages.trajectory.MAX_LETTER_S (the synthesizer refuses it `too_long` otherwise);
+- `height_mm` MIN_HEIGHT_MM..MAX_HEIGHT_MM, the letter's bounding-box height (`out_of_range`);
+- at most MAX_DEFORMITIES deformities, seeds 0..MAX_SEED.
+"""
 
 from __future__ import annotations
 
@@ -8,13 +17,15 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from shared.deformities import Deformity
 from shared.keys import char_segment
-from shared.messages.base import Message
+from shared.messages.base import Message, limit_error
 from shared.messages.trajectory import Trajectory
 
 MAX_COUNT = 64  # letters per request: bounds the work and the reply size
 MAX_DEFORMITIES = 16
 MAX_SEED = 2**63 - 1
-MAX_HEIGHT_MM = 1000.0
+MIN_HEIGHT_MM = 1.0
+MAX_HEIGHT_MM = 300.0
+MIN_SPEED = 0.1
 MAX_SPEED = 10.0
 
 
@@ -54,8 +65,12 @@ class SynthRequest(Message):
     count: int = Field(default=1, ge=1, le=MAX_COUNT)
     seed: int | None = Field(default=None, ge=0, le=MAX_SEED)
     deform: list[DeformSpec] = Field(default_factory=list, max_length=MAX_DEFORMITIES)
-    height_mm: float | None = Field(default=None, gt=0.0, le=MAX_HEIGHT_MM)
-    speed: float = Field(default=1.0, gt=0.0, le=MAX_SPEED)
+    height_mm: float | None = Field(
+        default=None, description=f"letter height, {MIN_HEIGHT_MM:g}..{MAX_HEIGHT_MM:g} mm"
+    )
+    speed: float = Field(
+        default=1.0, description=f"times the natural pace, {MIN_SPEED:g}..{MAX_SPEED:g}"
+    )
 
     @field_validator("char")
     @classmethod
@@ -64,9 +79,21 @@ class SynthRequest(Message):
 
     @field_validator("height_mm", "speed")
     @classmethod
-    def _finite(cls, value: float | None) -> float | None:
-        if value is not None and not math.isfinite(value):
+    def _bounded(cls, value: float | None, info) -> float | None:
+        if value is None:
+            return None
+        if not math.isfinite(value):
             raise ValueError("must be a finite number")
+        lo, hi, unit = (
+            (MIN_SPEED, MAX_SPEED, "x")
+            if info.field_name == "speed"
+            else (MIN_HEIGHT_MM, MAX_HEIGHT_MM, " mm")
+        )
+        if not lo <= value <= hi:
+            raise limit_error(
+                "out_of_range",
+                f"{info.field_name}={value:g} is outside {lo:g}..{hi:g}{unit}",
+            )
         return value
 
 

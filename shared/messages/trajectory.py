@@ -1,15 +1,24 @@
-"""Trajectory shape used everywhere: datasets, synthesizer output, controller input, ink."""
+"""Trajectory shape used everywhere: datasets, synthesizer output, controller input, ink.
+
+Limits of a decoded `Trajectory` (reply codes in shared.messages.base):
+- at most MAX_STROKES strokes, MAX_POINTS_PER_STROKE points per stroke and
+  MAX_POINTS_PER_LETTER points in all (`too_large`);
+- from its first to its last time stamp at most MAX_LETTER_S seconds (`too_long`): a
+  handwritten letter takes about 1 s, the slowest synthesis (speed 0.1) about 30 s.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from shared.messages.base import Message
+from shared.messages.base import Message, limit_error
 from shared.samples import Stroke
 
 MAX_POINTS_PER_STROKE = 20_000
 MAX_STROKES = 64
+MAX_POINTS_PER_LETTER = 20_000
+MAX_LETTER_S = 60.0
 
 
 class StrokeMsg(BaseModel):
@@ -66,12 +75,49 @@ class StrokeMsg(BaseModel):
         )
 
 
+def letter_span_s(strokes: list[StrokeMsg]) -> float:
+    """Seconds from the first to the last time stamp of a letter's strokes (0 if none)."""
+    if not strokes:
+        return 0.0
+    first = min(s.t[0] for s in strokes if s.t)
+    last = max(s.t[-1] for s in strokes if s.t)
+    return float(last - first)
+
+
+def check_letter_bounds(strokes: list[StrokeMsg]) -> None:
+    """Raise a limit error (`too_large`, `too_long`) for a letter over the module's limits."""
+    points = sum(len(s.x) for s in strokes)
+    if points > MAX_POINTS_PER_LETTER:
+        raise limit_error(
+            "too_large",
+            f"the letter has {points} points; at most {MAX_POINTS_PER_LETTER} "
+            "(resample it more coarsely)",
+        )
+    span = letter_span_s(strokes)
+    if span > MAX_LETTER_S:
+        raise limit_error(
+            "too_long",
+            f"the letter lasts {span:.4g} s; at most {MAX_LETTER_S:g} s "
+            "(are the time stamps in seconds?)",
+        )
+
+
 class Trajectory(Message):
     """A written character: its strokes in order, in mm."""
 
     SCHEMA = "quill.Trajectory"
     char: str = ""
     strokes: list[StrokeMsg] = Field(min_length=1, max_length=MAX_STROKES)
+
+    @model_validator(mode="after")
+    def _bounded(self) -> Trajectory:
+        check_letter_bounds(self.strokes)
+        return self
+
+    @property
+    def duration_s(self) -> float:
+        """From the first to the last time stamp, s."""
+        return letter_span_s(self.strokes)
 
     @classmethod
     def from_points(

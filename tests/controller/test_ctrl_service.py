@@ -145,6 +145,75 @@ def test_bad_requests_get_error_replies_and_faults_get_results(service):
     assert not res.ok and res.fault == "unreachable" and res.duration_s == 0.0
 
 
+def _two_points(duration: float) -> bytes:
+    """A 2-point letter lasting `duration` s, as a raw WriteRequest (no client-side check)."""
+    stroke = {"t": [0.0, duration], "x": [0.0, 10.0], "y": [0.0, 10.0]}
+    doc = {"request_id": f"long-{duration:g}", "trajectory": {"char": "-", "strokes": [stroke]}}
+    return json.dumps(doc).encode()
+
+
+def test_unbounded_letters_are_refused_quickly_and_writing_goes_on(service):
+    """Issue 14: a 200 s letter held the arm 19 s; a 1e6 s one tried to allocate 7.45 GiB."""
+    from shared.transport import RequestError, request
+
+    _, session, _ = service
+    for duration in (200.0, 1e6, 1e300):
+        started = time.perf_counter()
+        replies = list(session.get(keys.controller("write"), payload=_two_points(duration)))
+        took = time.perf_counter() - started
+        assert replies and replies[0].err is not None, duration
+        err = json.loads(replies[0].err.payload.to_bytes())
+        assert err["code"] == "too_long" and "at most 60 s" in err["message"], err
+        assert took < 5.0, took
+    # Within the letter limit but over the plan limit once slowed down: refused too.
+    slow = WriteRequest(
+        request_id="slow",
+        trajectory=Trajectory(strokes=[StrokeMsg(t=[0.0, 50.0], x=[0.0, 10.0], y=[0.0, 10.0])]),
+        time_scale=5.0,
+    )
+    started = time.perf_counter()
+    with pytest.raises(RequestError) as info:
+        request(session, keys.controller("write"), slow, WriteResult, timeout=30)
+    assert info.value.code == "too_long" and "at most 120 s" in str(info.value)
+    assert time.perf_counter() - started < 5.0
+    # The next write is not blocked.
+    req = WriteRequest(
+        request_id="after", trajectory=_line(), placement=Placement(x_mm=80, y_mm=60)
+    )
+    res = request(session, keys.controller("write"), req, WriteResult, timeout=120)
+    assert res.ok and res.request_id == "after"
+
+
+def test_a_second_write_waits_its_turn_and_a_flood_is_told_busy(service):
+    """One arm: writes queue behind the one in progress (WRITE_QUEUE of them), then `busy`."""
+    from services.controller.service import WRITE_QUEUE
+    from shared.transport import RequestError, request
+
+    _, session, _ = service
+    n = WRITE_QUEUE + 4
+    results: dict[int, object] = {}
+
+    def one(i: int) -> None:
+        req = WriteRequest(
+            request_id=f"flood-{i}", trajectory=_line(), placement=Placement(x_mm=80, y_mm=60)
+        )
+        try:
+            results[i] = request(session, keys.controller("write"), req, WriteResult, timeout=180)
+        except RequestError as exc:
+            results[i] = exc.code
+
+    threads = [threading.Thread(target=one, args=(i,)) for i in range(n)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join(200)
+    done = [r for r in results.values() if isinstance(r, WriteResult)]
+    busy = [r for r in results.values() if r == "busy"]
+    assert len(results) == n and len(done) + len(busy) == n, results
+    assert all(r.ok for r in done) and WRITE_QUEUE + 1 >= len(done) >= 2
+    assert busy  # more than the queue holds
+
+
 def test_put_writes_too_and_sigterm_stops_cleanly(service):
     proc, session, inbox = service
     req = WriteRequest(request_id="put-1", trajectory=_line(), stiffness="learned")

@@ -15,7 +15,7 @@ from shared.messages.events import ErrorReply
 from shared.messages.synth import SynthReply, SynthRequest
 from shared.transport import wait_until
 
-SYNTH_CODES = {"bad_json", "invalid", "too_large", "unknown_char", "busy"}
+SYNTH_CODES = {"bad_json", "invalid", "too_large", "out_of_range", "unknown_char", "busy"}
 DEMO_CODES = {"bad_json", "invalid", "too_large", "too_short", "unknown_char", "busy"}
 
 
@@ -51,7 +51,7 @@ def _wrong_types(rng: random.Random) -> dict:
         "seed": ["1", -1, 1.5, 2**64, [0]],
         "deform": ["slant", [1], [{"kind": "slant"}], [{"kind": "x", "amount": 0.1}], {}],
         "height_mm": ["20", -1, 0, 1e9, [1]],
-        "speed": [0, -1, "1", 1e9],
+        "speed": [0, -1, "1", 1e9, 1e-9],
     }
     field = rng.choice(sorted(bad))
     return {"char": "a", field: rng.choice(bad[field])}
@@ -88,6 +88,8 @@ def hostile_synth_cases(rng: random.Random) -> list[tuple[str, bytes | None]]:
         "seed=-1",
         "height=nan",
         "speed=inf",
+        "speed=1e-9",
+        "height=0.001",
         "count=65",
         "count",
         "x=" + "y" * 5000,
