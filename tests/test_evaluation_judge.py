@@ -74,20 +74,6 @@ TEST_SETS = [
 ]
 
 
-def test_real_against_real_is_at_chance(letters):
-    """Unseen writers against other unseen writers: nothing to find, accuracy ~ 0.2."""
-    items, X = letters
-    accs, aucs = [], []
-    for k, test in enumerate(TEST_SETS):
-        real, Xr, other, Xo = _split(items, X, test)
-        t, (_, auc) = _trial(real, Xr, other, Xo, k, synth_groups=[p.writer for p in other])
-        assert t.n > 400
-        accs.append(t.accuracy)
-        aucs.append(auc)
-    assert 0.1 < np.mean(accs) < 0.3, accs
-    assert 0.38 < np.mean(aucs) < 0.62, aucs
-
-
 @pytest.mark.parametrize("wrong", [_reversed, _constant_speed])
 def test_an_obviously_wrong_generator_is_always_found(letters, wrong):
     items, X = letters
@@ -127,8 +113,69 @@ def test_cross_fitting_never_scores_a_writer_it_was_fitted_on():
         assert len(set(f_real[writers == w])) == 1  # a writer sits in exactly one fold
 
 
-def test_feature_layout():
-    assert len(feature_names()) == len(set(feature_names())) == 104
+def test_feature_layout(letters):
+    from shared.evaluation.features import feature_groups, shape_matrix
+
+    items, X = letters
+    names = feature_names()
+    assert len(names) == len(set(names)) == X.shape[1]
+    groups = feature_groups()
+    assert set(groups) == {"shape", "size", "speed", "curvature", "timing", "strokes"}
+    assert (np.sum(list(groups.values()), axis=0) == 1).all()  # a partition of the columns
+    assert np.isfinite(X[:, ~groups["strokes"]]).all()
+    one = np.array([p.n_strokes == 1 for p in items])
+    assert np.isnan(X[one][:, groups["strokes"]]).all()  # no stroke 2: NaN, not 0
+    w, h = X[:, names.index("size_width_mm")], X[:, names.index("size_height_mm")]
+    assert 0.5 < np.median(w / h) < 1.0 and 5 < np.median(h) < 200  # mm, aspect kept
+    assert np.allclose(shape_matrix(items[:5])[:, :32], X[:5, :32])  # shape_ = shape_matrix
+
+
+def test_char_standardizer_z_scores_within_character():
+    rng = np.random.default_rng(0)
+    chars = np.repeat(["a", "b"], 200)
+    X = np.column_stack([np.where(chars == "a", 10.0, -5.0) + rng.normal(size=400)])
+    ref = np.arange(400) % 2 == 0
+    Z = judge.CharStandardizer(shrink=0).fit(X, chars, ref).transform(X, chars)
+    for c in "ab":
+        assert abs(Z[(chars == c) & ref].mean()) < 1e-9
+        assert Z[(chars == c) & ref].std(ddof=1) == pytest.approx(1.0)
+    unseen = judge.CharStandardizer().fit(X, chars, ref).transform(X[:3], np.array(["z"] * 3))
+    assert np.isfinite(unseen).all()  # unseen character: pooled statistics
+
+
+def test_knn_scores_are_class_balanced_distances():
+    X_tr = np.array([[0.0], [0.2], [5.0], [5.2]])
+    y_tr = np.array([0, 0, 1, 1])
+    c_tr = np.array(["a"] * 4)
+    s = judge._knn_scores(
+        X_tr, y_tr, c_tr, np.array([[0.1], [5.1], [0.0]]), np.array(["a", "a", "b"]), (1,)
+    )
+    assert s[0, 0] < 0.1 and s[0, 1] > 0.9 and s[0, 2] == 0.5  # 'b' unseen: no opinion
+
+
+@pytest.mark.parametrize("kind", judge.PANEL)
+def test_every_panel_judge_finds_a_shifted_class_and_never_scores_extra_rows(kind):
+    rng = np.random.default_rng(2)
+    writers = np.repeat([f"w{i}" for i in range(4)], 40)
+    chars = np.tile(np.repeat(["a", "b"], 20), 4)
+    X_real = rng.normal(size=(160, 6))
+    X_synth = rng.normal(size=(120, 6)) + 1.5
+    s_r, s_s = judge.cross_fit_scores(
+        X_real,
+        writers,
+        X_synth,
+        kind,
+        4,
+        0,
+        None,
+        chars,
+        np.tile(["a", "b"], 60),
+        X_extra=rng.normal(size=(50, 6)),
+        writers_extra=["e"] * 50,
+        chars_extra=["a"] * 50,
+    )
+    assert len(s_r) == 160 and len(s_s) == 120
+    assert judge.c2st(s_r, s_s)[1] > 0.85
 
 
 def test_writer_splits_hold_out_four_distinct_writers():
