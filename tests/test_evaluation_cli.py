@@ -48,6 +48,14 @@ def test_eval_writes_json_and_html(report):
     assert html.count("data:image/png;base64,") >= 4 and "<script" not in html
     assert (out / "figures" / "grid_a_labelled.png").stat().st_size > 1000
     assert set(doc["figures_answer_key"]["a"]) == {"human", "quill"}
+    assert set(nat["judges"]) == {"boosting", "knn", "logistic"}
+    assert nat["accuracy"] == max(v["accuracy"] for v in nat["judges"].values())
+    blind = doc["blind_grid_key"]
+    assert blind and all(row.count("quill") == row.count("human") > 0 for row in blind.values())
+    assert "reserved" not in doc["legibility"]["recognizer"]  # UJI: another corpus trains it
+    assert "unipen" in doc["legibility"]["recognizer"]
+    assert (out / "figures" / "blind_grid.png").stat().st_size > 1000
+    assert "show the key" in html
 
 
 def test_eval_deformity_sweep_or_note(report):

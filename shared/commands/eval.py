@@ -26,7 +26,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--quick", action="store_true", help="a few characters, one fold (smoke)")
     ev.add_argument("--folds", type=int, default=None, help="writer folds (default 3)")
-    ev.add_argument("--judge", choices=["logistic", "boosting"], default=None)
+    ev.add_argument(
+        "--judges",
+        default=None,
+        help="comma-separated judges of the panel (default: boosting,knn,logistic; the "
+        "headline is the best of them)",
+    )
+    ev.add_argument(
+        "--recognizer-data",
+        nargs="+",
+        default=None,
+        help="letters of writers the models never see, for the legibility recognizer "
+        "(default: the other corpora of QUILL_DATA, e.g. UNIPEN when evaluating UJI)",
+    )
     ev.add_argument("--jobs", type=int, default=None, help="training processes (default 2)")
     ev.add_argument(
         "--no-kinematics", action="store_true", help="evaluate the position-space model only"
@@ -44,9 +56,17 @@ def config_from_args(args: argparse.Namespace):
     over: dict = {"seed": args.seed}
     if args.chars:
         over["chars"], over["n_chars"] = (None, 0) if args.chars == "all" else (args.chars, 0)
-    for key, value in (("n_folds", args.folds), ("judge", args.judge), ("n_jobs", args.jobs)):
+    for key, value in (("n_folds", args.folds), ("n_jobs", args.jobs)):
         if value is not None:
             over[key] = value
+    if args.judges:
+        from shared.evaluation.judge import PANEL
+
+        judges = tuple(j.strip() for j in args.judges.split(",") if j.strip())
+        unknown = [j for j in judges if j not in PANEL]
+        if unknown or not judges:
+            raise ValueError(f"unknown judge {unknown}; the panel is {', '.join(PANEL)}")
+        over["judges"] = judges
     if args.no_kinematics:
         over["kinematics"] = False
     if args.max_per_char:
@@ -60,9 +80,16 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     try:
         paths = resolve_paths(args.data)  # before the heavy imports: a bad path fails fast
+        rec = resolve_paths(args.recognizer_data) if args.recognizer_data else None
         from shared.evaluation.runner import run
 
-        ev = run(paths, args.out, config_from_args(args), progress=sys.stderr.isatty())
+        ev = run(
+            paths,
+            args.out,
+            config_from_args(args),
+            progress=sys.stderr.isatty(),
+            recognizer_paths=rec,
+        )
     except (NoDataError, FileNotFoundError, DataFormatError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -84,6 +84,40 @@ def char_grids(
     return unlabelled, labelled, [key[i] for i in order]
 
 
+def blind_grid(
+    real: Sequence[Prepared],
+    synth: Sequence[Prepared],
+    chars: Sequence[str],
+    rng: np.random.Generator,
+    n_rows: int = 5,
+    per_row: int = 10,
+) -> tuple[bytes, dict[str, list[str]]]:
+    """(PNG, key) of a blind test: n_rows seeded characters, each a row of up to per_row
+    synthesized letters (the first drawn, never chosen) and as many held-out human ones,
+    shuffled in one ink. The key gives each row's cells, left to right, as human or quill."""
+    have = [c for c in chars if any(p.char == c for p in real) and any(p.char == c for p in synth)]
+    picked = [have[i] for i in sorted(rng.choice(len(have), min(n_rows, len(have)), False))]
+    cells: list[Prepared | None] = []
+    key: dict[str, list[str]] = {}
+    k = max(
+        [
+            min(per_row, sum(p.char == c for p in real), sum(p.char == c for p in synth))
+            for c in picked
+        ]
+        + [1]
+    )
+    for c in picked:
+        r = [p for p in real if p.char == c]
+        s = [p for p in synth if p.char == c]
+        n = min(per_row, len(r), len(s))
+        items = [*[r[i] for i in rng.permutation(len(r))[:n]], *s[:n]]
+        labels = ["human"] * n + ["quill"] * n
+        order = rng.permutation(len(items))
+        cells += [items[i] for i in order] + [None] * (2 * k - len(items))
+        key[c] = [labels[i] for i in order]
+    return letter_grid(cells, 2 * k, suptitle="which are quill's? (one character a row)"), key
+
+
 def deformity_curves(sweep: Mapping[str, Mapping[str, Sequence[float]]]) -> bytes:
     """Legibility and judge spotting rate against amount, one line per deformity kind."""
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(8, 3.2))

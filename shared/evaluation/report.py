@@ -97,15 +97,20 @@ def _judge(doc: dict) -> str:
     j = doc["judge"]
     names = {
         "natural": "quill (natural samples)",
-        "replay": "replay: training writers' own letters as the 'synthetic' set",
-        "real_vs_real": "real vs real: training writers, folds by writer (judge calibration)",
-        "unrendered": "quill vs human letters prepared only once (not rendered)",
+        "real_vs_real": "calibration: real letters of the training writers (must be ~0.2)",
+        "known_bad_smoothed": "calibration: real letters smoothed (sigma 2 samples; ~0.2)",
+        "known_bad_blend": "calibration: blend of two writers' letters (must be caught)",
+        "known_bad_displaced": "calibration: strokes 2.. displaced by 20% (must be caught)",
+        "known_bad_narrow": "calibration: letters 20% narrower (must be caught)",
+        "known_bad_constant_speed": "calibration: constant-speed strokes (must be caught)",
+        "replay": "replay: training writers' own letters, judge not grouped by writer",
     }
     rows = []
     for key, label in names.items():
         r = j.get(key)
         if not r:
             continue
+        label = f"{label} [best: {r['best_judge']}]"
         tb = r["tost_binomial"] or {}
         fs = r.get("fold_spread", {})
         rows.append(
@@ -135,6 +140,13 @@ def _judge(doc: dict) -> str:
         ],
         rows,
     )
+    panel = [
+        [key, *[r["judges"].get(k, {}).get("accuracy") for k in judges_of(j)]]
+        for key, r in j.items()
+        if isinstance(r, dict) and "judges" in r
+    ]
+    out += "<p>Every judge of the panel (5-choice accuracy); the headline is the best.</p>"
+    out += _table(["set", *judges_of(j)], panel)
     nat, null = j.get("natural", {}), j.get("real_vs_real", {})
     if nat and null:
         out += (
@@ -171,19 +183,26 @@ def _judge(doc: dict) -> str:
     return out
 
 
+def judges_of(j: dict) -> list[str]:
+    """The judges of the panel, in the order the natural comparison lists them."""
+    return list(j.get("natural", {}).get("judges", {}))
+
+
 def _legibility(doc: dict) -> str:
     g = doc["legibility"]
     rows = [
         ["held-out human", g["n_real"], g["real_accuracy"], g["real_accuracy_casefold"]],
         ["quill", g["n_synth"], g["synth_accuracy"], g["synth_accuracy_casefold"]],
-        ["ratio quill / human", "", g["ratio"], g["ratio_casefold"]],
+        ["ratio quill / human", "", g["ratio_exact_case"], g["ratio"]],
+        ["worst decile of characters (ratio)", "", "", g["worst_decile_ratio"]],
     ]
-    per = [[c, v["real"], v["synth"]] for c, v in g["per_char"].items()]
+    per = [[c, v["real"], v["synth"], v["ratio"]] for c, v in g["per_char"].items()]
     return (
         _table(["set", "n", "accuracy", "accuracy (case-folded)"], rows)
-        + f"<p>Recognizer vocabulary: {len(doc['data']['vocabulary'])} symbols.</p>"
+        + f"<p>Recognizer: letters a-z and A-Z, {html.escape(g['recognizer'])}; it never saw "
+        "a writer the models or the judges saw. The headline ratio is case-folded.</p>"
         + "<details><summary>per character</summary>"
-        + _table(["char", "human", "quill"], per)
+        + _table(["char", "human", "quill", "ratio"], per)
         + "</details>"
     )
 
@@ -255,6 +274,21 @@ def _which(doc: dict) -> str:
     return f"first {n} of {total} splits" if n and n < total else "all splits"
 
 
+def _blind(doc: dict, figs: Mapping[str, bytes]) -> str:
+    """The blind grid, its key behind a toggle."""
+    key = doc.get("blind_grid_key", {})
+    answers = "".join(
+        f"<li><code>{html.escape(c)}</code>: {', '.join(k)}</li>" for c, k in key.items()
+    )
+    return (
+        "<p>Seeded, unchosen letters of the first split: quill's and the held-out writers' "
+        "shuffled in each row. Which are quill's?</p>"
+        + _img(figs.get("blind_grid"))
+        + f"<details><summary>show the key (cells left to right)</summary><ul>{answers}</ul>"
+        "</details>"
+    )
+
+
 def _grids(doc: dict, figs: Mapping[str, bytes]) -> str:
     keys = doc.get("figures_answer_key", {})
     quiz, labelled = [], []
@@ -294,9 +328,10 @@ def _protocol(doc: dict) -> str:
         f"CharacterModel as `quill train` makes it{_params(cfg)}. Writer splits (the models "
         f"never see the test writers):</p><ul>{folds}</ul>"
         f"<p>Per fold and character: {cfg['n_synth']} synthesized letters, each one 5-choice "
-        "trial against 4 held-out human letters of the same character. Judge: "
-        f"{html.escape(cfg['judge'])} regression on resampled path, speed profile, turning "
-        f"(curvature) profile and timing features, cross-fitted over the test writers "
+        "trial against 4 held-out human letters of the same character. Judges: "
+        f"{html.escape(', '.join(cfg['judges']))} (the headline is the best of them) on "
+        "size and aspect in mm, resampled trajectory, speed, turning at several time scales, "
+        "pauses, stroke relations and timing features, cross-fitted over the test writers "
         "(leave one writer out, at most 5 folds) so no letter is scored by a judge that saw it "
         "or its writer; the 4 decoys of a trial come from 4 distinct writers. Human letters "
         "are rendered (prepared, placed as a trajectory, prepared again) exactly like the "
@@ -323,6 +358,7 @@ def html_report(doc: dict, figs: Mapping[str, bytes]) -> str:
         ("Kinematic realism", _kinematics(doc) + _img(figs.get("kinematics"))),
         ("Model fit (held-out cost)", _model_fit(doc)),
         ("Deformities", _deformities(doc, figs)),
+        ("Blind test", _blind(doc, figs)),
         ("Letters", _grids(doc, figs)),
         ("Notes", f"<ul>{notes or '<li>none</li>'}</ul>"),
         ("Timings", timings),

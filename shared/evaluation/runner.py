@@ -25,7 +25,16 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from scipy import stats
 from threadpoolctl import threadpool_limits
 
-from shared.evaluation import diversity, figures, judge, kinematics, legibility, model_fit, tost
+from shared.evaluation import (
+    diversity,
+    figures,
+    judge,
+    kinematics,
+    known_bad,
+    legibility,
+    model_fit,
+    tost,
+)
 from shared.evaluation.features import feature_groups, feature_matrix, shape_matrix
 from shared.evaluation.fold_models import train_folds
 from shared.evaluation.generation import (
@@ -52,9 +61,15 @@ QUICK_CHARS = "abc"
 N_CHARS = 20  # the paper's Turing-like test showed 20 characters
 TARGETS = {
     "judge5_accuracy": ("<=", 0.30),
-    "legibility_ratio": (">=", 0.90),
+    "c2st_auc": ("<=", 0.65),
+    "legibility_ratio": (">=", 0.95),
+    "legibility_worst_decile_ratio": (">=", 0.85),
     "memorization_share": ("<=", 0.05),
+    "recognizer_real_accuracy": (">=", 0.85),
+    "judge5_accuracy_real_vs_real": ("<=", 0.26),
 }
+RESERVE_MIN_WRITERS = 12  # with this many writers, a share of them trains only the recognizer
+RESERVE_SHARE = 1 / 3
 
 
 @dataclass
@@ -69,9 +84,11 @@ class EvalConfig:
     min_test_writers: int = 4  # = the decoys of a 5-choice trial, each from its own writer
     max_folds: int | None = None  # run only the first few folds
     n_synth: int = 12  # synthesized letters per character and fold (= 5-choice trials)
-    judge: str = "logistic"
+    judges: tuple[str, ...] = judge.PANEL  # the headline is the best of them
     judge_folds: int | None = None  # cross-fitting folds over test writers (None: one per
     # writer, at most 5)
+    calibrate: bool = True  # known-bad generators judged on the first fold (judge calibration)
+    recognizer_per_char: int = 600  # recognizer training letters per character (seeded cap)
     n_participants: int = 68  # virtual participants for the paper's t-based TOST
     items_per_participant: int = 20
     kin_strokes: int = 120  # strokes re-fitted per set (human, quill), over all folds
@@ -96,6 +113,7 @@ class EvalConfig:
             kin_strokes=12,
             deform_amounts=(0.0, 0.5, 1.0),
             n_deform=4,
+            recognizer_per_char=120,
         )
         return cls(**{**base, **overrides})
 
@@ -115,9 +133,7 @@ class FoldData:
     index: int
     train_writers: list[str]
     test_writers: list[str]
-    trials: dict[str, judge.Trials] = field(default_factory=dict)
-    c2st: dict[str, tuple[float, float]] = field(default_factory=dict)
-    scores: tuple[np.ndarray, np.ndarray] | None = None
+    judged: dict[str, dict[str, judge.JudgeResult]] = field(default_factory=dict)
     ablation_auc: dict[str, float] = field(default_factory=dict)
     readings: dict[str, legibility.Reading] = field(default_factory=dict)
     diversity: dict[str, dict[str, float]] = field(default_factory=dict)
@@ -178,46 +194,99 @@ def _cap(items: list[Prepared], limit: int | None, rng: np.random.Generator) -> 
     return [items[i] for i in sorted(rng.choice(len(items), limit, replace=False))]
 
 
-def _judge_set(
+def _panel(
     real: Sequence[Prepared],
     synth: Sequence[Prepared],
     cfg: EvalConfig,
     seed: int,
-    synth_groups: Sequence[str] | None = None,
-    columns: np.ndarray | None = None,
-    X: tuple | None = None,
-):
-    """Cross-fitted scores, 5-choice trials and C2ST of real against synth."""
-    Xr, Xs = X if X is not None else (feature_matrix(real), feature_matrix(synth))
-    if columns is not None:
-        Xr, Xs = Xr[:, columns], Xs[:, columns]
-    writers = [p.writer for p in real]
-    n_inner = cfg.judge_folds or min(len(set(writers)), 5)
-    s_r, s_s = judge.cross_fit_scores(Xr, writers, Xs, cfg.judge, n_inner, seed, synth_groups)
-    distinct = writers if len(set(writers)) >= judge.N_DECOYS else None
-    trials = judge.five_choice(
-        [p.char for p in real],
-        s_r,
-        [p.char for p in synth],
-        s_s,
-        random_state=seed,
-        writers_real=distinct,
+    judges: Sequence[str] | None = None,
+    **kwargs,
+) -> dict[str, judge.JudgeResult]:
+    """Every judge of the panel (or `judges`) on real against synth, cross-fitted."""
+    return judge.judge_panel(
+        real, synth, seed, cfg.judge_folds, judges=tuple(judges or cfg.judges), **kwargs
     )
-    return trials, judge.c2st(s_r, s_s), (s_r, s_s)
 
 
-def _fold_judges(fd: FoldData, test, synth, replay, unrendered, cfg: EvalConfig, seed: int):
-    """The natural test plus its references: replay, real-vs-real, unrendered, ablations."""
+def nearest_writers(items: Sequence[Prepared], pool: Sequence[Prepared]) -> list[str]:
+    """For every letter the writer of its nearest letter of the same character in `pool`
+    (shape distance): the training writer a synthesized letter most resembles."""
+    out = [""] * len(items)
+    for c in {p.char for p in items}:
+        mine = [i for i, p in enumerate(items) if p.char == c]
+        theirs = [p for p in pool if p.char == c]
+        if not theirs:
+            continue
+        A, B = shape_matrix([items[i] for i in mine]), shape_matrix(theirs)
+        near = ((A[:, None, :] - B[None, :, :]) ** 2).sum(-1).argmin(axis=1)
+        for i, k in zip(mine, near, strict=True):
+            out[i] = theirs[k].writer
+    return out
+
+
+def _fold_judges(fd: FoldData, test, synth, replay, train_p, cfg: EvalConfig, seed: int):
+    """The natural test and its references: real vs real, replay, known-bad generators.
+
+    The training writers' own letters are extra real rows of every judge (never scored): a
+    judge that knows only the few test writers as 'real' finds any new writer a little less
+    real. Synthesized letters are grouped by the training writer they resemble most (and
+    known-bad ones by their source writer), so that writer's real rows leave a judge's
+    training together with them: its style cannot vouch for letters made from it."""
     X = (feature_matrix(test), feature_matrix(synth))
-    fd.trials["natural"], fd.c2st["natural"], fd.scores = _judge_set(test, synth, cfg, seed, X=X)
-    fd.trials["replay"], fd.c2st["replay"], _ = _judge_set(test, replay, cfg, seed)
-    groups = [p.writer for p in replay]
-    fd.trials["real_vs_real"], fd.c2st["real_vs_real"], _ = _judge_set(
-        test, replay, cfg, seed, synth_groups=groups
+    X_extra = feature_matrix(replay)
+    fd.judged["natural"] = _panel(
+        test,
+        synth,
+        cfg,
+        seed,
+        X=X,
+        synth_groups=nearest_writers(synth, replay),
+        extra_real=replay,
+        X_extra=X_extra,
     )
-    fd.trials["unrendered"], fd.c2st["unrendered"], _ = _judge_set(unrendered, synth, cfg, seed)
+    best, _ = judge.best_judge(fd.judged["natural"])
+    writers = sorted({p.writer for p in replay})
+    side = set(writers[: max(1, len(writers) // 2 + 1)])
+    fake = [p for p in replay if p.writer in side]
+    fd.judged["real_vs_real"] = _panel(
+        test,
+        fake,
+        cfg,
+        seed,
+        synth_groups=[p.writer for p in fake],
+        extra_real=[p for p in replay if p.writer not in side],
+    )
+    fd.judged["replay"] = _panel(test, replay, cfg, seed, judges=(best,))
+    if cfg.calibrate and fd.index == 0:
+        rng = np.random.default_rng(seed)
+        for name in CALIBRATION:
+            made = known_bad.GENERATORS[name](train_p, rng)
+            fd.judged[f"known_bad_{name}"] = _panel(
+                test,
+                made,
+                cfg,
+                seed,
+                synth_groups=known_bad.source_writers(made),
+                extra_real=replay,
+                X_extra=X_extra,
+            )
     for name, cols in feature_groups().items():
-        fd.ablation_auc[name] = _judge_set(test, synth, cfg, seed, columns=cols, X=X)[1][1]
+        res = _panel(
+            test,
+            synth,
+            cfg,
+            seed,
+            judges=(best,),
+            X=X,
+            columns=cols,
+            synth_groups=nearest_writers(synth, replay),
+            extra_real=replay,
+            X_extra=X_extra,
+        )
+        fd.ablation_auc[name] = res[best].c2st[1]
+
+
+CALIBRATION = ("smoothed", "blend", "displaced", "narrow", "constant_speed")
 
 
 def _fold_diversity(fd: FoldData, test, synth, train_chars) -> None:
@@ -255,6 +324,8 @@ def _fold_model_fit(fd: FoldData, models, train_p, test_p, cfg: EvalConfig) -> N
 
 
 def _fold_deform(fd, models, test, recognizer, cfg, kinds, synthesize, seed) -> None:
+    """Each kind and amount, judged by the natural letters' best judge of this fold."""
+    best, _ = judge.best_judge(fd.judged["natural"])
     for kind in kinds:
         fd.deform[kind] = {}
         for amount in cfg.deform_amounts:
@@ -263,7 +334,7 @@ def _fold_deform(fd, models, test, recognizer, cfg, kinds, synthesize, seed) -> 
             synth = synthesize_prepared(
                 models, cfg.n_deform, seed + int(1000 * amount), {kind: amount}, synthesize
             )
-            trials, _, _ = _judge_set(test, synth, cfg, seed)
+            trials = _panel(test, synth, cfg, seed, judges=(best,))[best].trials
             fd.deform[kind][amount] = (trials, legibility.read(recognizer, synth))
 
 
@@ -277,7 +348,6 @@ def _fold_sets(fd: FoldData, data: dict) -> dict[str, list[Prepared]]:
         "test_p": [prep[i] for i in sel if prep[i].writer in te_w],
         "test": [rend[i] for i in sel if rend[i].writer in te_w],
         "replay": [rend[i] for i in sel if rend[i].writer in tr_w],
-        "vocab": [r for r in rend if r.writer in tr_w],
     }
 
 
@@ -289,6 +359,7 @@ def _run_fold(
     stages: Stages,
     synthesize: SynthesizeFn | None,
     deform_kinds: list[str],
+    recognizer: legibility.Recognizer,
 ) -> None:
     """Measure the fold's models against its test writers."""
     sets, seed = _fold_sets(fd, data), cfg.seed + 1000 * fd.index
@@ -298,9 +369,8 @@ def _run_fold(
     test = sets["test"]
     fd.test, fd.synth = test, synth
     with stages.step("judge", label):
-        _fold_judges(fd, test, synth, sets["replay"], sets["test_p"], cfg, seed)
+        _fold_judges(fd, test, synth, sets["replay"], sets["train_p"], cfg, seed)
     with stages.step("legibility", label):
-        recognizer = legibility.fit_recognizer(sets["vocab"], cfg.seed)
         fd.readings["real"] = legibility.read(recognizer, test)
         fd.readings["synth"] = legibility.read(recognizer, synth)
     with stages.step("diversity", label):
@@ -330,28 +400,49 @@ def _train(folds: Sequence[FoldData], data: dict, cfg: EvalConfig, stages: Stage
 # ---------------------------------------------------------------------------------- pooling
 
 
+def _trials_summary(folds: Sequence[FoldData], name: str, kind: str) -> dict:
+    """One judge's pooled trials on one comparison, with CIs, TOST and C2ST."""
+    got = [f.judged[name][kind] for f in folds if kind in f.judged.get(name, {})]
+    t = judge.concat([r.trials for r in got])
+    k = int(t.correct.sum())
+    c2 = np.array([r.c2st for r in got])
+    per_fold = [r.trials.accuracy for r in got]
+    return {
+        "judge": kind,
+        "per_fold_accuracy": per_fold,
+        "fold_spread": _spread(per_fold),
+        "trials": t.n,
+        "correct": k,
+        "accuracy": t.accuracy,
+        "wilson_95": tost.wilson_interval(k, t.n),
+        "clopper_pearson_95": tost.clopper_pearson(k, t.n),
+        "tost_binomial": tost.tost_binomial(k, t.n).to_dict() if t.n else None,
+        "c2st_accuracy": float(c2[:, 0].mean()),
+        "c2st_auc": float(c2[:, 1].mean()),
+        "c2st_auc_per_fold": c2[:, 1].tolist(),
+    }
+
+
 def _judge_summary(folds: Sequence[FoldData], cfg: EvalConfig) -> dict:
-    """Pooled trials with CIs and TOSTs, virtual participants, C2ST and references."""
+    """Per comparison: every judge pooled over folds, and the best of them (highest 5-choice
+    accuracy) as the comparison's own figures; virtual participants, ablations."""
     out: dict = {}
-    for name in folds[0].trials:
-        t = judge.concat([f.trials[name] for f in folds])
-        k = int(t.correct.sum())
-        c2 = np.array([f.c2st[name] for f in folds])
-        per_fold = [f.trials[name].accuracy for f in folds]
+    names = list(dict.fromkeys(n for f in folds for n in f.judged))
+    for name in names:
+        kinds = list(dict.fromkeys(k for f in folds for k in f.judged.get(name, {})))
+        per = {k: _trials_summary(folds, name, k) for k in kinds}
+        best = max(per, key=lambda k: per[k]["accuracy"])
         out[name] = {
-            "per_fold_accuracy": per_fold,
-            "fold_spread": _spread(per_fold),
-            "trials": t.n,
-            "correct": k,
-            "accuracy": t.accuracy,
-            "wilson_95": tost.wilson_interval(k, t.n),
-            "clopper_pearson_95": tost.clopper_pearson(k, t.n),
-            "tost_binomial": tost.tost_binomial(k, t.n).to_dict() if t.n else None,
-            "c2st_accuracy": float(c2[:, 0].mean()),
-            "c2st_auc": float(c2[:, 1].mean()),
-            "c2st_auc_per_fold": c2[:, 1].tolist(),
+            **per[best],
+            "best_judge": best,
+            "best_auc": max(v["c2st_auc"] for v in per.values()),
+            "judges": {
+                k: {"accuracy": v["accuracy"], "c2st_auc": v["c2st_auc"], "trials": v["trials"]}
+                for k, v in per.items()
+            },
         }
-    nat = judge.concat([f.trials["natural"] for f in folds])
+    best = out["natural"]["best_judge"]
+    nat = judge.concat([f.judged["natural"][best].trials for f in folds])
     acc = judge.participants(nat, cfg.n_participants, cfg.items_per_participant, cfg.seed)
     if len(acc) > 1:
         sd = float(acc.std(ddof=1))
@@ -387,22 +478,30 @@ def _spread(values: Sequence[float]) -> dict:
     }
 
 
-def _legibility_summary(folds: Sequence[FoldData]) -> dict:
+def _legibility_summary(folds: Sequence[FoldData], recognizer_note: str) -> dict:
+    """Readings of the other-corpus recognizer, case-folded (the headline) and exact; per
+    character and the worst decile of characters by synthesized / human accuracy."""
     real = legibility.concat([f.readings["real"] for f in folds])
     synth = legibility.concat([f.readings["synth"] for f in folds])
-    pr, ps = real.per_char(), synth.per_char()
-    ratio = synth.accuracy() / real.accuracy() if real.accuracy() > 0 else float("nan")
-    ratio_cf = synth.accuracy(True) / max(real.accuracy(True), 1e-12)
+    pr, ps = real.per_char(True), synth.per_char(True)
+    ratios = {c: ps[c] / pr[c] for c in ps if pr.get(c)}
     return {
+        "recognizer": recognizer_note,
         "real_accuracy": real.accuracy(),
         "synth_accuracy": synth.accuracy(),
-        "ratio": ratio,
+        "ratio_exact_case": synth.accuracy() / max(real.accuracy(), 1e-12),
         "real_accuracy_casefold": real.accuracy(True),
         "synth_accuracy_casefold": synth.accuracy(True),
-        "ratio_casefold": ratio_cf,
+        "ratio": synth.accuracy(True) / max(real.accuracy(True), 1e-12),
+        "worst_decile_ratio": legibility.worst_decile(ratios),
+        "real_worst_decile": legibility.worst_decile(pr),
+        "synth_worst_decile": legibility.worst_decile(ps),
         "n_real": len(real.chars),
         "n_synth": len(synth.chars),
-        "per_char": {c: {"real": pr.get(c), "synth": ps.get(c)} for c in sorted(set(pr) | set(ps))},
+        "per_char": {
+            c: {"real": pr.get(c), "synth": ps.get(c), "ratio": ratios.get(c)}
+            for c in sorted(set(pr) | set(ps))
+        },
     }
 
 
@@ -443,7 +542,7 @@ def _deform_summary(folds: Sequence[FoldData], cfg: EvalConfig) -> dict:
         rows: dict = {"amount": [], "judge5_accuracy": [], "legibility": [], "trials": []}
         for amount in cfg.deform_amounts:
             if amount == 0:
-                t = judge.concat([f.trials["natural"] for f in swept])
+                t = judge.concat([judge.best_judge(f.judged["natural"])[1].trials for f in swept])
                 read = legibility.concat([f.readings["synth"] for f in swept])
             else:
                 t = judge.concat([f.deform[kind][amount][0] for f in swept])
@@ -498,8 +597,11 @@ def _figures(folds: Sequence[FoldData], result: dict, kin: tuple, cfg: EvalConfi
         figs[f"grid_{_safe(c)}_unlabelled"], figs[f"grid_{_safe(c)}_labelled"] = un, lab
         keys[c] = key
     result["figures_answer_key"] = keys
-    s_r, s_s = f0.scores
+    s_r, s_s = f0.judged["natural"][result["judge"]["natural"]["best_judge"]].scores
     figs["judge_scores"] = figures.score_histogram(s_r, s_s)
+    figs["blind_grid"], result["blind_grid_key"] = figures.blind_grid(
+        f0.test, f0.synth, result["data"]["chars"], rng
+    )
     per = result["legibility"]["per_char"]
     labels = sorted(per)
     figs["legibility_per_char"] = figures.bars(
@@ -508,7 +610,7 @@ def _figures(folds: Sequence[FoldData], result: dict, kin: tuple, cfg: EvalConfi
             "quill": [per[c]["synth"] or 0 for c in labels],
         },
         labels,
-        "recognizer accuracy per character",
+        "other-corpus recognizer, case-folded accuracy per character",
         "accuracy",
         (0, 1),
     )
@@ -560,6 +662,39 @@ def _load(samples: Sequence[Sample], cfg: EvalConfig) -> dict:
     }
 
 
+def reserve_writers(samples: Sequence[Sample], cfg: EvalConfig) -> set[str]:
+    """Writers kept out of every fold to train the recognizer only (a seeded RESERVE_SHARE of
+    them), when the data has at least RESERVE_MIN_WRITERS; else none."""
+    writers = sorted({s.writer for s in samples})
+    if len(writers) < RESERVE_MIN_WRITERS:
+        return set()
+    rng = np.random.default_rng(cfg.seed + 17)
+    n = int(round(RESERVE_SHARE * len(writers)))
+    return {writers[i] for i in rng.choice(len(writers), n, replace=False)}
+
+
+def recognizer_training(
+    other: Sequence[Sample], reserved: Sequence[Sample], cfg: EvalConfig
+) -> tuple[list[Prepared], str]:
+    """Rendered letters (a-z, A-Z) the recognizer learns from, none of a writer the models or
+    the judges see: another corpus and/or reserved writers of this one; and a note saying so."""
+    pool = [s for s in [*other, *reserved] if s.char in legibility.LETTERS]
+    if not pool:
+        raise ValueError(
+            "legibility needs a recognizer that never saw the evaluated writers: give "
+            "--recognizer-data PATH (another corpus, e.g. UNIPEN for UJI), or evaluate data "
+            f"with at least {RESERVE_MIN_WRITERS} writers so that some train it alone"
+        )
+    prepared, _ = prepare_all(pool)
+    rng = np.random.default_rng(cfg.seed + 29)
+    items = [p for g in by_char(prepared).values() for p in _cap(g, cfg.recognizer_per_char, rng)]
+    sources = sorted({s.source for s in other})
+    parts = [f"{', '.join(sources)} ({len({s.writer for s in other})} writers)"] if other else []
+    if reserved:
+        parts.append(f"{len({s.writer for s in reserved})} reserved writers of the evaluated data")
+    return render_all(items), f"trained on {' and '.join(parts)}, {len(items)} letters"
+
+
 def _deform_kinds(models: Mapping, cfg: EvalConfig, synthesize, notes: list[str]) -> list[str]:
     """The deformity kinds `synthesize` accepts, checked by calling it once per kind."""
     if not cfg.deform_kinds or not models:
@@ -595,13 +730,23 @@ def evaluate(
     config: EvalConfig | None = None,
     synthesize: SynthesizeFn | None = None,
     progress: bool = True,
+    recognizer_samples: Sequence[Sample] = (),
 ) -> Evaluation:
-    """Run every measure on `samples` (see the module docstring) and return the report."""
+    """Run every measure on `samples` (see the module docstring) and return the report.
+
+    recognizer_samples: letters of another corpus for the legibility recognizer (it never
+    learns from the evaluated writers; with many writers a reserved share adds to it)."""
     cfg = config or EvalConfig()
     t_start = time.perf_counter()
     notes: list[str] = []
     with threadpool_limits(limits=1):
+        reserved = reserve_writers(samples, cfg)
+        rec_items, rec_note = recognizer_training(
+            recognizer_samples, [s for s in samples if s.writer in reserved], cfg
+        )
+        samples = [s for s in samples if s.writer not in reserved]
         data = _load(samples, cfg)
+        data["recognizer"] = rec_note
         folds_w = writer_folds(
             [p.writer for p in data["prepared"]], cfg.n_folds, cfg.min_test_writers, cfg.seed
         )
@@ -613,15 +758,17 @@ def evaluate(
         folds_w = folds_w[: cfg.max_folds] if cfg.max_folds else folds_w
         folds = [FoldData(k, tr, te) for k, (tr, te) in enumerate(folds_w)]
         n_deform = sum(1 for f in folds if cfg.deform_kinds and (cfg.deform_folds or 99) > f.index)
-        total = len(folds) * (len(data["chars"]) + 5) + n_deform + 3
+        total = len(folds) * (len(data["chars"]) + 5) + n_deform + 4
         stages = Stages(total, progress)
         with stages.bar:
+            with stages.step("recognizer", f"({len(rec_items)} letters)"):
+                recognizer = legibility.fit_recognizer(rec_items, cfg.seed)
             models, failed = _train(folds, data, cfg, stages)
             if failed:
                 notes.append(f"not fitted (too few instances): {failed}")
             kinds = _deform_kinds(models.get(0, {}), cfg, synthesize, notes)
             for fd in folds:
-                _run_fold(fd, data, models[fd.index], cfg, stages, synthesize, kinds)
+                _run_fold(fd, data, models[fd.index], cfg, stages, synthesize, kinds, recognizer)
             with stages.step("kinematics", "(sigma-lognormal re-fit)"):
                 kin = _kinematics_summary(folds, cfg)
             result = _pool(folds, data, cfg, kin[0], notes)
@@ -636,7 +783,7 @@ def evaluate(
 def _pool(folds, data, cfg: EvalConfig, kin: dict, notes: list[str]) -> dict:
     """The report.json document (without timings)."""
     j = _judge_summary(folds, cfg)
-    leg = _legibility_summary(folds)
+    leg = _legibility_summary(folds, data["recognizer"])
     div = _diversity_summary(folds)
     fit = model_fit.summarize({k: v for f in folds for k, v in f.model_fit.items()})
     sweep = _deform_summary(folds, cfg)
@@ -644,12 +791,19 @@ def _pool(folds, data, cfg: EvalConfig, kin: dict, notes: list[str]) -> dict:
         notes.append("shared.extraction is not available: no sigma-lognormal re-fit (SNR, K)")
     headline = {
         "judge5_accuracy": j["natural"]["accuracy"],
-        "c2st_auc": j["natural"]["c2st_auc"],
+        "c2st_auc": j["natural"]["best_auc"],
         "c2st_accuracy": j["natural"]["c2st_accuracy"],
         "legibility_ratio": leg["ratio"],
+        "legibility_worst_decile_ratio": leg["worst_decile_ratio"],
         "memorization_share": div["memorization_share"],
+        "recognizer_real_accuracy": leg["real_accuracy_casefold"],
         "judge5_accuracy_replay": j["replay"]["accuracy"],
         "judge5_accuracy_real_vs_real": j["real_vs_real"]["accuracy"],
+        **{
+            f"judge5_accuracy_{k}": v["accuracy"]
+            for k, v in j.items()
+            if k.startswith("known_bad_")
+        },
     }
     writers = sorted({p.writer for p in data["prepared"]})
     return {
@@ -679,6 +833,20 @@ def _pool(folds, data, cfg: EvalConfig, kin: dict, notes: list[str]) -> dict:
     }
 
 
+def other_corpus(
+    samples: Sequence[Sample], paths: Sequence[str] | None, load: Callable
+) -> list[Sample]:
+    """Samples of `paths` (None: the configured default data) from sources other than those of
+    `samples`: for UJI letters, UNIPEN's, and the other way round."""
+    from shared.datasets import default_data_paths
+
+    own = {s.source for s in samples}
+    found = paths if paths is not None else [str(p) for p in default_data_paths()]
+    if not found:
+        return []
+    return [s for s in load(found).samples if s.source not in own]
+
+
 def run(
     paths: Sequence[str] | None,
     out_dir: str | None,
@@ -686,13 +854,19 @@ def run(
     synthesize: SynthesizeFn | None = None,
     progress: bool = True,
     load: Callable | None = None,
+    recognizer_paths: Sequence[str] | None = None,
 ) -> Evaluation:
-    """Load data, evaluate, and write report.json, report.html and figures/ into out_dir."""
+    """Load data, evaluate, and write report.json, report.html and figures/ into out_dir.
+
+    The legibility recognizer learns from recognizer_paths (None: the other corpora among the
+    configured default data) plus, with many writers, a reserved share of the evaluated ones."""
     from shared.datasets import load_paths
     from shared.evaluation import report
 
-    samples = (load or load_paths)(paths).samples
-    ev = evaluate(samples, config, synthesize, progress)
+    load = load or load_paths
+    samples = load(paths).samples
+    other = other_corpus(samples, recognizer_paths, load)
+    ev = evaluate(samples, config, synthesize, progress, recognizer_samples=other)
     if out_dir:
         report.write(ev, out_dir)
     return ev
