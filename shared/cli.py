@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 from collections.abc import Iterable
 
@@ -77,11 +78,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command. A bad input is one line on stderr and a non-zero exit, never a
+    traceback: commands report what they know; a configuration error or an unexpected
+    exception is caught here (QUILL_TRACEBACK=1 shows where the latter came from)."""
+    from shared.config import ConfigError
+
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except ConfigError as exc:
+        print(f"quill: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:
+        if os.environ.get("QUILL_TRACEBACK"):
+            raise
+        text = " ".join(f"{type(exc).__name__}: {exc}".split())[:500]
+        print(f"quill {args.command}: internal error: {text}", file=sys.stderr)
+        return 70
 
 
 if __name__ == "__main__":

@@ -7,7 +7,9 @@ field names as `Settings` (nested `recorder:` section, optional raw `zenoh:` ove
 
 from __future__ import annotations
 
+import fnmatch
 import os
+import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
@@ -38,6 +40,12 @@ ENV_VARS: dict[str, str] = {
     "QUILL_RECORD_INCLUDE": "comma-separated key expressions the recorder records (quill/**)",
     "QUILL_RECORD_EXCLUDE": "comma-separated key expressions the recorder skips",
 }
+
+# Settings whose name (any segment of a `zenoh:` override path too) matches one of these are
+# secrets: their values never reach a log, an event or a recording (see `redact`).
+SECRET_PATTERNS = ("*password*", "*passwd*", "*secret*", "*key*", "*token*", "*credential*")
+REDACTED = "***"
+_PRIVATE_KEY = re.compile(r"-----BEGIN [A-Z0-9 ]*PRIVATE KEY-----")
 
 _BOOL_TRUE = {"1", "true", "yes", "on"}
 _BOOL_FALSE = {"0", "false", "no", "off", ""}
@@ -85,11 +93,32 @@ class Settings(BaseModel):
     zenoh: dict[str, Any] = Field(default_factory=dict)
 
     def redacted(self) -> dict[str, Any]:
-        """JSON-able dump with secrets replaced, fit for logs and recording metadata."""
-        out = self.model_dump(mode="json")
-        if out.get("password"):
-            out["password"] = "***"
-        return out
+        """JSON-able dump with secrets replaced (`redact`), fit for logs and recording metadata."""
+        return redact(self.model_dump(mode="json"))
+
+
+def is_secret_name(name: str) -> bool:
+    """True if `name` (a field, or a path like `transport/auth/usrpwd/password`) names a
+    secret by SECRET_PATTERNS, whole or in any `/`- or `.`-separated segment."""
+    low = str(name).lower()
+    parts = [low, *re.split(r"[/.]", low)]
+    return any(fnmatch.fnmatchcase(part, pat) for part in parts for pat in SECRET_PATTERNS)
+
+
+def redact(value: Any) -> Any:
+    """A copy of a JSON-able `value` with every secret replaced by REDACTED: values under a
+    key matching SECRET_PATTERNS (at any depth, `zenoh:` override paths included) and any
+    string holding a PEM private key."""
+    if isinstance(value, Mapping):
+        return {
+            k: (REDACTED if v not in (None, "") else v) if is_secret_name(k) else redact(v)
+            for k, v in value.items()
+        }
+    if isinstance(value, list | tuple):
+        return [redact(v) for v in value]
+    if isinstance(value, str) and _PRIVATE_KEY.search(value):
+        return REDACTED
+    return value
 
 
 def _split(value: str, sep: str = ",") -> list[str]:
@@ -145,6 +174,8 @@ def _read_file(path: Path) -> dict[str, Any]:
         loaded = yaml.safe_load(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise ConfigError(f"QUILL_CONFIG={path}: cannot read it ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"QUILL_CONFIG={path}: not a text file (YAML/JSON expected)") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"QUILL_CONFIG={path}: not valid YAML/JSON ({exc})") from None
     if loaded is None:

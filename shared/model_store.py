@@ -13,6 +13,8 @@ from shared.snapshot import Snapshot, SnapshotError, data_fingerprint, decode, e
 
 def snapshot_name(char: str) -> str:
     """File name for a character, safe on case-insensitive file systems: `char-0061.json`."""
+    if not isinstance(char, str) or len(char) != 1:
+        raise ValueError(f"a model is of one character; got {char!r}")
     return f"char-{ord(char):04x}.json"
 
 
@@ -48,12 +50,29 @@ def save(model_dir: Path, payload: bytes, char: str) -> Path:
     return path
 
 
+def load_file(path: Path) -> LoadedModel:
+    """Load one snapshot file; SnapshotError naming the file if it is not the model its name
+    says (`char-0061.json` must hold 'a')."""
+    path = Path(path)
+    try:
+        lm = from_bytes(path.read_bytes())
+    except SnapshotError as exc:
+        raise SnapshotError(f"{path}: {exc}") from None
+    expected = snapshot_name(lm.snapshot.char)
+    if path.name != expected:
+        raise SnapshotError(
+            f"{path}: holds the model of {lm.snapshot.char!r}, which belongs in {expected}; "
+            "rename or retrain it"
+        )
+    return lm
+
+
 def load_dir(model_dir: Path) -> tuple[dict[str, LoadedModel], dict[str, str]]:
     """Every valid snapshot in the folder, and {file: error} for those that are not."""
     models, errors = {}, {}
     for path in sorted(Path(model_dir).glob("char-*.json")):
         try:
-            lm = from_bytes(path.read_bytes())
+            lm = load_file(path)
         except (SnapshotError, OSError) as exc:
             errors[str(path)] = str(exc)
             continue

@@ -71,9 +71,9 @@ def _write_char(args: argparse.Namespace) -> int:
     from shared.snapshot import SnapshotError
     from shared.synthesis import synthesize
 
-    path = Path(args.model) / model_store.snapshot_name(args.char)
     try:
-        lm = model_store.from_bytes(path.read_bytes())
+        path = Path(args.model) / model_store.snapshot_name(args.char)
+        lm = model_store.load_file(path)
         traj = synthesize(lm.model, 1, args.seed, args.deform, height_mm=args.height_mm)[0]
     except FileNotFoundError:
         print(
@@ -82,7 +82,7 @@ def _write_char(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    except (SnapshotError, ValueError) as exc:
+    except (SnapshotError, ValueError, OSError) as exc:
         print(f"write: {exc}", file=sys.stderr)
         return 2
     req = WriteRequest(

@@ -10,7 +10,8 @@ from typing import Any
 from mcap.reader import make_reader
 from mcap.records import Channel, Message
 
-from services.recorder.repair import scan_records
+from services.recorder.mcap_writer import MAGIC
+from services.recorder.repair import RepairError, scan_records
 from services.recorder.session import META_SESSION
 
 
@@ -60,10 +61,28 @@ class RecordingInfo:
         }
 
 
+def check_file(path: Path) -> None:
+    """RepairError naming `path` unless it is a file that starts like an MCAP recording."""
+    path = Path(path)
+    if not path.exists():
+        raise RepairError(f"{path}: no such file")
+    if path.is_dir():
+        raise RepairError(f"{path}: is a folder, not an MCAP recording")
+    try:
+        with open(path, "rb") as stream:
+            head = stream.read(len(MAGIC))
+    except OSError as exc:
+        raise RepairError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    if not head:
+        raise RepairError(f"{path}: is empty, not an MCAP recording")
+    if head != MAGIC:
+        raise RepairError(f"{path}: is not an MCAP recording (bad magic bytes)")
+
+
 def _from_summary(path: Path) -> RecordingInfo | None:
     with open(path, "rb") as stream:
-        reader = make_reader(stream)
         try:
+            reader = make_reader(stream)
             summary = reader.get_summary()
             metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
         except Exception:
@@ -124,28 +143,59 @@ def _from_scan(path: Path) -> RecordingInfo:
 
 
 def recording_info(path: Path) -> RecordingInfo:
-    """Summary of `path`, from its index when complete, else by scanning its intact part."""
+    """Summary of `path`, from its index when complete, else by scanning its intact part.
+
+    RepairError (one line naming the file) when it is no recording at all."""
     path = Path(path)
-    return _from_summary(path) or _from_scan(path)
+    check_file(path)
+    try:
+        return _from_summary(path) or _from_scan(path)
+    except RepairError:
+        raise
+    except Exception as exc:  # a damaged file the mcap library trips over
+        raise RepairError(f"{path}: unreadable ({type(exc).__name__}: {exc})"[:500]) from None
 
 
-def list_recordings(folder: Path) -> list[RecordingInfo]:
-    """Every `*.mcap` in `folder`, oldest name first."""
-    return [recording_info(p) for p in sorted(Path(folder).glob("*.mcap"))]
+def list_recordings(folder: Path) -> tuple[list[RecordingInfo], list[str]]:
+    """Every `*.mcap` in `folder`, oldest name first, and one line per file that is not one."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise RepairError(
+            f"{folder}: is not a folder" if folder.exists() else f"{folder}: no such folder"
+        )
+    infos, problems = [], []
+    for p in sorted(folder.glob("*.mcap")):
+        try:
+            infos.append(recording_info(p))
+        except RepairError as exc:
+            problems.append(str(exc))
+    return infos, problems
 
 
 def messages(path: Path) -> Iterator[tuple[Channel, Message]]:
-    """(channel, message) of `path` in log-time order; of an incomplete file, its intact part."""
+    """(channel, message) of `path` in log-time order; of an incomplete file, its intact part.
+
+    RepairError (naming the file) when it is no recording or its index lies about it."""
+    check_file(path)
     with open(path, "rb") as stream:
-        reader = make_reader(stream)
         try:
+            reader = make_reader(stream)
             indexed = reader.get_summary() is not None
         except Exception:  # no footer: a truncated file
             indexed = False
         if indexed:
-            for _schema, channel, message in reader.iter_messages(log_time_order=True):
+            items = reader.iter_messages(log_time_order=True)
+            while True:
+                try:
+                    _schema, channel, message = next(items)
+                except StopIteration:
+                    return
+                except Exception as exc:
+                    raise RepairError(
+                        f"{path}: damaged ({type(exc).__name__}: {exc}); "
+                        "try `quill recordings repair`"[:500]
+                    ) from None
                 yield channel, message
-            return
     scan, records = scan_records(Path(path))
     for record in records:
         if isinstance(record, Message) and record.channel_id in scan.channels:

@@ -46,12 +46,14 @@ def _list(args: argparse.Namespace) -> int:
     from services.recorder.catalog import list_recordings
 
     folder = Path(args.dir) if args.dir else load_settings().recordings_dir
-    infos = list_recordings(folder)
+    infos, problems = list_recordings(folder)
+    for problem in problems:
+        print(f"quill recordings list: {problem}", file=sys.stderr)
     if args.json:
         for info in infos:
             print(json.dumps(info.to_dict()))
-        return 0
-    if not infos:
+        return 1 if problems else 0
+    if not infos and not problems:
         print(f"no recordings in {folder}")
     for info in infos:
         state = "ok" if info.complete else "INCOMPLETE (repair it)"
@@ -59,7 +61,7 @@ def _list(args: argparse.Namespace) -> int:
             f"{info.path.name}  {_when(info.start_ns)}  {info.duration_s:9.2f} s  "
             f"{info.messages:9d} msgs  {info.size / 1e6:8.2f} MB  {state}"
         )
-    return 0
+    return 1 if problems else 0
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -127,6 +129,8 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _guard(func):
+    from services.recorder.repair import RepairError
+
     def run(args: argparse.Namespace) -> int:
         try:
             return func(args)
@@ -136,6 +140,12 @@ def _guard(func):
         except FileNotFoundError as exc:
             print(f"quill: {exc.filename}: no such file", file=sys.stderr)
             return 2
+        except RepairError as exc:  # not a recording, or damaged: the message names the file
+            print(f"quill: {exc}", file=sys.stderr)
+            return 1
+        except OSError as exc:
+            print(f"quill: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+            return 1
 
     return run
 

@@ -125,4 +125,10 @@ def export(path: Path, fmt: str, out: Path | None = None) -> tuple[Path, int]:
     if fmt not in ("png", "svg"):
         raise ValueError(f"format {fmt!r} unsupported; use png or svg")
     out = Path(out) if out else Path(path).with_suffix(f".{fmt}")
-    return out, render(collect(Path(path)), out, fmt)
+    drawing = collect(Path(path))
+    if not drawing.letters and not (drawing.ink or drawing.result_ink):
+        raise ValueError(f"{path}: nothing to draw (no strokes and no ink in the recording)")
+    try:
+        return out, render(drawing, out, fmt)
+    except OSError as exc:
+        raise ValueError(f"{out}: cannot write it ({exc.strerror or exc})") from None

@@ -47,7 +47,7 @@ def cmd_stats(args: argparse.Namespace) -> int:
     console = Console()
     try:
         res = load_paths(args.data, use_cache=not args.no_cache)
-    except (NoDataError, FileNotFoundError, DataFormatError) as exc:
+    except (NoDataError, OSError, DataFormatError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     s = res.samples

@@ -70,9 +70,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     from shared import model_store
     from shared.training import select, train
 
+    out_dir = Path(args.out)
+    if out_dir.exists() and not out_dir.is_dir():
+        return _err(f"--out {out_dir}: is a file; give a folder for the model snapshots")
     try:
         res = load_paths(args.data)
-    except (NoDataError, FileNotFoundError, DataFormatError) as exc:
+    except (NoDataError, OSError, DataFormatError) as exc:
         return _err(str(exc))
     samples = select(res.samples, args.chars, args.writers)
     if not samples:
@@ -87,8 +90,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     }
     t0 = time.perf_counter()
     out = train(samples, params)
-    for char, payload in out.snapshots.items():
-        model_store.save(Path(args.out), payload, char)
+    try:
+        for char, payload in out.snapshots.items():
+            model_store.save(out_dir, payload, char)
+    except OSError as exc:
+        return _err(f"--out {out_dir}: cannot write the snapshots ({exc.strerror or exc})")
     dt = time.perf_counter() - t0
     print(
         f"trained {len(out.snapshots)} characters from {len(samples)} samples in {dt:.1f} s "
@@ -102,14 +108,18 @@ def cmd_train(args: argparse.Namespace) -> int:
 def load_model(model_dir: str, char: str):
     from shared import model_store
 
-    path = Path(model_dir) / model_store.snapshot_name(char)
+    path = Path(model_dir) / model_store.snapshot_name(char)  # ValueError unless one char
+    if not Path(model_dir).is_dir():
+        raise FileNotFoundError(
+            f"--model {model_dir}: no such folder; train one with `quill train`"
+        )
     if not path.exists():
         have, _ = model_store.load_dir(Path(model_dir))
         raise FileNotFoundError(
             f"no model for {char!r} in {model_dir} (has: {''.join(sorted(have)) or 'none'}); "
             f"train it with `quill train --chars {char} --out {model_dir}`"
         )
-    return model_store.from_bytes(path.read_bytes())
+    return model_store.load_file(path)
 
 
 def cmd_sample(args: argparse.Namespace) -> int:
@@ -120,7 +130,7 @@ def cmd_sample(args: argparse.Namespace) -> int:
     try:
         deform = normalize(args.deform)
         lm = load_model(args.model, args.char)
-    except (FileNotFoundError, ValueError) as exc:
+    except (OSError, ValueError) as exc:  # SnapshotError is a ValueError
         return _err(str(exc))
     if args.format == "json":
         return _sample_json(args, lm, deform)

@@ -7,7 +7,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from shared.datasets.uji import is_uji_v1, is_uji_v2, load_uji_v1, load_uji_v2
-from shared.samples import LoadResult, Skip
+from shared.samples import DataFormatError, LoadResult, Skip
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 DATA_HINT = (
@@ -47,6 +47,8 @@ def _is_unipen_root(path: Path) -> bool:
 
 def load_path(path: Path, *, use_cache: bool = True) -> LoadResult:
     """Load one file or folder; a folder may hold several datasets (e.g. shared/data)."""
+    if not (path.is_file() or path.is_dir()):
+        raise DataFormatError(path, None, "is neither a data file nor a folder (a device?)")
     if path.is_file():
         if is_uji_v2(path):
             return load_uji_v2(path)

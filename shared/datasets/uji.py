@@ -60,12 +60,17 @@ def load_uji_v1(path: Path) -> LoadResult:
     m = re.search(r"w(\d+)$", path.name)
     writer = f"uji-w{m.group(1)}" if m else f"uji-{path.name}"
     char, start, strokes, cur = None, 0, [], None
+    down_at, lineno = 0, 0
     with open(path, errors="replace") as fh:
-        for lineno, raw in enumerate(fh, 1):
+        for lineno, raw in enumerate(fh, 1):  # noqa: B007 (lineno is used after the loop)
             line = raw.strip()
             if not line:
                 continue
             if line.startswith(".SEGMENT"):
+                if cur is not None:
+                    raise DataFormatError(
+                        path, lineno, f"the stroke begun at line {down_at} has no .PEN_UP"
+                    )
                 if char is not None:
                     _finish(out, path, start, char, writer, f"{writer}:{start}", strokes)
                 seg = _SEGMENT.match(line)
@@ -75,7 +80,11 @@ def load_uji_v1(path: Path) -> LoadResult:
             elif line.startswith(".PEN_DOWN"):
                 if char is None:
                     raise DataFormatError(path, lineno, ".PEN_DOWN before any .SEGMENT")
-                cur = []
+                if cur is not None:
+                    raise DataFormatError(
+                        path, lineno, f"the stroke begun at line {down_at} has no .PEN_UP"
+                    )
+                cur, down_at = [], lineno
                 strokes.append(cur)
             elif line.startswith(".PEN_UP"):
                 cur = None
@@ -88,6 +97,10 @@ def load_uji_v1(path: Path) -> LoadResult:
                 cur.append((float(pt.group(1)), float(pt.group(2))))
             elif char is not None and not line.startswith("//"):
                 raise DataFormatError(path, lineno, f"coordinates outside .PEN_DOWN: {line!r}")
+    if cur is not None:  # cut short: a shorter letter must not pass for the real one
+        raise DataFormatError(
+            path, lineno, f"the file ends inside the stroke begun at line {down_at} (truncated?)"
+        )
     if char is not None:
         _finish(out, path, start, char, writer, f"{writer}:{start}", strokes)
     return out

@@ -27,6 +27,16 @@ def limit_error(code: str, message: str) -> PydanticCustomError:
     return PydanticCustomError(_LIMIT_PREFIX + code, message)
 
 
+def errors_text(exc: ValidationError, limit: int = 8) -> str:
+    """One line: `field.path: what is wrong; ...` for the first `limit` problems."""
+    parts = []
+    for err in exc.errors()[:limit]:
+        where = ".".join(str(p) for p in err["loc"]) or "message"
+        parts.append(f"{where}: {err['msg']}")
+    more = len(exc.errors()) - limit
+    return "; ".join(parts) + (f"; and {more} more" if more > 0 else "")
+
+
 def error_code(exc: ValidationError) -> str:
     """The reply code of a failed validation: a limit code if one was broken, else bad_json
     or invalid."""
@@ -89,9 +99,11 @@ class Message(BaseModel):
         try:
             return cls.model_validate_json(payload)
         except ValidationError as exc:
-            raise MessageError(error_code(exc), f"{cls.SCHEMA}: {exc}") from None
+            text = f"{cls.SCHEMA}: {errors_text(exc)}"
+            raise MessageError(error_code(exc), " ".join(text.split())[:4096]) from None
         except ValueError as exc:  # e.g. a JSON number too large for any type
-            raise MessageError("bad_json", f"{cls.SCHEMA}: {exc}"[:4096]) from None
+            text = f"{cls.SCHEMA}: {exc}"
+            raise MessageError("bad_json", " ".join(text.split())[:4096]) from None
 
     @classmethod
     def json_schema(cls) -> dict[str, Any]:
