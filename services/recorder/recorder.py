@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from services.recorder.session import RecordingFile, new_session_id
-from shared.config import Settings
+from shared.config import Settings, redact
 from shared.messages.base import MessageError
 from shared.messages.events import ErrorReply
 from shared.messages.recorder import HEALTH_OK, HEALTH_WRITE_ERROR, RecorderStatus
@@ -241,7 +241,7 @@ class Recorder:
         if self._file is not None:
             return self._status()
         self._label = label
-        info = {**self._info, "label": label, "config": self.settings.redacted()}
+        info = redact({**self._info, "label": label, "config": self.settings.redacted()})
         try:
             self._file = RecordingFile.create(
                 self.folder, session_id, part, self.settings.recorder.chunk_bytes, info
