@@ -16,7 +16,9 @@ inside a leaf instead of from the leaf mean:
 - its spread: the factor F_a = (Z_N - mean_N)^T / sqrt(|N_a| - 1) of the neighbourhood's joint
   covariance, so that all strokes move together under one draw eps (stroke j takes rows
   200 j .. 200 j + 199 of F_a);
-- its durations: the mean and the standard deviation over N_a of every stroke's duration.
+- its durations: the mean and the standard deviation over N_a of every stroke's duration;
+- its size: the mean millimetres per normalized unit of the centre's members (writers write
+  letters of very different sizes; one median size for all is a tell).
 
 Members the ensemble finds least likely (the outlier_share of lowest Eq. 4 log-density: a
 letter cut from a word, a slip, another character) anchor nothing; with more members left than
@@ -37,13 +39,15 @@ STROKE_DIM = 2 * N_POINTS
 @dataclass(frozen=True)
 class Anchors:
     """A anchors of one stroke count S: centres (A, 200 S), factors (A, 200 S, r) zero-padded,
-    member (A,) index of each anchor's training letter, duration mean and sd (A, S)."""
+    member (A,) index of each anchor's training letter, duration mean and sd (A, S), scale
+    (A,) mm per normalized unit."""
 
     member: np.ndarray
     centre: np.ndarray
     factor: np.ndarray
     duration_mean: np.ndarray
     duration_sd: np.ndarray
+    scale: np.ndarray
 
     @property
     def n_strokes(self) -> int:
@@ -70,6 +74,7 @@ class Anchors:
             "anchor_factor": self.factor,
             "anchor_duration_mean": self.duration_mean,
             "anchor_duration_sd": self.duration_sd,
+            "anchor_scale": self.scale,
         }
 
     @classmethod
@@ -80,6 +85,7 @@ class Anchors:
             a["anchor_factor"],
             a["anchor_duration_mean"],
             a["anchor_duration_sd"],
+            a["anchor_scale"],
         )
         A, d = out.centre.shape
         S = d // STROKE_DIM
@@ -89,6 +95,7 @@ class Anchors:
             or out.member.shape != (A,)
             or out.duration_mean.shape != (A, S)
             or out.duration_sd.shape != (A, S)
+            or out.scale.shape != (A,)
         ):
             raise ValueError("anchor arrays have inconsistent shapes")
         return out
@@ -103,6 +110,7 @@ def smallest_leaves(leaf_of: np.ndarray, leaf_sizes: np.ndarray) -> np.ndarray:
 def find_anchors(
     X: np.ndarray,
     durations: np.ndarray,
+    scales: np.ndarray,
     leaf_members: list[np.ndarray],
     leaf_of: np.ndarray | None,
     *,
@@ -113,7 +121,8 @@ def find_anchors(
     n_neighbours: int,
     random_state: int | None = 0,
 ) -> Anchors:
-    """Anchors of the letters X (n, 200 S) with durations (n, S) (see the module docstring).
+    """Anchors of the letters X (n, 200 S) with durations (n, S) and mm scales (n,) (see the
+    module docstring).
 
     leaf_members / leaf_of: the fitted ensemble's leaves and each member's leaf per tree
     (leaf_of None: one leaf holding everything, as for the single-Gaussian baseline);
@@ -135,7 +144,7 @@ def find_anchors(
     r = max(1, min(n_neighbours, n) - 1)
     A, d, S = len(members), X.shape[1], durations.shape[1]
     centre, factor = np.empty((A, d)), np.zeros((A, d, r))
-    d_mean, d_sd = np.empty((A, S)), np.empty((A, S))
+    d_mean, d_sd, scale = np.empty((A, S)), np.empty((A, S)), np.empty(A)
     for a, i in enumerate(members.tolist()):
         pool = leaf_members[home[i]]
         order = pool[np.argsort(np.linalg.norm(X[pool] - X[i], axis=1), kind="stable")]
@@ -146,7 +155,8 @@ def find_anchors(
             factor[a, :, : len(near) - 1] = _span_factor(Z)
         d_mean[a] = durations[order[:anchor_size]].mean(axis=0)
         d_sd[a] = durations[near].std(axis=0)
-    return Anchors(members, centre, factor, d_mean, d_sd)
+        scale[a] = scales[order[:anchor_size]].mean()
+    return Anchors(members, centre, factor, d_mean, d_sd, scale)
 
 
 def _span_factor(Z: np.ndarray) -> np.ndarray:

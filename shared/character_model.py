@@ -107,10 +107,12 @@ class CharacterModel:
         self.stroke_count_probs_ = counts / counts.sum()
         self.models_: dict[int, Any] = {}
         self.durations_: dict[int, np.ndarray] = {}
+        self.scales_: dict[int, np.ndarray] = {}
         params = {"random_state": self.random_state, **self.params}
         for S, g in groups.items():
             self.models_[S] = make_estimator(self.estimator, params).fit(letter_vectors(g))
             self.durations_[S] = np.array([p.durations for p in g])
+            self.scales_[S] = np.array([p.norm.scale for p in g])
         self.scale_mm_ = float(np.median([p.norm.scale for g in groups.values() for p in g]))
         self.n_train_ = int(counts.sum())
         self.anchors_: dict[int, Anchors] = {}
@@ -128,6 +130,7 @@ class CharacterModel:
             anchors = find_anchors(
                 model.X_,
                 self.durations_[S],
+                self.scales_[S],
                 getattr(model, "leaf_members_", [np.arange(len(model.X_))]),
                 getattr(model, "leaf_of_", None),
                 log_density=model.score_samples(model.X_),

@@ -63,6 +63,7 @@ class Draw:
     durations: np.ndarray  # (S,) seconds of each stroke's grid span
     covs: list[np.ndarray]  # (N, 2, 2) per stroke
     params: list[np.ndarray | None]  # (K, 6) phase-domain components per stroke, or None
+    scale_mm: float | None = None  # mm per normalized unit (None: the model's median)
 
 
 @dataclass
@@ -163,9 +164,10 @@ def draw(
     out: list[Draw | None] = [None] * n
     for S in sorted(set(counts.tolist())):
         idx = np.flatnonzero(counts == S) if len(counts) > 1 else [0]
-        strokes = _draw_kinematic(model, S, len(idx), rng, specs, noise, timing_noise)
-        if strokes is None:
-            strokes = _draw_positions(model, S, len(idx), rng)
+        got = _draw_kinematic(model, S, len(idx), rng, specs, noise, timing_noise)
+        strokes, scales = (
+            got if got is not None else (_draw_positions(model, S, len(idx), rng), None)
+        )
         M = _letter_deform(strokes, specs)
         _style(strokes, rng, STYLE_NOISE if style_noise is None else style_noise, M)
         durations = np.array([b.durations for b in strokes]).T
@@ -175,6 +177,7 @@ def draw(
                 durations[a],
                 [b.covs[a] for b in strokes],
                 [None if b.params is None else b.params[a] for b in strokes],
+                None if scales is None else float(scales[a]),
             )
     return out  # type: ignore[return-value]
 
@@ -268,9 +271,9 @@ def _draw_positions(
 
 def _draw_kinematic(
     model: CharacterModel, S: int, n: int, rng, specs, noise, timing_noise
-) -> list[StrokeBatch] | None:
-    """Letters from anchors: one anchor and one eps per letter, shared by all its strokes;
-    None when the stroke count has no kinematic anchors."""
+) -> tuple[list[StrokeBatch], np.ndarray] | None:
+    """Letters from anchors: one anchor and one eps per letter, shared by all its strokes, and
+    the anchors' mm scales (n,); None when the stroke count has no kinematic anchors."""
     anchors = model.anchors_.get(S)
     kins = [model.kinematics_.get((S, j)) for j in range(S)]
     if anchors is None or any(k is None for k in kins):
@@ -299,7 +302,7 @@ def _draw_kinematic(
                 params, start, residual, None, grid_end, T[:, j] * grid_end / PHASE_END, covs
             )
         )
-    return out
+    return out, anchors.scale[units]
 
 
 def _leaf_covs(est, S: int, leaves: np.ndarray) -> np.ndarray:
@@ -370,6 +373,14 @@ def synthesize(
     if speed <= 0:
         raise ValueError("speed must be > 0")
     return [
-        place(model.char_, d.strokes, d.durations, model.scale_mm_, height_mm, speed, d.covs)
+        place(
+            model.char_,
+            d.strokes,
+            d.durations,
+            d.scale_mm or model.scale_mm_,
+            height_mm,
+            speed,
+            d.covs,
+        )
         for d in draw(model, count, seed, specs, noise, timing_noise, style_noise)
     ]
