@@ -8,11 +8,13 @@ inside a leaf instead of from the leaf mean:
 
 - anchor a belongs to member i (members uniform: a tree uniform, then the leaf of i in it, is
   Eq. 4's leaf probability |D_k| / |D|);
-- its neighbourhood N_a: the n_neighbours members nearest to i (Euclidean in joint position
-  space, i included) within the smallest leaf of the ensemble that holds i: one style, by the
-  ensemble's own partition;
+- its neighbourhood N_a: the members nearest to i (Euclidean in joint position space, i
+  included) within the smallest leaf of the ensemble that holds i, at most n_neighbours and
+  none further than radius x the distance d_1 from i to its nearest other member: one style
+  (with few letters, the nth nearest is already another way of writing it: an 'x' begun with
+  the other diagonal, whose blend is no letter);
 - its centre: the mean of the anchor_size members of N_a nearest to i (1 = the member itself;
-  larger sizes never carry one person's letter into a snapshot, at some blending);
+  larger sizes keep one person's letter out of a snapshot where a close neighbour exists);
 - its spread: the factor F_a = (Z_N - mean_N)^T / sqrt(|N_a| - 1) of the neighbourhood's joint
   covariance, so that all strokes move together under one draw eps (stroke j takes rows
   200 j .. 200 j + 199 of F_a);
@@ -119,6 +121,7 @@ def find_anchors(
     max_anchors: int,
     anchor_size: int,
     n_neighbours: int,
+    radius: float = 1.5,
     random_state: int | None = 0,
 ) -> Anchors:
     """Anchors of the letters X (n, 200 S) with durations (n, S) and mm scales (n,) (see the
@@ -147,7 +150,10 @@ def find_anchors(
     d_mean, d_sd, scale = np.empty((A, S)), np.empty((A, S)), np.empty(A)
     for a, i in enumerate(members.tolist()):
         pool = leaf_members[home[i]]
-        order = pool[np.argsort(np.linalg.norm(X[pool] - X[i], axis=1), kind="stable")]
+        dist = np.linalg.norm(X[pool] - X[i], axis=1)
+        rank = np.argsort(dist, kind="stable")
+        within = dist[rank] <= radius * dist[rank[min(1, len(rank) - 1)]] + 1e-12
+        order = pool[rank[within]]
         near = order[:n_neighbours]
         centre[a] = X[order[:anchor_size]].mean(axis=0)
         if len(near) > 1:

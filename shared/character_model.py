@@ -27,7 +27,9 @@ LAYOUT = "letters/2"  # one joint model per stroke count, with anchors (state["l
 MAX_ANCHORS = 160  # anchors per stroke count (a seeded subset of larger groups)
 ANCHOR_SIZE = 3  # members averaged into an anchor's centre (no one person's letter)
 N_NEIGHBOURS = 6  # members whose spread an anchor carries
+RADIUS = 1.5  # neighbours no further than this many times the nearest one
 OUTLIER_SHARE = 0.1  # least likely members, which anchor nothing
+
 
 ESTIMATORS: dict[str, type] = {
     "ensemble": EnsembleIOC,
@@ -75,6 +77,7 @@ class CharacterModel:
         max_anchors: int = MAX_ANCHORS,
         anchor_size: int = ANCHOR_SIZE,
         n_neighbours: int = N_NEIGHBOURS,
+        radius: float = RADIUS,
         **params: Any,
     ) -> None:
         self.estimator = estimator
@@ -84,6 +87,7 @@ class CharacterModel:
         self.max_anchors = max_anchors
         self.anchor_size = anchor_size
         self.n_neighbours = n_neighbours
+        self.radius = radius
         self.params = params
 
     def fit(self, items: Sequence[Prepared]) -> CharacterModel:
@@ -138,6 +142,7 @@ class CharacterModel:
                 max_anchors=self.max_anchors,
                 anchor_size=self.anchor_size,
                 n_neighbours=self.n_neighbours,
+                radius=self.radius,
                 random_state=self.random_state,
             )
             self.anchors_[S] = anchors
@@ -207,6 +212,7 @@ class CharacterModel:
                 "max_anchors": self.max_anchors,
                 "anchor_size": self.anchor_size,
                 "n_neighbours": self.n_neighbours,
+                "radius": self.radius,
             },
             "params": self.params,
             "scale_mm": self.scale_mm_,
