@@ -6,6 +6,8 @@ import sys
 
 import pytest
 
+from shared.evaluation.judge import PANEL
+
 
 @pytest.fixture(scope="module")
 def report(tmp_path_factory, uji_v1_dir):
@@ -48,7 +50,7 @@ def test_eval_writes_json_and_html(report):
     assert html.count("data:image/png;base64,") >= 4 and "<script" not in html
     assert (out / "figures" / "grid_a_labelled.png").stat().st_size > 1000
     assert set(doc["figures_answer_key"]["a"]) == {"human", "quill"}
-    assert set(nat["judges"]) == {"boosting", "knn", "logistic"}
+    assert set(nat["judges"]) == set(PANEL)
     assert nat["accuracy"] == max(v["accuracy"] for v in nat["judges"].values())
     blind = doc["blind_grid_key"]
     assert blind and all(row.count("quill") == row.count("human") > 0 for row in blind.values())

@@ -143,6 +143,31 @@ def test_char_standardizer_z_scores_within_character():
     assert np.isfinite(unseen).all()  # unseen character: pooled statistics
 
 
+def test_stroke_count_standardizer_z_scores_within_character_and_count():
+    rng = np.random.default_rng(0)
+    chars = np.repeat(["a", "b"], 400)
+    counts = np.tile(np.repeat([1, 2], 200), 2)
+    X = np.column_stack([np.where(counts == 2, 5.0, 0.0) + rng.normal(size=800)])
+    ref = np.arange(800) % 2 == 0
+    st = judge.StrokeCountStandardizer(shrink=0.5).fit(X, chars, counts, ref)
+    Z = st.transform(X, chars, counts)
+    for c in "ab":
+        for n in (1, 2):
+            rows = (chars == c) & (counts == n) & ref
+            assert abs(Z[rows].mean()) < 0.05 and Z[rows].std() == pytest.approx(1.0, abs=0.05)
+    unseen = st.transform(X[:3], np.array(["a"] * 3), np.array([3] * 3))  # the char's
+    assert np.isfinite(unseen).all()
+
+
+def test_density_scores_find_a_spread_out_class_and_marginalize_absent_columns():
+    rng = np.random.default_rng(0)
+    Z_tr = np.vstack([rng.normal(size=(300, 2)), 3 * rng.normal(size=(300, 2))])
+    y_tr = np.repeat([0, 1], 300)
+    Z_te = np.array([[0.0, 0.0], [4.0, -4.0], [0.0, np.nan], [np.nan, np.nan]])
+    s = judge._density_scores(Z_tr, y_tr, Z_te, (0.5,))[0]
+    assert s[0] < 0.3 and s[1] > 0.9 and s[2] < 0.5 and s[3] == 0.5
+
+
 def test_knn_scores_are_class_balanced_distances():
     X_tr = np.array([[0.0], [0.2], [5.0], [5.2]])
     y_tr = np.array([0, 0, 1, 1])

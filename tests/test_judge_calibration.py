@@ -26,13 +26,17 @@ TEST_SETS = [
     {"uji-w01", "uji-w02", "uji-w06", "uji-w08"},
 ]
 # 5-choice accuracy each known-bad generator reaches with the best judge (UJI, split 0, 20
-# letters). The brief's target is 0.8 for all; measured: constant_speed 1.00, blend 0.81,
-# narrow 0.51, displaced 0.23 (AUC 0.75: only 2+-stroke letters are displaced, so the pooled
-# AUC partly sees which letters have 2 strokes, while 5-choice, within a letter, barely finds
-# the shift). The thresholds below sit a little under what is reached, to catch regressions.
+# letters). The brief's target is 0.8 for all; measured: constant_speed 1.00 (boosting), blend
+# 0.78 (boosting), narrow 0.50 (boosting, logistic; density 0.45), displaced 0.45 (density;
+# boosting 0.34 with the junction features, 0.23 before them). narrow and displaced stay far
+# from 0.8: x 0.8 is an affine change that writers make themselves (letter aspect varies
+# between writers by about 1.2 x the shift), and a 0.2 U move in a random direction is about
+# 1.5 sd of where writers put stroke 2. A judge trained leave-one-writer-out on all 9 writers
+# (twice the training writers of this split) reaches about the same: narrow 0.44, displaced
+# 0.50. The thresholds below sit a little under what is reached, to catch regressions.
 DETECT = {
     "blend": 0.72,
-    "displaced": 0.15,
+    "displaced": 0.38,
     "narrow": 0.42,
     "constant_speed": 0.95,
 }
@@ -110,7 +114,7 @@ def test_known_bad_generators_are_found(known, generator):
     name, best = judge.best_judge(known[generator])
     assert best.trials.n >= 50
     assert best.trials.accuracy >= DETECT[generator], (name, best.trials.accuracy)
-    assert best.c2st[1] > 0.7
+    assert max(r.c2st[1] for r in known[generator].values()) > 0.7  # as the report's best_auc
 
 
 def test_best_judge_picks_the_highest_accuracy(known):

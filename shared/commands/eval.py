@@ -29,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     ev.add_argument(
         "--judges",
         default=None,
-        help="comma-separated judges of the panel (default: boosting,knn,logistic; the "
+        help="comma-separated judges of the panel (default: boosting,knn,logistic,density; the "
         "headline is the best of them)",
     )
     ev.add_argument(

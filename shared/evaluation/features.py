@@ -38,7 +38,11 @@ Columns (prefix -> group of `feature_groups`):
   dimensionless jerk;
 - ``rel_`` (strokes): for stroke j = 2 .. 1 + N_REL relative to stroke 1, in units of U: start,
   centroid, jump from the end of stroke j - 1, log size ratio (bounding-box diagonal), direction
-  (cos, sin) of its start-to-end chord, log duration ratio; NaN when the letter has no stroke j.
+  (cos, sin) of its start-to-end chord, log duration ratio; its junctions with the strokes
+  before it, as log(gap / U + GAP_FLOOR): the gap from its start, from its end and its smallest
+  gap (0 where it touches or crosses them), the gaps from the start and the end of stroke 1 to
+  it; where the closest approach to stroke 1 lies along stroke j and along stroke 1 (0..1).
+  NaN when the letter has no stroke j.
 """
 
 from __future__ import annotations
@@ -55,6 +59,8 @@ N_SHAPE = 32
 N_PROFILE = 16
 N_TRAJ = 24
 N_REL = 2
+N_REL_COLS = 17
+GAP_FLOOR = 0.02  # letter sizes: gaps below this count as touching
 DT = 0.012  # s: the common time step of the kinematic features
 LAGS = (1, 2, 4, 8)
 _EPS = 1e-9
@@ -244,15 +250,25 @@ def _kinematics(p: Prepared, strokes_mm: np.ndarray, size: float) -> dict[str, n
     }
 
 
+def _log_gap(d: np.ndarray | float) -> np.ndarray | float:
+    """log(distance / U + GAP_FLOOR): touching (0) and a near miss stay apart."""
+    return np.log(d + GAP_FLOOR)
+
+
 def _relations(strokes_mm: np.ndarray, durations: np.ndarray, size: float) -> np.ndarray:
-    """Stroke j = 2 .. 1 + N_REL relative to stroke 1, in letter-size units (NaN if absent)."""
-    out = np.full((N_REL, 10), np.nan)
+    """Stroke j = 2 .. 1 + N_REL relative to stroke 1 (and the strokes before it), in
+    letter-size units (NaN if absent)."""
+    out = np.full((N_REL, N_REL_COLS), np.nan)
     first = strokes_mm[0]
     diag = lambda s: float(np.linalg.norm(np.ptp(s, axis=0))) + _EPS  # noqa: E731
     for j in range(1, min(len(strokes_mm), N_REL + 1)):
         s = strokes_mm[j]
         chord = s[-1] - s[0]
         angle = np.arctan2(chord[1], chord[0])
+        before = strokes_mm[:j].reshape(-1, 2)
+        d = np.sqrt(((s[:, None] - before[None]) ** 2).sum(-1)) / size  # (100, 100 j)
+        d1 = d[:, : len(first)]  # to stroke 1
+        i, k = np.unravel_index(np.argmin(d1), d1.shape)
         out[j - 1] = np.concatenate(
             [
                 (s[0] - first[0]) / size,
@@ -261,6 +277,9 @@ def _relations(strokes_mm: np.ndarray, durations: np.ndarray, size: float) -> np
                 [np.log(diag(s) / diag(first))],
                 [np.cos(angle), np.sin(angle)],
                 [np.log((durations[j] + _EPS) / (durations[0] + _EPS))],
+                _log_gap(np.array([d[0].min(), d[-1].min(), d.min()])),
+                _log_gap(np.array([d1[:, 0].min(), d1[:, -1].min()])),
+                [i / (len(s) - 1), k / (len(first) - 1)],
             ]
         )
     return out.reshape(-1)
@@ -326,6 +345,13 @@ def _names() -> tuple[str, ...]:
             "dir_cos",
             "dir_sin",
             "log_duration",
+            "gap_start",
+            "gap_end",
+            "gap_min",
+            "gap_first_start",
+            "gap_first_end",
+            "near_pos",
+            "near_pos_first",
         )
     ]
     return tuple(

@@ -19,12 +19,22 @@ The panel (`PANEL`):
   that character (class-balanced, continuous); k from `KNN_GRID`.
 - ``logistic``: L2 logistic regression on the standardized features plus per-character
   z-scores, C from `LOGISTIC_GRID`.
+- ``density``: a Gaussian density per class (real, synthetic), pooled over characters, on
+  per-(character, stroke count) z-scores of a few geometric features (`DENSITY_PREFIXES`:
+  width, height, aspect, path length; centroid of strokes 2 and 3 relative to stroke 1 and
+  their gaps to the strokes before them); score sigmoid(log p_S - log p_R), each row on its
+  observed columns (an absent stroke is marginalized out). The covariance, from
+  pairwise-complete moments, is shrunk towards its diagonal (`DENSITY_GRID`). It sees a
+  spread-out synthetic class (strokes moved in random directions) as well as a shifted one.
 
 Per-character z-scores: z_ij = (x_ij - m_cj) / s_cj with m_cj the mean of feature j over the
 real training rows of character c and s_cj^2 = (n_c v_cj + K v_j) / (n_c + K) the within-
 character variance shrunk towards the pooled within-character variance v_j (K = SHRINK);
 only the judge's training rows enter. A pooled judge then sees "narrower than usual for this
 letter" directly.
+The density judge's z-scores are per (character, stroke count) (`StrokeCountStandardizer`),
+mean and variance shrunk towards the character's (K = SHRINK rows): stroke 2 of a 2-stroke
+'E' is not stroke 2 of a 4-stroke one.
 
 - 5-choice trial (the paper's test): 4 held-out human samples and 1 synthesized one of the same
   character; the judge picks the one it scores most synthetic. Chance is 0.2.
@@ -47,11 +57,11 @@ from sklearn.pipeline import Pipeline, make_pipeline
 from sklearn.preprocessing import StandardScaler
 from threadpoolctl import threadpool_limits
 
-from shared.evaluation.features import TRAJECTORY_PREFIXES, feature_matrix
+from shared.evaluation.features import TRAJECTORY_PREFIXES, feature_matrix, feature_names
 from shared.evaluation.features import columns as feature_columns
 from shared.preprocessing import Prepared
 
-PANEL = ("boosting", "knn", "logistic")
+PANEL = ("boosting", "knn", "logistic", "density")
 JUDGES = PANEL
 N_DECOYS = 4
 SHRINK = 4.0
@@ -60,6 +70,14 @@ BOOST_GRID = ((0.1, 7),)  # (learning rate, max leaf nodes); trees from BOOST_ST
 BOOST_STAGES = (25, 50, 100)
 KNN_GRID = (1, 3, 5)
 LOGISTIC_GRID = (0.003, 0.03, 0.3)
+DENSITY_GRID = (0.3, 0.7, 1.0)  # covariance shrinkage towards the diagonal
+DENSITY_PREFIXES = (  # size and the placement of strokes 2, 3: where narrow, displaced show
+    "size_",
+    "rel2_centroid",
+    "rel3_centroid",
+    "rel2_gap",
+    "rel3_gap",
+)
 
 
 def make_judge(kind: str = "logistic", random_state: int | None = 0, **params) -> Pipeline:
@@ -131,6 +149,37 @@ class CharStandardizer:
         return Z
 
 
+class StrokeCountStandardizer:
+    """Per-(character, stroke count) z-scores: mean and variance of the real reference rows of
+    that character written with that many strokes, both shrunk (K = shrink rows) towards the
+    character's own (`CharStandardizer`); a (character, count) never seen: the character's."""
+
+    def __init__(self, shrink: float = SHRINK):
+        self.shrink = shrink
+
+    def fit(self, X, chars, counts, ref) -> StrokeCountStandardizer:
+        self.char_ = CharStandardizer(self.shrink).fit(X, chars, ref)
+        self.stats_ = {}
+        K = self.shrink
+        for key in set(zip(chars[ref], counts[ref], strict=True)):
+            rows = X[ref & (chars == key[0]) & (counts == key[1])]
+            m_c, s_c = self.char_.means_[key[0]], self.char_.scales_[key[0]]
+            n = np.isfinite(rows).sum(axis=0)
+            m = (np.nansum(rows, axis=0) + K * m_c) / (n + K)
+            v = np.nansum((rows - m) ** 2, axis=0)
+            self.stats_[key] = (m, np.sqrt((v + K * s_c**2) / (n + K)))
+        return self
+
+    def transform(self, X, chars, counts) -> np.ndarray:
+        Z = self.char_.transform(X, chars)
+        for key in set(zip(chars, counts, strict=True)):
+            if key in self.stats_:
+                rows = (chars == key[0]) & (counts == key[1])
+                m, sd = self.stats_[key]
+                Z[rows] = (X[rows] - m) / sd
+        return Z
+
+
 def _design(X_tr, c_tr, y_tr, X_te, c_te, char_z: bool) -> tuple[np.ndarray, np.ndarray]:
     """Raw features, plus per-character z-scores from the real training rows if char_z."""
     if not char_z:
@@ -180,8 +229,71 @@ def _knn_scores(X_tr, y_tr, c_tr, X_te, c_te, ks: Sequence[int]) -> np.ndarray:
     return out
 
 
+def _gaussian(Z: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and covariance of rows Z (NaN = absent; pairwise-complete moments), the covariance
+    shrunk towards its diagonal by lam and floored."""
+    ok = np.isfinite(Z)
+    n = ok.sum(axis=0)
+    mu = np.where(n > 0, np.nansum(Z, axis=0) / np.maximum(n, 1), 0.0)
+    D = np.where(ok, Z - mu, 0.0)
+    pairs = ok.T.astype(float) @ ok.astype(float)
+    C = (D.T @ D) / np.maximum(pairs - 1, 1)
+    d = np.maximum(np.diag(C), 1e-3)
+    C = (1 - lam) * C + lam * np.diag(d) + 1e-3 * np.eye(len(d))
+    w, V = np.linalg.eigh(C)
+    return mu, (V * np.maximum(w, 1e-3)) @ V.T
+
+
+def _log_density(Z: np.ndarray, mu: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Gaussian log density (up to a constant per pattern) of every row on its observed
+    columns (the marginal of the absent ones)."""
+    out = np.zeros(len(Z))
+    ok = np.isfinite(Z)
+    patterns, inv = np.unique(ok, axis=0, return_inverse=True)
+    for k, pat in enumerate(patterns):
+        rows = inv.reshape(-1) == k
+        if not pat.any():
+            continue
+        E = Z[np.ix_(rows, pat)] - mu[pat]
+        Cp = C[np.ix_(pat, pat)]
+        _, logdet = np.linalg.slogdet(Cp)
+        out[rows] = -0.5 * (np.einsum("ij,ij->i", E @ np.linalg.inv(Cp), E) + logdet)
+    return out
+
+
+def _density_scores(Z_tr, y_tr, Z_te, lams: Sequence[float]) -> np.ndarray:
+    """(len(lams), n_te) sigmoid(log p_S - log p_R), Gaussians fitted per class on Z_tr."""
+    out = []
+    for lam in lams:
+        lr = _log_density(Z_te, *_gaussian(Z_tr[y_tr == 0], lam))
+        ls = _log_density(Z_te, *_gaussian(Z_tr[y_tr == 1], lam))
+        out.append(1.0 / (1.0 + np.exp(-np.clip(ls - lr, -30, 30))))
+    return np.array(out)
+
+
+def _stroke_counts(X: np.ndarray) -> np.ndarray:
+    """Stroke count of every feature_matrix row (all 1 for other matrices)."""
+    names = feature_names()
+    if X.shape[1] != len(names):
+        return np.ones(len(X), dtype=int)
+    return np.rint(X[:, names.index("time_n_strokes")]).astype(int)
+
+
+def _density_design(X_tr, c_tr, y_tr, X_te, c_te) -> tuple[np.ndarray, np.ndarray]:
+    """Per-(character, stroke count) z-scores of the density judge's columns."""
+    cols = feature_columns(DENSITY_PREFIXES)
+    if X_tr.shape[1] != len(cols):
+        cols = np.ones(X_tr.shape[1], dtype=bool)
+    n_tr, n_te = _stroke_counts(X_tr), _stroke_counts(X_te)
+    st = StrokeCountStandardizer().fit(X_tr[:, cols], c_tr, n_tr, y_tr == 0)
+    return st.transform(X_tr[:, cols], c_tr, n_tr), st.transform(X_te[:, cols], c_te, n_te)
+
+
 def _candidates(kind, X_tr, y_tr, c_tr, X_te, c_te, random_state, char_z) -> np.ndarray:
     """(n_candidates, n_te) scores of every hyper-parameter candidate of a judge."""
+    if kind == "density":
+        Z_tr, Z_te = _density_design(X_tr, c_tr, y_tr, X_te, c_te)
+        return _density_scores(Z_tr, y_tr, Z_te, DENSITY_GRID)
     if kind == "knn":
         cols = feature_columns(TRAJECTORY_PREFIXES)
         if X_tr.shape[1] != len(cols):  # not a feature_matrix (e.g. a column subset): all
