@@ -89,6 +89,7 @@ class EvalConfig:
     # writer, at most 5)
     calibrate: bool = True  # known-bad generators judged on the first fold (judge calibration)
     recognizer_per_char: int = 600  # recognizer training letters per character (seeded cap)
+    judged_per_char: int = 60  # human letters per character and side a fold judges (seeded cap)
     n_participants: int = 68  # virtual participants for the paper's t-based TOST
     items_per_participant: int = 20
     kin_strokes: int = 120  # strokes re-fitted per set (human, quill), over all folds
@@ -338,16 +339,22 @@ def _fold_deform(fd, models, test, recognizer, cfg, kinds, synthesize, seed) -> 
             fd.deform[kind][amount] = (trials, legibility.read(recognizer, synth))
 
 
-def _fold_sets(fd: FoldData, data: dict) -> dict[str, list[Prepared]]:
-    """The fold's instances of the evaluated characters: prepared once and rendered."""
+def _fold_sets(fd: FoldData, data: dict, cfg: EvalConfig) -> dict[str, list[Prepared]]:
+    """The fold's instances of the evaluated characters: prepared once and rendered; the
+    judged human sets capped at judged_per_char per character (seeded per fold)."""
     tr_w, te_w = set(fd.train_writers), set(fd.test_writers)
     prep, rend = data["prepared"], data["rendered"]
     sel = [i for i, p in enumerate(prep) if p.char in data["chars"]]
+    rng = np.random.default_rng(cfg.seed + 7 * fd.index)
+
+    def judged(items: list[Prepared]) -> list[Prepared]:
+        return [p for g in by_char(items).values() for p in _cap(g, cfg.judged_per_char, rng)]
+
     return {
         "train_p": [prep[i] for i in sel if prep[i].writer in tr_w],
         "test_p": [prep[i] for i in sel if prep[i].writer in te_w],
-        "test": [rend[i] for i in sel if rend[i].writer in te_w],
-        "replay": [rend[i] for i in sel if rend[i].writer in tr_w],
+        "test": judged([rend[i] for i in sel if rend[i].writer in te_w]),
+        "replay": judged([rend[i] for i in sel if rend[i].writer in tr_w]),
     }
 
 
@@ -362,7 +369,7 @@ def _run_fold(
     recognizer: legibility.Recognizer,
 ) -> None:
     """Measure the fold's models against its test writers."""
-    sets, seed = _fold_sets(fd, data), cfg.seed + 1000 * fd.index
+    sets, seed = _fold_sets(fd, data, cfg), cfg.seed + 1000 * fd.index
     label = f"(fold {fd.index + 1})"
     with stages.step("synthesize", label):
         synth = synthesize_prepared(models, cfg.n_synth, seed, None, synthesize)
@@ -386,7 +393,7 @@ def _train(folds: Sequence[FoldData], data: dict, cfg: EvalConfig, stages: Stage
     """Models of every (fold, character), trained in parallel; failures become notes."""
     jobs = []
     for fd in folds:
-        train_p = _fold_sets(fd, data)["train_p"]
+        train_p = _fold_sets(fd, data, cfg)["train_p"]
         groups = by_char(train_p)
         jobs += [(fd.index, c, groups[c]) for c in data["chars"] if c in groups]
     params = {"kinematics": cfg.kinematics, **cfg.train_params}
