@@ -1,7 +1,8 @@
-"""Per-leaf kinematic model (paper Algorithm 2, Eq. 8 read as a push-forward; algorithms.md §4).
+"""Per-unit kinematic model (paper Algorithm 2, Eq. 8 read as a push-forward; algorithms.md §4).
 
-For every distinct leaf k of a stroke model we extract sigma-lognormal parameters from the leaf's
-mean trajectory on the phase grid, f_k = [x0, y0, p_1..p_K] (6K + 2), and push the leaf's
+A unit k is one stroke of an anchor (shared.anchors: a single-style neighbourhood inside a leaf;
+the paper uses the leaf itself). For every unit we extract sigma-lognormal parameters from its
+centre trajectory on the phase grid, f_k = [x0, y0, p_1..p_K] (6K + 2), and push the leaf's
 position covariance forward to parameter space:
     Sigma_f = (J^+ F)(J^+ F)^T,   J = d zeta / d f at f_k (analytic),  J^+ = (J^T J + rho I)^-1 J^T
 with F the factor of the leaf members' own covariance (Sigma_zeta = F F^T, without the shrinkage
@@ -10,7 +11,8 @@ the linearization does not hold across them).
 We use the push-forward, not Eq. 8's information form G^T Sigma_zeta^-1 G: with N_k << 200 the
 leaf covariance is singular and the information form measures the ridge, not the data (§4.1).
 We keep the low-rank factor G_k = J^+ F (P x r), so Sigma_f = G G^T is full and sampling is
-f = f_k + sqrt(s) G eps. Leaves whose extraction fails keep position-space sampling.
+f = f_k + sqrt(s) G eps. Units whose extraction fails are never drawn (a letter with none left
+is drawn in position space).
 
 What the lognormal draw misses is kept in position space, from the members' own trajectories:
     offset    o_k = mu_k - g(f_k)                     (the fit's error on the leaf mean)
