@@ -89,7 +89,8 @@ class EvalConfig:
     # writer, at most 5)
     calibrate: bool = True  # known-bad generators judged on the first fold (judge calibration)
     recognizer_per_char: int = 600  # recognizer training letters per character (seeded cap)
-    judged_per_char: int = 60  # human letters per character and side a fold judges (seeded cap)
+    judged_per_char: int = 40  # human letters per character and side a fold judges (seeded cap)
+    deform_judged_per_char: int = 20  # held-out letters per character in the deformity sweep
     n_participants: int = 68  # virtual participants for the paper's t-based TOST
     items_per_participant: int = 20
     kin_strokes: int = 120  # strokes re-fitted per set (human, quill), over all folds
@@ -325,8 +326,11 @@ def _fold_model_fit(fd: FoldData, models, train_p, test_p, cfg: EvalConfig) -> N
 
 
 def _fold_deform(fd, models, test, recognizer, cfg, kinds, synthesize, seed) -> None:
-    """Each kind and amount, judged by the natural letters' best judge of this fold."""
+    """Each kind and amount, judged by the natural letters' best judge of this fold against at
+    most deform_judged_per_char held-out letters per character (a spotting rate needs fewer)."""
     best, _ = judge.best_judge(fd.judged["natural"])
+    rng = np.random.default_rng(seed)
+    test = [p for g in by_char(test).values() for p in _cap(g, cfg.deform_judged_per_char, rng)]
     for kind in kinds:
         fd.deform[kind] = {}
         for amount in cfg.deform_amounts:
