@@ -190,6 +190,13 @@ def writer_folds(
     return out
 
 
+def _cap_per_char(
+    items: Sequence[Prepared], limit: int | None, rng: np.random.Generator
+) -> list[Prepared]:
+    """At most `limit` items of each character (seeded), grouped by character."""
+    return [p for g in by_char(items).values() for p in _cap(g, limit, rng)]
+
+
 def _cap(items: list[Prepared], limit: int | None, rng: np.random.Generator) -> list[Prepared]:
     if limit is None or len(items) <= limit:
         return items
@@ -236,13 +243,14 @@ def _fold_judges(fd: FoldData, test, synth, replay, train_p, cfg: EvalConfig, se
     training together with them: its style cannot vouch for letters made from it."""
     X = (feature_matrix(test), feature_matrix(synth))
     X_extra = feature_matrix(replay)
+    resembles = nearest_writers(synth, replay)
     fd.judged["natural"] = _panel(
         test,
         synth,
         cfg,
         seed,
         X=X,
-        synth_groups=nearest_writers(synth, replay),
+        synth_groups=resembles,
         extra_real=replay,
         X_extra=X_extra,
     )
@@ -281,7 +289,7 @@ def _fold_judges(fd: FoldData, test, synth, replay, train_p, cfg: EvalConfig, se
             judges=(best,),
             X=X,
             columns=cols,
-            synth_groups=nearest_writers(synth, replay),
+            synth_groups=resembles,
             extra_real=replay,
             X_extra=X_extra,
         )
@@ -330,7 +338,7 @@ def _fold_deform(fd, models, test, recognizer, cfg, kinds, synthesize, seed) -> 
     most deform_judged_per_char held-out letters per character (a spotting rate needs fewer)."""
     best, _ = judge.best_judge(fd.judged["natural"])
     rng = np.random.default_rng(seed)
-    test = [p for g in by_char(test).values() for p in _cap(g, cfg.deform_judged_per_char, rng)]
+    test = _cap_per_char(test, cfg.deform_judged_per_char, rng)
     for kind in kinds:
         fd.deform[kind] = {}
         for amount in cfg.deform_amounts:
@@ -351,14 +359,12 @@ def _fold_sets(fd: FoldData, data: dict, cfg: EvalConfig) -> dict[str, list[Prep
     sel = [i for i, p in enumerate(prep) if p.char in data["chars"]]
     rng = np.random.default_rng(cfg.seed + 7 * fd.index)
 
-    def judged(items: list[Prepared]) -> list[Prepared]:
-        return [p for g in by_char(items).values() for p in _cap(g, cfg.judged_per_char, rng)]
-
+    n = cfg.judged_per_char
     return {
         "train_p": [prep[i] for i in sel if prep[i].writer in tr_w],
         "test_p": [prep[i] for i in sel if prep[i].writer in te_w],
-        "test": judged([rend[i] for i in sel if rend[i].writer in te_w]),
-        "replay": judged([rend[i] for i in sel if rend[i].writer in tr_w]),
+        "test": _cap_per_char([rend[i] for i in sel if rend[i].writer in te_w], n, rng),
+        "replay": _cap_per_char([rend[i] for i in sel if rend[i].writer in tr_w], n, rng),
     }
 
 
@@ -698,7 +704,7 @@ def recognizer_training(
         )
     prepared, _ = prepare_all(pool)
     rng = np.random.default_rng(cfg.seed + 29)
-    items = [p for g in by_char(prepared).values() for p in _cap(g, cfg.recognizer_per_char, rng)]
+    items = _cap_per_char(prepared, cfg.recognizer_per_char, rng)
     sources = sorted({s.source for s in other})
     parts = [f"{', '.join(sources)} ({len({s.writer for s in other})} writers)"] if other else []
     if reserved:
