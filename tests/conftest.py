@@ -29,7 +29,7 @@ def unipen_dir() -> Path:
 
 @pytest.fixture(scope="session")
 def uji_v1(uji_v1_dir):
-    from shared.datasets import load_paths
+    from quill.datasets import load_paths
 
     return load_paths([uji_v1_dir])
 

@@ -8,11 +8,10 @@ import time
 
 import numpy as np
 import pytest
-
-from shared.messages.base import LIMIT_CODES, MessageError
-from shared.messages.controller import WriteRequest
-from shared.messages.synth import MAX_COUNT, SynthRequest
-from shared.messages.trajectory import (
+from quill.messages.base import LIMIT_CODES, MessageError
+from quill.messages.controller import WriteRequest
+from quill.messages.synth import MAX_COUNT, SynthRequest
+from quill.messages.trajectory import (
     MAX_LETTER_S,
     MAX_POINTS_PER_LETTER,
     StrokeMsg,
@@ -44,7 +43,7 @@ def _write(strokes: list[dict]) -> bytes:
     ],
 )
 def test_synth_request_limits_have_codes(body, code):
-    from services.synthesizer import requests
+    from quill_services.synthesizer import requests
 
     with pytest.raises(MessageError) as err:
         requests.from_json(json.dumps(body).encode())
@@ -54,7 +53,7 @@ def test_synth_request_limits_have_codes(body, code):
 
 
 def test_selector_speed_1e_9_is_refused_in_one_line():
-    from services.synthesizer import requests
+    from quill_services.synthesizer import requests
 
     with pytest.raises(MessageError) as err:
         requests.parse("quill/synth/a", "speed=1e-9", b"")
@@ -88,8 +87,8 @@ def _unvalidated(duration: float) -> Trajectory:
 def test_plan_refuses_a_long_letter_before_allocating(duration):
     import tracemalloc
 
-    from services.controller.writing_plan import PlanError, build_plan
-    from shared.messages.controller import Placement
+    from quill.messages.controller import Placement
+    from quill_services.controller.writing_plan import PlanError, build_plan
 
     tracemalloc.start()
     started = time.perf_counter()
@@ -104,13 +103,13 @@ def test_plan_refuses_a_long_letter_before_allocating(duration):
 
 
 def test_plan_over_its_duration_limit_is_refused():
-    from services.controller.writing_plan import (
+    from quill.messages.controller import Placement
+    from quill_services.controller.writing_plan import (
         MAX_PLAN_ALLOC_MB,
         PlanError,
         PlanParams,
         build_plan,
     )
-    from shared.messages.controller import Placement
 
     traj = Trajectory(strokes=[StrokeMsg(**_stroke(50.0, 50))])  # within the letter limit
     with pytest.raises(PlanError) as err:  # 50 s x time_scale 3 > 120 s of motion
@@ -122,14 +121,14 @@ def test_plan_over_its_duration_limit_is_refused():
 
 
 def test_plan_duration_estimate_matches_the_plan():
-    from services.controller.writing_plan import (
+    from quill.messages.controller import Placement
+    from quill_services.controller.writing_plan import (
         PlanParams,
         _stroke_curve,
         build_plan,
         effective_time_scale,
         plan_duration_s,
     )
-    from shared.messages.controller import Placement
 
     t = np.linspace(0.0, 0.6, 61)
     s = 30.0 * t / 0.6

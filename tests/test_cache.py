@@ -9,10 +9,9 @@ from typing import IO, Any
 
 import numpy as np
 import pytest
-
-from shared.datasets import cache, unipen
-from shared.datasets.cache import CacheError, cache_key, cached, read_entry, write_entry
-from shared.samples import LoadResult, Sample, Skip, Stroke
+from quill.datasets import cache, unipen
+from quill.datasets.cache import CacheError, cache_key, cached, read_entry, write_entry
+from quill.samples import LoadResult, Sample, Skip, Stroke
 
 
 def example() -> LoadResult:

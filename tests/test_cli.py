@@ -9,7 +9,7 @@ import pytest
 
 def quill(*args, check=True):
     proc = subprocess.run(
-        [sys.executable, "-m", "shared.cli", *map(str, args)],
+        [sys.executable, "-m", "quill.cli", *map(str, args)],
         capture_output=True,
         text=True,
         timeout=300,
@@ -88,7 +88,7 @@ def test_helpful_errors(models, tmp_path):
 
 
 def test_no_data_configured_says_how(monkeypatch, tmp_path):
-    import shared.datasets as ds
+    import quill.datasets as ds
 
     monkeypatch.delenv("QUILL_DATA", raising=False)
     monkeypatch.setattr(ds, "PROJECT_ROOT", tmp_path / "project")

@@ -13,7 +13,7 @@ def test_demo_end_to_end(tmp_path, uji_v1_dir):
         [
             sys.executable,
             "-m",
-            "shared.cli",
+            "quill.cli",
             "demo",
             "--data",
             str(uji_v1_dir),

@@ -1,12 +1,11 @@
 import numpy as np
 import pytest
+from quill.baselines import BICGaussianMixture, SingleGaussian
+from quill.ensemble import EnsembleIOC
+from quill.gaussian import LowRankGaussian
+from quill.preprocessing import prepare_all
 from scipy import stats
 from scipy.special import logsumexp
-
-from shared.baselines import BICGaussianMixture, SingleGaussian
-from shared.ensemble import EnsembleIOC
-from shared.gaussian import LowRankGaussian
-from shared.preprocessing import prepare_all
 
 
 def _letters(uji_v1, char):
@@ -89,7 +88,7 @@ def test_samples_lie_near_the_data_and_baselines_share_interface(uji_v1):
 
 
 def test_ensemble_beats_single_gaussian_on_held_out_writers(uji_v1):
-    from shared.preprocessing import writer_split
+    from quill.preprocessing import writer_split
 
     train_w, test_w = writer_split([s.writer for s in uji_v1.samples], 0.3, 0)
     wins = 0

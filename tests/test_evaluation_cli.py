@@ -5,8 +5,7 @@ import subprocess
 import sys
 
 import pytest
-
-from shared.evaluation.judge import PANEL
+from quill.evaluation.judge import PANEL
 
 
 @pytest.fixture(scope="module")
@@ -16,7 +15,7 @@ def report(tmp_path_factory, uji_v1_dir):
         [
             sys.executable,
             "-m",
-            "shared.cli",
+            "quill.cli",
             "eval",
             "--quick",
             "--data",
@@ -73,7 +72,7 @@ def test_eval_deformity_sweep_or_note(report):
 
 
 def test_bench_rows_from_the_report(report):
-    from shared.bench.eval import rows
+    from quill.bench.eval import rows
 
     out, _ = report
     got = {r["metric"]: r for r in rows(json.loads((out / "report.json").read_text()), "uji-v1")}
@@ -85,7 +84,7 @@ def test_bench_rows_from_the_report(report):
 def test_eval_without_data_says_how(monkeypatch, tmp_path):
     monkeypatch.setenv("QUILL_DATA", str(tmp_path / "missing"))
     proc = subprocess.run(
-        [sys.executable, "-m", "shared.cli", "eval", "--quick", "--out", str(tmp_path)],
+        [sys.executable, "-m", "quill.cli", "eval", "--quick", "--out", str(tmp_path)],
         capture_output=True,
         text=True,
         timeout=120,

@@ -2,15 +2,14 @@
 
 import numpy as np
 import pytest
-
-from shared.evaluation import judge
-from shared.evaluation.features import feature_matrix, feature_names
-from shared.preprocessing import Prepared, prepare_all, stroke_points, stroke_vector
+from quill.evaluation import judge
+from quill.evaluation.features import feature_matrix, feature_names
+from quill.preprocessing import Prepared, prepare_all, stroke_points, stroke_vector
 
 
 @pytest.fixture(scope="module")
 def letters(uji_v1):
-    from shared.evaluation.generation import render_all
+    from quill.evaluation.generation import render_all
 
     prepared, _ = prepare_all([s for s in uji_v1.samples if s.char.isalpha()])
     items = render_all(prepared)
@@ -114,7 +113,7 @@ def test_cross_fitting_never_scores_a_writer_it_was_fitted_on():
 
 
 def test_feature_layout(letters):
-    from shared.evaluation.features import feature_groups, shape_matrix
+    from quill.evaluation.features import feature_groups, shape_matrix
 
     items, X = letters
     names = feature_names()
@@ -204,7 +203,7 @@ def test_every_panel_judge_finds_a_shifted_class_and_never_scores_extra_rows(kin
 
 
 def test_writer_splits_hold_out_four_distinct_writers():
-    from shared.evaluation.runner import writer_folds
+    from quill.evaluation.runner import writer_folds
 
     writers = [f"w{i}" for i in range(9)]
     splits = writer_folds(writers, 3, 4, random_state=0)

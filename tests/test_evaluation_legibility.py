@@ -6,10 +6,9 @@ import string
 
 import numpy as np
 import pytest
-
-from shared.evaluation import ink, legibility
-from shared.evaluation.generation import render_all
-from shared.preprocessing import Normalization, Prepared, prepare_all, stroke_vector
+from quill.evaluation import ink, legibility
+from quill.evaluation.generation import render_all
+from quill.preprocessing import Normalization, Prepared, prepare_all, stroke_vector
 
 LETTERS = string.ascii_letters  # ordered: the draw below must not depend on set order
 
@@ -137,7 +136,7 @@ def uji_letters(uji_v1):
 
 @pytest.fixture(scope="module")
 def unipen_letters(unipen_dir):
-    from shared.datasets import load_paths
+    from quill.datasets import load_paths
 
     samples = [s for s in load_paths([unipen_dir]).samples if s.char in set(LETTERS)]
     rng = np.random.default_rng(0)

@@ -2,11 +2,10 @@
 
 import numpy as np
 import pytest
-
-from shared.evaluation import diversity, kinematics, legibility
-from shared.evaluation.features import shape_matrix
-from shared.evaluation.generation import copy_prepared, render_all, supports_deform
-from shared.preprocessing import Prepared, prepare_all
+from quill.evaluation import diversity, kinematics, legibility
+from quill.evaluation.features import shape_matrix
+from quill.evaluation.generation import copy_prepared, render_all, supports_deform
+from quill.preprocessing import Prepared, prepare_all
 
 TEST_WRITERS = {"uji-w02", "uji-w05", "uji-w07", "uji-w09"}
 
@@ -104,7 +103,7 @@ def test_kinematics_of_human_strokes(split):
 
 
 def test_position_space_model_refuses_deformities(uji_v1):
-    from shared.character_model import CharacterModel
+    from quill.character_model import CharacterModel
 
     prepared, _ = prepare_all([s for s in uji_v1.samples if s.char == "a"])
     model = CharacterModel(n_estimators=5).fit(prepared)

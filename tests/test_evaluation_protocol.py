@@ -2,15 +2,14 @@
 
 import numpy as np
 import pytest
-
-from shared.evaluation.runner import (
+from quill.evaluation.runner import (
     EvalConfig,
     nearest_writers,
     recognizer_training,
     reserve_writers,
 )
-from shared.preprocessing import Normalization, Prepared
-from shared.samples import Sample, Stroke
+from quill.preprocessing import Normalization, Prepared
+from quill.samples import Sample, Stroke
 
 
 def _sample(char: str, writer: str, source: str = "unipen") -> Sample:

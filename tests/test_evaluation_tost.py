@@ -3,8 +3,7 @@
 import math
 
 import pytest
-
-from shared.evaluation.tost import (
+from quill.evaluation.tost import (
     clopper_pearson,
     paper_delta,
     tost_binomial,

@@ -6,9 +6,8 @@ import dataclasses
 
 import numpy as np
 import pytest
-
-from shared import extraction as ex
-from shared import lognormal as lgn
+from quill import extraction as ex
+from quill import lognormal as lgn
 
 # Well separated components (peaks about 0.2 phase units apart), phase units.
 SEPARATED = np.array(
@@ -174,7 +173,7 @@ def test_fit_is_frozen():
 
 
 def test_real_uji_strokes(uji_v1):
-    from shared.preprocessing import prepare_all, stroke_points
+    from quill.preprocessing import prepare_all, stroke_points
 
     prepared, _ = prepare_all(uji_v1.samples[:40:8])
     strokes = [stroke_points(v) for p in prepared for v in p.strokes][:5]
@@ -187,7 +186,7 @@ def test_real_uji_strokes(uji_v1):
 
 def test_components_do_not_cancel_on_real_strokes(uji_v1):
     """sum D stays near the path length: no pair of long arcs that undo each other."""
-    from shared.preprocessing import prepare_all, stroke_points
+    from quill.preprocessing import prepare_all, stroke_points
 
     prepared, _ = prepare_all([s for s in uji_v1.samples if s.char in "aegs"][:24])
     ratios = []
@@ -200,7 +199,7 @@ def test_components_do_not_cancel_on_real_strokes(uji_v1):
 
 def test_refit_warm_starts_from_a_neighbour_fit():
     """A fit of one stroke, refined on a nearby stroke, keeps K and reaches a good SNR."""
-    from shared.extraction import refit
+    from quill.extraction import refit
 
     p = np.array(
         [[1.0, -0.05, np.log(0.25), 0.3, 0.2, 1.4], [0.8, 0.35, np.log(0.3), 0.25, 1.6, 3.0]]

@@ -13,13 +13,12 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from quill import cli, model_store
+from quill.samples import DataFormatError
+from quill.snapshot import SnapshotError
+from quill_services.recorder.mcap_writer import McapWriter
+from quill_services.recorder.repair import RepairError
 from test_unipen import HEADER, make_tree, pen_blocks, segments
-
-from services.recorder.mcap_writer import McapWriter
-from services.recorder.repair import RepairError
-from shared import cli, model_store
-from shared.samples import DataFormatError
-from shared.snapshot import SnapshotError
 
 FUZZ = settings(
     max_examples=25,
@@ -115,8 +114,8 @@ def _refused_cleanly(call, allowed: tuple[type[BaseException], ...]) -> None:
 @pytest.fixture(scope="module")
 def snapshot_bytes(uji_v1_dir) -> bytes:
     """A small real snapshot of 'a' (2 trees, no kinematics)."""
-    from shared.datasets import load_paths
-    from shared.training import select, train
+    from quill.datasets import load_paths
+    from quill.training import select, train
 
     res = load_paths([uji_v1_dir / "UJIpenchars-w01", uji_v1_dir / "UJIpenchars-w02"])
     out = train(select(res.samples, "a"), {"kinematics": False, "n_estimators": 2}, progress=False)
@@ -153,7 +152,7 @@ def _write(path: Path, data: bytes) -> Path:
 
 def test_uji_v1_truncated_inside_a_stroke_is_refused(tmp_path):
     """Every cut at a line boundary inside a pen-down block is refused, not a shorter letter."""
-    from shared.datasets.uji import load_uji_v1
+    from quill.datasets.uji import load_uji_v1
 
     lines = UJI_V1.splitlines()
     inside, down = [], False
@@ -171,7 +170,7 @@ def test_uji_v1_truncated_inside_a_stroke_is_refused(tmp_path):
 @FUZZ
 @given(data=st.data())
 def test_uji_loaders_refuse_cleanly(tmp_path, data):
-    from shared.datasets import load_path
+    from quill.datasets import load_path
 
     for name, seed in (("UJIpenchars-w97", UJI_V1), ("ujipenchars2.txt", UJI_V2)):
         path = _write(tmp_path / name, data.draw(mutated(seed.encode())))
@@ -181,7 +180,7 @@ def test_uji_loaders_refuse_cleanly(tmp_path, data):
 @FUZZ
 @given(data=st.data())
 def test_unipen_loader_refuses_cleanly(tmp_path, data):
-    from shared.datasets.unipen import load_unipen
+    from quill.datasets.unipen import load_unipen
 
     pen = (HEADER + ".WRITER_ID w1\n" + pen_blocks("DuDuD")).encode()
     seg = segments('.SEGMENT CHARACTER 0 ? "a"', '.SEGMENT CHARACTER 1-2 ? "b"').encode()
@@ -202,8 +201,8 @@ def test_unipen_loader_refuses_cleanly(tmp_path, data):
 @settings(FUZZ, max_examples=15)
 @given(data=st.data())
 def test_snapshot_decode_refuses_cleanly(snapshot_bytes, tmp_path, data):
-    from shared.messages.base import MessageError
-    from shared.messages.model import ModelSnapshot
+    from quill.messages.base import MessageError
+    from quill.messages.model import ModelSnapshot
 
     payload = data.draw(mutated(snapshot_bytes))
     _refused_cleanly(lambda: model_store.from_bytes(payload), (SnapshotError,))
@@ -215,8 +214,8 @@ def test_snapshot_decode_refuses_cleanly(snapshot_bytes, tmp_path, data):
 @FUZZ
 @given(data=st.data())
 def test_mcap_reader_refuses_cleanly(tmp_path, data):
-    from services.recorder.catalog import messages, recording_info
-    from services.recorder.repair import scan_file
+    from quill_services.recorder.catalog import messages, recording_info
+    from quill_services.recorder.repair import scan_file
 
     path = _write(tmp_path / "r.mcap", data.draw(mutated(RECORDING)))
     _refused_cleanly(lambda: recording_info(path), (RepairError,))

@@ -2,7 +2,7 @@
 
 As in the evaluation: 4 of the 9 writers are the test writers (the real side of every trial,
 rendered), the other 5 are the generator's input. Known-bad generators
-(`shared.evaluation.known_bad`) turn those 5 writers' letters into 'synthesized' ones; the 5
+(`quill.evaluation.known_bad`) turn those 5 writers' letters into 'synthesized' ones; the 5
 writers' rendered letters are also given to the judges as extra real training rows, so writer
 identity cannot tell a modified letter from a real one. The real-vs-real reference puts 3 of
 the 5 writers on the synthesized side (grouped by writer, never scored by a judge that saw
@@ -15,9 +15,8 @@ at or below chance (0.2), never above.
 
 import numpy as np
 import pytest
-
-from shared.evaluation import judge, known_bad
-from shared.evaluation.generation import render_all
+from quill.evaluation import judge, known_bad
+from quill.evaluation.generation import render_all
 
 CHARS = "abdefgiknrtxyAEFHKMT"  # 20 letters, as a typical evaluation fold; 8 of them 2+ strokes
 TEST_SETS = [
@@ -44,7 +43,7 @@ DETECT = {
 
 @pytest.fixture(scope="module")
 def prepared(uji_v1):
-    from shared.preprocessing import prepare_all
+    from quill.preprocessing import prepare_all
 
     items, _ = prepare_all([s for s in uji_v1.samples if s.char in CHARS])
     return items

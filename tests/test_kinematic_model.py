@@ -3,11 +3,10 @@ spread."""
 
 import numpy as np
 import pytest
-
-from shared.character_model import CharacterModel
-from shared.kinematic_model import RESIDUAL_RANK, StrokeKinematics, timing_scale
-from shared.lognormal import PHASE_GRID, positions
-from shared.preprocessing import prepare_all, stroke_points
+from quill.character_model import CharacterModel
+from quill.kinematic_model import RESIDUAL_RANK, StrokeKinematics, timing_scale
+from quill.lognormal import PHASE_GRID, positions
+from quill.preprocessing import prepare_all, stroke_points
 
 NOISE = 0.05  # small enough that the lognormal map is close to its linearization
 

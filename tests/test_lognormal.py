@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from quill import lognormal as lgn
 from scipy.integrate import cumulative_trapezoid
 from scipy.special import ndtr
-
-from shared import lognormal as lgn
 
 # (D, t0, mu, sigma, theta_s, theta_e): curved, turning the other way, straight, late start.
 PARAMS = np.array(

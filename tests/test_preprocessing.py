@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
-
-from shared.preprocessing import (
+from quill.preprocessing import (
     N_POINTS,
     group_by_stroke_count,
     normalization,
@@ -12,7 +11,7 @@ from shared.preprocessing import (
     stroke_vector,
     writer_split,
 )
-from shared.samples import Sample, Stroke
+from quill.samples import Sample, Stroke
 
 
 def test_normalized_positive_extent_is_one(uji_v1):

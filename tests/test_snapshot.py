@@ -2,11 +2,10 @@ import json
 
 import numpy as np
 import pytest
-
-from shared import model_store
-from shared.character_model import CharacterModel
-from shared.preprocessing import prepare_all
-from shared.snapshot import SnapshotError, decode
+from quill import model_store
+from quill.character_model import CharacterModel
+from quill.preprocessing import prepare_all
+from quill.snapshot import SnapshotError, decode
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +46,7 @@ def test_tampered_truncated_and_foreign_snapshots_are_rejected(model_A):
 def test_consistent_hash_but_bad_arrays_are_rejected(model_A):
     import hashlib
 
-    from shared.snapshot import canonical
+    from quill.snapshot import canonical
 
     m, items = model_A
     doc = json.loads(model_store.to_bytes(m, 1, {}, [p.strokes for p in items]))

@@ -4,14 +4,13 @@ import dataclasses
 
 import numpy as np
 import pytest
+from quill.character_model import CharacterModel
+from quill.deformities import KINDS, Deformity, normalize, parse
+from quill.deformity_measures import SWEEP_SIGN, measure, rotation_deg
+from quill.lognormal import PHASE_GRID, positions
+from quill.preprocessing import prepare_all
+from quill.synthesis import sample_features, synthesize
 from scipy import stats
-
-from shared.character_model import CharacterModel
-from shared.deformities import KINDS, Deformity, normalize, parse
-from shared.deformity_measures import SWEEP_SIGN, measure, rotation_deg
-from shared.lognormal import PHASE_GRID, positions
-from shared.preprocessing import prepare_all
-from shared.synthesis import sample_features, synthesize
 
 AMOUNTS = (0.0, 0.25, 0.5, 0.75, 1.0)
 
@@ -162,7 +161,7 @@ def test_deformities_need_kinematics(uji_v1):
 
 
 def test_row_interpolation_matches_np_interp():
-    from shared.synthesis import _interp_rows
+    from quill.synthesis import _interp_rows
 
     rng = np.random.default_rng(4)
     x = np.sort(rng.uniform(0, 1, (5, 30)), axis=1)

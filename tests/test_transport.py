@@ -19,8 +19,7 @@ from pathlib import Path
 
 import pytest
 from proc_harness import JsonProc
-
-from shared.ports import free_port_range
+from quill.ports import free_port_range
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMEOUT = 30.0
@@ -40,9 +39,9 @@ def _emit(**row: object) -> None:
 
 def child_main(role: str, name: str) -> int:
     """A test process: a service with a subscriber, an echo queryable and a liveliness watch."""
-    from shared import transport
-    from shared.messages.base import MessageError
-    from shared.messages.events import ErrorReply
+    from quill import transport
+    from quill.messages.base import MessageError
+    from quill.messages.events import ErrorReply
 
     if role == "router":
         return transport.run_router()
@@ -74,8 +73,8 @@ def child_main(role: str, name: str) -> int:
 
 def _commands(runner, name: str) -> None:
     """Serve stdin commands: put KEY DATA | get KEY MESSAGE | info | stop."""
-    from shared import transport
-    from shared.messages.events import ErrorReply
+    from quill import transport
+    from quill.messages.events import ErrorReply
 
     session = runner.session
     for line in sys.stdin:
@@ -186,10 +185,10 @@ def test_query_across_processes_and_no_reply(spawn, embedded_env):
 
 
 def test_error_reply_and_event_in_process(embedded_env):
-    from shared import keys, transport
-    from shared.config import load_settings
-    from shared.messages.base import MessageError
-    from shared.messages.events import ErrorReply, Event
+    from quill import keys, transport
+    from quill.config import load_settings
+    from quill.messages.base import MessageError
+    from quill.messages.events import ErrorReply, Event
 
     settings = load_settings(embedded_env)
     events: queue.Queue[Event] = queue.Queue()
@@ -256,8 +255,8 @@ def test_restarted_lower_slot_is_reached_again(spawn, embedded_env):
 
 
 def test_wait_matching_needs_a_subscriber(embedded_env):
-    from shared import transport
-    from shared.config import load_settings
+    from quill import transport
+    from quill.config import load_settings
 
     with transport.ServiceRunner("lonely", load_settings(embedded_env), signals=False) as r:
         pub = r.session.declare_publisher("quill/test/nobody")
@@ -372,7 +371,7 @@ def test_router_with_tls_and_password(spawn, tmp_path):
 
 
 def test_work_queue_is_bounded():
-    from shared.transport import WorkQueue
+    from quill.transport import WorkQueue
 
     started, gate = threading.Event(), threading.Event()
     work = WorkQueue("t", maxsize=2, workers=1)
@@ -387,7 +386,7 @@ def test_work_queue_is_bounded():
 
 
 def test_settings_from_file_and_env(tmp_path):
-    from shared.config import ConfigError, load_settings
+    from quill.config import ConfigError, load_settings
 
     cfg = tmp_path / "quill.yaml"
     cfg.write_text("mode: client\nconnect: [tcp/r:7447]\nrecorder: {exclude: [quill/x/**]}\n")
@@ -415,7 +414,7 @@ def test_settings_from_file_and_env(tmp_path):
 
 
 def test_env_vars_lists_exactly_what_config_reads():
-    from shared import config
+    from quill import config
 
     source = Path(config.__file__).read_text()
     body = source.split("ENV_VARS", 2)[2]  # everything after the table itself
@@ -424,7 +423,7 @@ def test_env_vars_lists_exactly_what_config_reads():
 
 
 def test_compose_files_only_set_variables_quill_reads():
-    from shared.config import ENV_VARS
+    from quill.config import ENV_VARS
 
     files = list((ROOT / "compose").glob("*.y*ml")) if (ROOT / "compose").exists() else []
     if not files:
@@ -441,7 +440,7 @@ def test_compose_files_only_set_variables_quill_reads():
 
 
 def test_keys_validate_and_round_trip():
-    from shared import keys
+    from quill import keys
 
     for ch in "a/*%$#?é7":
         assert keys.char_of(keys.model(ch)) == ch

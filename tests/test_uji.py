@@ -2,10 +2,9 @@ from collections import Counter
 
 import numpy as np
 import pytest
-
-from shared.datasets import load_paths
-from shared.datasets.uji import UJI_MM_PER_UNIT, load_uji_v1, load_uji_v2
-from shared.samples import DataFormatError
+from quill.datasets import load_paths
+from quill.datasets.uji import UJI_MM_PER_UNIT, load_uji_v1, load_uji_v2
+from quill.samples import DataFormatError
 
 V2 = """// UJI Pen Characters v2 (test excerpt)
 //  session 1

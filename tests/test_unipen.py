@@ -9,10 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from shared.datasets import unipen
-from shared.datasets.unipen import PenFiles, load_unipen, parse_range
-from shared.samples import DataFormatError, LoadResult, Sample
+from quill.datasets import unipen
+from quill.datasets.unipen import PenFiles, load_unipen, parse_range
+from quill.samples import DataFormatError, LoadResult, Sample
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from shared.messages.trajectory import StrokeMsg, Trajectory
+from quill.messages.trajectory import StrokeMsg, Trajectory
 
 
 @pytest.fixture(scope="session")
 def writer():
-    from services.controller.writer import Writer
+    from quill_services.controller.writer import Writer
 
     return Writer()
 

@@ -10,9 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from shared.messages.base import MessageError
-from shared.messages.controller import WriteRequest
+from quill.messages.base import MessageError
+from quill.messages.controller import WriteRequest
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -28,7 +27,7 @@ def test_write_request_validates_and_round_trips(line_traj):
 
 
 def test_write_file_saves_result_and_pictures(tmp_path, plus_traj, capsys):
-    from shared.cli import main
+    from quill.cli import main
 
     traj = tmp_path / "plus.json"
     traj.write_bytes(plus_traj.to_json())
@@ -56,7 +55,7 @@ def test_write_file_saves_result_and_pictures(tmp_path, plus_traj, capsys):
 
 
 def test_write_file_reports_bad_input(tmp_path, capsys):
-    from shared.cli import main
+    from quill.cli import main
 
     bad = tmp_path / "bad.json"
     bad.write_text('{"strokes": [{"t": [0, 1], "x": [0], "y": [0, 1]}]}')
@@ -71,7 +70,7 @@ def test_write_file_entry_point_runs_as_a_process(tmp_path, line_traj):
         [
             sys.executable,
             "-m",
-            "shared.cli",
+            "quill.cli",
             "write-file",
             str(traj),
             "--stiffness",
@@ -89,7 +88,7 @@ def test_write_file_entry_point_runs_as_a_process(tmp_path, line_traj):
 
 
 def test_bench_letters_are_synthesized_40_mm_high_with_learned_covariance(uji_v1_dir):
-    from services.controller.letters import bench_letters
+    from quill_services.controller.letters import bench_letters
 
     letters = bench_letters(uji_v1_dir, 6, height_mm=40.0)
     assert len(letters) == 6 and len({t.char for t in letters}) == 6
@@ -104,7 +103,7 @@ def test_bench_letters_are_synthesized_40_mm_high_with_learned_covariance(uji_v1
 
 
 def test_bench_quick_reports_every_metric(uji_v1_dir):
-    from services.controller import bench
+    from quill_services.controller import bench
 
     rows = list(bench.run(argparse.Namespace(quick=True, data=[str(uji_v1_dir)])))
     names = {

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from services.controller import variance_parts
-from services.controller.disturbance import DisturbanceParams, realize
-from services.controller.stiffness import eigen_axes, matched_fixed
-from shared.messages.controller import Placement
+from quill.messages.controller import Placement
+from quill_services.controller import variance_parts
+from quill_services.controller.disturbance import DisturbanceParams, realize
+from quill_services.controller.stiffness import eigen_axes, matched_fixed
 
 PLACE = Placement(x_mm=120, y_mm=60)
 
@@ -80,7 +79,7 @@ def test_matched_fixed_is_the_median_eigenvalue():
 
 def _designed_letters():
     """Two letters whose (isotropic) learned variance grows from 1 to 16 mm² along the path."""
-    from shared.messages.trajectory import StrokeMsg, Trajectory
+    from quill.messages.trajectory import StrokeMsg, Trajectory
 
     n = 161
     t, u = np.linspace(0.0, 1.6, n), _min_jerk(n)
@@ -101,7 +100,7 @@ DESIGNED_AT = (Placement(x_mm=40, y_mm=60), Placement(x_mm=120, y_mm=60))
 
 
 def _compare_designed(writer):
-    from services.controller.bench import compare_disturbed
+    from quill_services.controller.bench import compare_disturbed
 
     letters = _designed_letters()
     return [
@@ -138,8 +137,8 @@ def test_learned_is_stiff_where_people_agree_and_gives_way_where_they_vary(write
 
 def test_a_constant_profile_buys_nothing(writer, monkeypatch):
     """The control: with K_t constant, learned == matched fixed, and the test above fails."""
-    import services.controller.writing_plan as wp
-    from services.controller.bench import compare_disturbed
+    import quill_services.controller.writing_plan as wp
+    from quill_services.controller.bench import compare_disturbed
 
     real = wp.learned_stiffness
 
@@ -161,8 +160,8 @@ def test_on_synthesized_letters_the_learned_pen_gives_way_in_compliant_parts(wri
     (Their ink error by part is not asserted: the bench shows learned ahead in the stiff
     parts of about two letters in three, not in each; see README.)
     """
-    from services.controller.bench import compare_disturbed, placement_for
-    from services.controller.letters import bench_letters
+    from quill_services.controller.bench import compare_disturbed, placement_for
+    from quill_services.controller.letters import bench_letters
 
     letters = bench_letters(uji_v1_dir, 2, height_mm=40.0, seed=0)
     for i, t in enumerate(letters):

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from services.controller.faults import Fault, FaultLimits
-from services.controller.impedance import ImpedanceController
-from services.controller.simulation import simulate
-from services.controller.writer import Writer, WriterConfig
-from shared.messages.controller import Placement
+from quill.messages.controller import Placement
+from quill_services.controller.faults import Fault, FaultLimits
+from quill_services.controller.impedance import ImpedanceController
+from quill_services.controller.simulation import simulate
+from quill_services.controller.writer import Writer, WriterConfig
 
 PLACE = Placement(x_mm=60, y_mm=40)
 
@@ -87,7 +86,7 @@ def test_non_finite_state_stops_at_once(writer, line_traj):
 
 
 def test_dynamics_turning_non_finite_mid_write_stop_it(writer, line_traj, monkeypatch):
-    import services.controller.simulation as simulation
+    import quill_services.controller.simulation as simulation
 
     plan = writer.plan(line_traj, PLACE, "fixed")
     real, calls = simulation.pin.aba, []

@@ -7,8 +7,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pinocchio as pin
 import pytest
-
-from services.controller.robot_model import (
+from quill_services.controller.robot_model import (
     GRIPPER_FRAME,
     RIGHT_ARM_JOINTS,
     baxter_urdf_path,

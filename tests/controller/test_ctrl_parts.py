@@ -6,14 +6,18 @@ import numpy as np
 import pinocchio as pin
 import pytest
 import scipy.linalg
-
-from services.controller.contact import ContactParams, contact_force
-from services.controller.impedance import double_diag_damping
-from services.controller.ink import InkRecorder
-from services.controller.limits import LimitGains, limit_torque, saturate
-from services.controller.pen_plane import PenPlane, PlaneUnreachable, check_plane, default_plane
-from services.controller.robot_model import load_baxter_right_arm
-from services.controller.stiffness import (
+from quill_services.controller.contact import ContactParams, contact_force
+from quill_services.controller.impedance import double_diag_damping
+from quill_services.controller.ink import InkRecorder
+from quill_services.controller.limits import LimitGains, limit_torque, saturate
+from quill_services.controller.pen_plane import (
+    PenPlane,
+    PlaneUnreachable,
+    check_plane,
+    default_plane,
+)
+from quill_services.controller.robot_model import load_baxter_right_arm
+from quill_services.controller.stiffness import (
     StiffnessParams,
     eigen_axes,
     learned_stiffness,
@@ -59,7 +63,7 @@ def test_sheet_where_gravity_eats_the_torque_is_refused(robot):
 
 
 def test_writer_refuses_an_unreachable_sheet(robot):
-    from services.controller.writer import Writer
+    from quill_services.controller.writer import Writer
 
     R = default_plane().world_T_paper.rotation
     with pytest.raises(PlaneUnreachable):
@@ -152,8 +156,8 @@ def test_limit_barrier_pushes_back_and_brakes(robot):
 
 
 def test_orientation_error_is_the_small_angle_rotation_vector():
-    from services.controller.impedance import ImpedanceController
-    from services.controller.writer import Writer
+    from quill_services.controller.impedance import ImpedanceController
+    from quill_services.controller.writer import Writer
 
     w = Writer()
     ctrl = ImpedanceController(w.robot, w.plane, w.check.paper_R_pen, w.check.q_centre, 2.0)

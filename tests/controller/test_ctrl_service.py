@@ -12,12 +12,11 @@ import time
 from pathlib import Path
 
 import pytest
-
-from shared import keys
-from shared.config import load_settings
-from shared.messages.controller import Placement, WriteRequest, WriteResult
-from shared.messages.trajectory import StrokeMsg, Trajectory
-from shared.ports import free_port_range
+from quill import keys
+from quill.config import load_settings
+from quill.messages.controller import Placement, WriteRequest, WriteResult
+from quill.messages.trajectory import StrokeMsg, Trajectory
+from quill.ports import free_port_range
 
 ROOT = Path(__file__).resolve().parents[2]
 SLOTS = 4
@@ -60,14 +59,14 @@ def service():
     }
     env.pop("QUILL_LISTEN", None)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "services.controller"],
+        [sys.executable, "-m", "quill_services.controller"],
         cwd=ROOT,
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
-    from shared.transport import alive_services, open_session
+    from quill.transport import alive_services, open_session
 
     session = open_session(load_settings(env=env))
     inbox = Inbox()
@@ -96,7 +95,7 @@ def _line(n: int = 41) -> Trajectory:
 
 
 def test_write_query_streams_state_and_returns_the_result(service):
-    from shared.transport import request
+    from quill.transport import request
 
     _, session, inbox = service
     req = WriteRequest(
@@ -124,7 +123,7 @@ def test_write_query_streams_state_and_returns_the_result(service):
 
 
 def test_bad_requests_get_error_replies_and_faults_get_results(service):
-    from shared.transport import RequestError, request
+    from quill.transport import RequestError, request
 
     _, session, _ = service
     flat = Trajectory(strokes=[StrokeMsg(t=[0.0, 0.0], x=[0.0, 1.0], y=[0.0, 0.0])])
@@ -154,7 +153,7 @@ def _two_points(duration: float) -> bytes:
 
 def test_unbounded_letters_are_refused_quickly_and_writing_goes_on(service):
     """Issue 14: a 200 s letter held the arm 19 s; a 1e6 s one tried to allocate 7.45 GiB."""
-    from shared.transport import RequestError, request
+    from quill.transport import RequestError, request
 
     _, session, _ = service
     for duration in (200.0, 1e6, 1e300):
@@ -186,8 +185,8 @@ def test_unbounded_letters_are_refused_quickly_and_writing_goes_on(service):
 
 def test_a_second_write_waits_its_turn_and_a_flood_is_told_busy(service):
     """One arm: writes queue behind the one in progress (WRITE_QUEUE of them), then `busy`."""
-    from services.controller.service import WRITE_QUEUE
-    from shared.transport import RequestError, request
+    from quill.transport import RequestError, request
+    from quill_services.controller.service import WRITE_QUEUE
 
     _, session, _ = service
     n = WRITE_QUEUE + 4

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from shared.messages.controller import Placement
-from shared.messages.trajectory import StrokeMsg, Trajectory
+from quill.messages.controller import Placement
+from quill.messages.trajectory import StrokeMsg, Trajectory
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +98,7 @@ def test_fast_letter_is_slowed_down_not_failed(writer):
 
 
 def test_result_message_round_trip(line_out):
-    from shared.messages.controller import WriteResult
+    from quill.messages.controller import WriteResult
 
     msg = line_out.to_message()
     back = WriteResult.from_json(msg.to_json())

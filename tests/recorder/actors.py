@@ -26,10 +26,9 @@ def emit(**row: object) -> None:
 
 def publish(script_path: str) -> int:
     import zenoh
-
-    from shared import keys
-    from shared.messages.recorder import RecorderControl, RecorderStatus
-    from shared.transport import ServiceRunner, request, wait_matching
+    from quill import keys
+    from quill.messages.recorder import RecorderControl, RecorderStatus
+    from quill.transport import ServiceRunner, request, wait_matching
 
     script = json.loads(Path(script_path).read_text())
     unmatched = set(script.get("unmatched", []))
@@ -62,7 +61,7 @@ def publish(script_path: str) -> int:
 
 
 def subscribe(keyexpr: str) -> int:
-    from shared.transport import ServiceRunner
+    from quill.transport import ServiceRunner
 
     with ServiceRunner("test-subscriber") as runner:
         runner.session.declare_subscriber(

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import pytest
 from proc_harness import quill_env as clean_env
+from quill.ports import free_port_range
 from recorder_harness import Proc
-
-from shared.ports import free_port_range
 
 
 @pytest.fixture
@@ -28,8 +27,8 @@ def proc_class() -> type[Proc]:
 @pytest.fixture
 def bus(quill_env):
     """An in-process zenoh session of the test itself, on the test's loopback slots."""
-    from shared.config import load_settings
-    from shared.transport import ServiceRunner
+    from quill.config import load_settings
+    from quill.transport import ServiceRunner
 
     with ServiceRunner("test-driver", load_settings(quill_env), signals=False) as runner:
         yield runner.session

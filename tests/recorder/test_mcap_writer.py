@@ -8,9 +8,8 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
-
-from services.recorder.mcap_writer import McapWriter
-from services.recorder.repair import RepairError, repair, scan_file
+from quill_services.recorder.mcap_writer import McapWriter
+from quill_services.recorder.repair import RepairError, repair, scan_file
 
 
 def _write(path: Path, n: int = 600, chunk_bytes: int = 8192, flush_every: int = 50) -> None:

@@ -8,16 +8,15 @@ import json
 from pathlib import Path
 
 import pytest
+from quill.config import load_settings
+from quill.messages.base import MessageError
+from quill.messages.trajectory import StrokeMsg, Trajectory
+from quill_services.recorder import session as session_module
+from quill_services.recorder.bench import probe_payload
+from quill_services.recorder.recorder import Recorder
+from quill_services.recorder.repair import repair
+from quill_services.recorder.session import RAW_BYTES, RAW_JSON, classify, file_name
 from recorder_harness import read_mcap
-
-from services.recorder import session as session_module
-from services.recorder.bench import probe_payload
-from services.recorder.recorder import Recorder
-from services.recorder.repair import repair
-from services.recorder.session import RAW_BYTES, RAW_JSON, classify, file_name
-from shared.config import load_settings
-from shared.messages.base import MessageError
-from shared.messages.trajectory import StrokeMsg, Trajectory
 
 
 def _settings(folder: Path, **recorder):
@@ -142,8 +141,8 @@ def test_backlog_is_bounded_and_counts_drops(tmp_path):
 
 
 def test_key_filter_records_each_key_once_and_excludes():
-    from services.recorder.service import KeyFilter
-    from shared.config import RecorderSettings
+    from quill.config import RecorderSettings
+    from quill_services.recorder.service import KeyFilter
 
     f = KeyFilter(
         RecorderSettings(include=["quill/**", "quill/model/*"], exclude=["quill/secret/**"])
@@ -153,7 +152,7 @@ def test_key_filter_records_each_key_once_and_excludes():
 
 
 def test_incomplete_file_is_listed_and_readable(tmp_path):
-    from services.recorder.catalog import messages, recording_info
+    from quill_services.recorder.catalog import messages, recording_info
 
     rec = Recorder(_settings(tmp_path))
     try:

@@ -9,13 +9,12 @@ import sys
 import time
 from pathlib import Path
 
+from quill.messages.events import ErrorReply
+from quill.messages.trajectory import StrokeMsg, Trajectory
+from quill_services.recorder.bench import probe_payload
+from quill_services.recorder.registry import message_types
+from quill_services.recorder.repair import scan_file
 from recorder_harness import ROOT, actor, read_mcap, recordings, start_recorder
-
-from services.recorder.bench import probe_payload
-from services.recorder.registry import message_types
-from services.recorder.repair import scan_file
-from shared.messages.events import ErrorReply
-from shared.messages.trajectory import StrokeMsg, Trajectory
 
 BAD = {
     "quill/bad/not-json": b"\xff\xfe\x00 definitely not json",
@@ -44,7 +43,7 @@ def _traj(char: str, k: int) -> bytes:
 
 def _quill(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "shared.cli", *args],
+        [sys.executable, "-m", "quill.cli", *args],
         cwd=ROOT,
         env=env,
         capture_output=True,
@@ -102,9 +101,9 @@ def test_scripted_session_recorded_once_in_order(spawn, quill_env, tmp_path):
 
 
 def _control(bus, action: str) -> dict:
-    from shared import keys
-    from shared.messages.recorder import RecorderControl, RecorderStatus
-    from shared.transport import request
+    from quill import keys
+    from quill.messages.recorder import RecorderControl, RecorderStatus
+    from quill.transport import request
 
     reply = request(
         bus, keys.RECORDER_CONTROL, RecorderControl(action=action), RecorderStatus, timeout=20
@@ -166,7 +165,7 @@ def test_sigkill_then_repair_recovers_every_complete_chunk(spawn, quill_env, tmp
 
 
 def test_replay_keeps_order_and_timing(spawn, quill_env, tmp_path):
-    from services.recorder.mcap_writer import McapWriter
+    from quill_services.recorder.mcap_writer import McapWriter
 
     src = tmp_path / "session.mcap"
     gaps = [0.0, 0.05, 0.01, 0.2, 0.0, 0.12, 0.03, 0.3, 0.08, 0.0, 0.15, 0.02]
@@ -211,7 +210,7 @@ def test_unwritable_folder_gives_error_and_nonzero_exit(spawn, quill_env, tmp_pa
     blocker = tmp_path / "file"
     blocker.write_text("x")
     env = {**quill_env, "QUILL_RECORDINGS_DIR": str(blocker / "rec")}
-    rec = spawn(["-m", "services.recorder"], env)
+    rec = spawn(["-m", "quill_services.recorder"], env)
     rec.expect(ev="text", text="recorder: recording to (nothing")
     errors = actor(spawn, env, "subscribe", "quill/events/recorder/error")
     errors.expect(ev="ready")
@@ -225,9 +224,9 @@ def test_unwritable_folder_gives_error_and_nonzero_exit(spawn, quill_env, tmp_pa
 
 
 def test_export_draws_letters_and_ink(quill_env, tmp_path):
-    from services.recorder.export import export
-    from services.recorder.mcap_writer import McapWriter
-    from shared.messages.controller import InkChunk
+    from quill.messages.controller import InkChunk
+    from quill_services.recorder.export import export
+    from quill_services.recorder.mcap_writer import McapWriter
 
     src = tmp_path / "ink.mcap"
     with open(src, "wb") as out:

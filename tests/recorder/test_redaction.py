@@ -5,10 +5,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from services.recorder.bench import probe_payload
-from services.recorder.catalog import recording_info
-from services.recorder.recorder import Recorder
-from shared.config import REDACTED, is_secret_name, load_settings, redact
+from quill.config import REDACTED, is_secret_name, load_settings, redact
+from quill_services.recorder.bench import probe_payload
+from quill_services.recorder.catalog import recording_info
+from quill_services.recorder.recorder import Recorder
 
 SECRET = "hunter2-do-not-record"
 PEM = "-----BEGIN EC PRIVATE KEY-----\nMHcCAQEEIB\n-----END EC PRIVATE KEY-----"

@@ -5,9 +5,8 @@ from __future__ import annotations
 import shutil
 
 import pytest
+from quill.ports import free_port_range
 from svc_harness import Proc, quill_env
-
-from shared.ports import free_port_range
 
 TEST_CHARS = "ab"
 TEST_PARAMS = {"kinematics": True, "n_estimators": 4, "random_state": 0}
@@ -16,8 +15,8 @@ TEST_PARAMS = {"kinematics": True, "n_estimators": 4, "random_state": 0}
 @pytest.fixture(scope="session")
 def trained_models(tmp_path_factory, uji_v1):
     """A model folder with 'a' and 'b' (kinematic, 4 trees) trained once per test session."""
-    from shared import model_store
-    from shared.training import select, train
+    from quill import model_store
+    from quill.training import select, train
 
     out = tmp_path_factory.mktemp("models")
     result = train(select(uji_v1.samples, TEST_CHARS), TEST_PARAMS, progress=False)
@@ -57,8 +56,8 @@ def proc_class() -> type[Proc]:
 @pytest.fixture
 def client(env):
     """A QuillClient of the test itself, on the test's loopback slots."""
-    from shared.client import QuillClient
-    from shared.config import load_settings
+    from quill.client import QuillClient
+    from quill.config import load_settings
 
     with QuillClient(load_settings(env), timeout=15.0) as quill:
         yield quill

@@ -39,13 +39,13 @@ class Proc(BaseProc):
 
 
 def start_learner(spawn, env: dict[str, str], *args: str) -> Proc:
-    proc = spawn(["-m", "services.learner", *args], env)
+    proc = spawn(["-m", "quill_services.learner", *args], env)
     proc.expect(r"learner: ready ")
     return proc
 
 
 def start_synthesizer(spawn, env: dict[str, str], *args: str) -> Proc:
-    proc = spawn(["-m", "services.synthesizer", *args], env)
+    proc = spawn(["-m", "quill_services.synthesizer", *args], env)
     proc.expect(r"answering quill/synth")
     return proc
 

@@ -5,11 +5,10 @@ from __future__ import annotations
 import json
 import time
 
+from quill import keys
+from quill.messages.events import ErrorReply
+from quill.messages.synth import SynthReply
 from svc_harness import start_learner, start_synthesizer
-
-from shared import keys
-from shared.messages.events import ErrorReply
-from shared.messages.synth import SynthReply
 
 
 def _ask(session, selector: str, payload: bytes | None = None) -> tuple[str, bytes, float]:

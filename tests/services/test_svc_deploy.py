@@ -10,10 +10,9 @@ import sys
 
 import pytest
 import yaml
+from quill.ports import free_port_range
+from quill.transport import wait_until
 from svc_harness import ROOT, pid_gone, quill_env
-
-from shared.ports import free_port_range
-from shared.transport import wait_until
 
 COMPOSE = ROOT / "compose"
 SERVICES = ("learner", "synthesizer", "controller", "recorder")
@@ -25,8 +24,8 @@ def compose() -> dict:
 
 
 def test_compose_file_matches_the_cli_and_the_settings(compose):
-    from shared.cli import build_parser
-    from shared.config import ENV_VARS
+    from quill.cli import build_parser
+    from quill.config import ENV_VARS
 
     services = compose["services"]
     router = services["router"]
@@ -60,11 +59,11 @@ def test_compose_file_matches_the_cli_and_the_settings(compose):
 
 def test_router_topology_end_to_end(spawn, tmp_path, model_dir, uji_v1_dir):
     """A Python zenoh router, services in client mode, a client-mode client: a real query."""
-    from shared.client import QuillClient
-    from shared.config import load_settings
+    from quill.client import QuillClient
+    from quill.config import load_settings
 
     endpoint = f"tcp/127.0.0.1:{free_port_range(1)}"
-    router = spawn(["-m", "shared.transport", "router", "--listen", endpoint], quill_env())
+    router = spawn(["-m", "quill.transport", "router", "--listen", endpoint], quill_env())
     router.expect(r"quill router .* listening on")
     env = quill_env(
         QUILL_MODE="client",
@@ -72,8 +71,8 @@ def test_router_topology_end_to_end(spawn, tmp_path, model_dir, uji_v1_dir):
         QUILL_MODEL_DIR=str(model_dir),
         QUILL_DATA=str(uji_v1_dir),
     )
-    learner = spawn(["-m", "shared.cli", "learner"], env)
-    synth = spawn(["-m", "shared.cli", "synthesizer"], env)
+    learner = spawn(["-m", "quill.cli", "learner"], env)
+    synth = spawn(["-m", "quill.cli", "synthesizer"], env)
     learner.expect(r"learner: ready models=2")
     synth.expect(r"answering quill/synth")
     with QuillClient(load_settings(env), timeout=15.0) as quill:
@@ -103,7 +102,7 @@ def test_router_topology_end_to_end(spawn, tmp_path, model_dir, uji_v1_dir):
 def cli(env: dict[str, str], *args) -> str:
     """Run `quill ARGS` in its own process; its stdout (fails the test on a non-zero exit)."""
     proc = subprocess.run(
-        [sys.executable, "-m", "shared.cli", *map(str, args)],
+        [sys.executable, "-m", "quill.cli", *map(str, args)],
         cwd=ROOT,
         env=env,
         capture_output=True,
@@ -115,7 +114,7 @@ def cli(env: dict[str, str], *args) -> str:
 
 
 def test_quill_up_stops_every_service_on_sigint(spawn, env):
-    up = spawn(["-m", "shared.cli", "up"], env)
+    up = spawn(["-m", "quill.cli", "up"], env)
     pids = {}
     for _ in SERVICES:
         m = up.expect(r"up: started (\w+) pid=(\d+)")
@@ -130,7 +129,7 @@ def test_quill_up_stops_every_service_on_sigint(spawn, env):
 
 
 def test_up_refuses_an_unknown_service(spawn, env):
-    up = spawn(["-m", "shared.cli", "up", "--services", "learner", "nonesuch"], env)
+    up = spawn(["-m", "quill.cli", "up", "--services", "learner", "nonesuch"], env)
     assert up.wait(60) == 2
     assert any("nonesuch" in line for line in up.err)
     assert not any(line.startswith("up: started") for line in up.out)

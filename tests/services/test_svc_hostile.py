@@ -7,13 +7,12 @@ import random
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+from quill import keys
+from quill.messages.events import ErrorReply
+from quill.messages.synth import SynthReply, SynthRequest
+from quill.transport import wait_until
 from svc_harness import start_learner
 from test_svc_lifecycle import Events
-
-from shared import keys
-from shared.messages.events import ErrorReply
-from shared.messages.synth import SynthReply, SynthRequest
-from shared.transport import wait_until
 
 SYNTH_CODES = {"bad_json", "invalid", "too_large", "out_of_range", "unknown_char", "busy"}
 DEMO_CODES = {"bad_json", "invalid", "too_large", "too_short", "unknown_char", "busy"}
@@ -148,12 +147,12 @@ def _same(reply: SynthReply, local) -> bool:
 
 
 def test_hostile_requests_each_get_an_error_reply(spawn, env, client, model_dir):
-    from shared.messages.model import ModelSnapshot
-    from shared.model_store import load_dir, snapshot_name
-    from shared.synthesis import synthesize
+    from quill.messages.model import ModelSnapshot
+    from quill.model_store import load_dir, snapshot_name
+    from quill.synthesis import synthesize
 
     events = Events(client.session)
-    synth = spawn(["-m", "services.synthesizer"], env)  # both at once: whichever is first,
+    synth = spawn(["-m", "quill_services.synthesizer"], env)  # both at once: whichever is first,
     learner = start_learner(spawn, env)  # the synthesizer gets every snapshot
     synth.expect(r"answering quill/synth")
     held = client.wait_for_models("ab", timeout=30)

@@ -9,12 +9,11 @@ import time
 
 import numpy as np
 import pytest
+from quill import keys
+from quill.messages.demo import Demonstration
+from quill.messages.trajectory import StrokeMsg
+from quill.transport import RequestError, wait_until
 from svc_harness import start_learner, start_synthesizer
-
-from shared import keys
-from shared.messages.demo import Demonstration
-from shared.messages.trajectory import StrokeMsg
-from shared.transport import RequestError, wait_until
 
 
 class Events:
@@ -126,7 +125,7 @@ def test_late_join_demo_sigkill_and_resume(spawn, env, client):
     assert synth.alive()
 
     # A restarted learner resumes from disk: same versions, nothing retrained.
-    learner2 = spawn(["-m", "services.learner"], env)
+    learner2 = spawn(["-m", "quill_services.learner"], env)
     line = learner2.expect(r"learner: ready models=(\d+) loaded=(\d+) trained=(\d+)")
     assert line.groups() == ("2", "2", "0")
     after = client.learner_models()

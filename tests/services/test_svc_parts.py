@@ -8,10 +8,9 @@ import time
 
 import numpy as np
 import pytest
-
-from shared.messages.base import MessageError
-from shared.messages.demo import Demonstration
-from shared.messages.trajectory import StrokeMsg
+from quill.messages.base import MessageError
+from quill.messages.demo import Demonstration
+from quill.messages.trajectory import StrokeMsg
 
 # --- synthesis requests ------------------------------------------------------------------
 
@@ -23,7 +22,7 @@ def _code(fn, *args) -> str:
 
 
 def test_selector_form_parses_every_parameter():
-    from services.synthesizer.requests import parse
+    from quill_services.synthesizer.requests import parse
 
     req = parse("quill/synth/a", "count=3&deform=slant:0.5,size=-0.2;seed=1&height=20", b"")
     assert (req.char, req.count, req.seed, req.height_mm) == ("a", 3, 1, 20.0)
@@ -68,14 +67,14 @@ def test_selector_form_parses_every_parameter():
     ],
 )
 def test_bad_requests_get_a_code(key, params, payload, code):
-    from services.synthesizer.requests import parse
+    from quill_services.synthesizer.requests import parse
 
     assert _code(parse, key, params, payload) == code
 
 
 def test_json_request_round_trip():
-    from services.synthesizer.requests import parse
-    from shared.messages.synth import DeformSpec, SynthRequest
+    from quill.messages.synth import DeformSpec, SynthRequest
+    from quill_services.synthesizer.requests import parse
 
     req = SynthRequest(char="a", count=2, seed=5, deform=[DeformSpec(kind="slant", amount=0.4)])
     assert parse("quill/synth", "", req.to_json()) == req
@@ -86,13 +85,13 @@ def test_json_request_round_trip():
 
 @pytest.fixture(scope="module")
 def snapshot_bytes(trained_models):
-    from shared.model_store import snapshot_name
+    from quill.model_store import snapshot_name
 
     return {c: (trained_models / snapshot_name(c)).read_bytes() for c in "ab"}
 
 
 def _wire(payload: bytes, **changes) -> bytes:
-    from shared.messages.model import ModelSnapshot
+    from quill.messages.model import ModelSnapshot
 
     msg = ModelSnapshot.of(payload)
     return msg.model_copy(update=changes).to_json() if changes else msg.to_json()
@@ -100,14 +99,14 @@ def _wire(payload: bytes, **changes) -> bytes:
 
 def _newer(payload: bytes, version: int) -> bytes:
     """The same model re-encoded as another version (a valid, different snapshot)."""
-    from shared.model_store import from_bytes, to_bytes
+    from quill.model_store import from_bytes, to_bytes
 
     lm = from_bytes(payload)
     return to_bytes(lm.model, version, lm.snapshot.params, [np.zeros(3)])
 
 
 def test_cache_keeps_the_old_model_when_a_new_one_is_bad(snapshot_bytes):
-    from services.synthesizer.model_cache import ModelCache
+    from quill_services.synthesizer.model_cache import ModelCache
 
     cache = ModelCache()
     a = snapshot_bytes["a"]
@@ -148,7 +147,7 @@ def _demo(char: str = "a", n: int = 40, strokes: int = 1, scale: float = 20.0, *
 
 
 def test_demo_checks_refuse_with_a_reason():
-    from services.learner.demonstrations import DemoError, check
+    from quill_services.learner.demonstrations import DemoError, check
 
     known = {"a": [1, 2]}
     check(_demo(), known)
@@ -174,7 +173,7 @@ def test_demo_checks_refuse_with_a_reason():
 
 
 def test_demo_store_is_atomic_bounded_and_reloads(tmp_path):
-    from services.learner.demonstrations import DemoError, DemoStore
+    from quill_services.learner.demonstrations import DemoError, DemoStore
 
     store = DemoStore(tmp_path / "demos", max_per_char=2)
     first = store.add(_demo(), "quill/demo/a")
@@ -202,7 +201,7 @@ def test_demo_store_is_atomic_bounded_and_reloads(tmp_path):
 
 
 def test_retrainer_coalesces_and_reruns_a_char_asked_during_its_run():
-    from services.learner.retrain import Retrainer
+    from quill_services.learner.retrain import Retrainer
 
     started, release, runs = threading.Event(), threading.Event(), []
 
@@ -228,9 +227,9 @@ def test_retrainer_coalesces_and_reruns_a_char_asked_during_its_run():
 
 
 def test_synth_event_json_is_a_valid_event_with_both_bodies():
-    from services.synthesizer.service import event_json
-    from shared.messages.events import ErrorReply, Event
-    from shared.messages.synth import SynthRequest
+    from quill.messages.events import ErrorReply, Event
+    from quill.messages.synth import SynthRequest
+    from quill_services.synthesizer.service import event_json
 
     req = SynthRequest(char="a", seed=1)
     ok = Event.from_json(
@@ -245,9 +244,9 @@ def test_synth_event_json_is_a_valid_event_with_both_bodies():
 
 
 def test_synthesizer_says_no_model_then_unknown_char(snapshot_bytes):
-    from services.synthesizer.options import SynthOptions
-    from services.synthesizer.service import Synthesizer
-    from shared.messages.synth import DeformSpec, SynthRequest
+    from quill.messages.synth import DeformSpec, SynthRequest
+    from quill_services.synthesizer.options import SynthOptions
+    from quill_services.synthesizer.service import Synthesizer
 
     synth = Synthesizer(None, SynthOptions())  # handle() needs no session
     try:
@@ -264,7 +263,7 @@ def test_synthesizer_says_no_model_then_unknown_char(snapshot_bytes):
 
 
 def test_client_strokes_without_time_get_a_100_hz_clock():
-    from shared.client import strokes_of
+    from quill.client import strokes_of
 
     strokes = strokes_of([{"x": [0, 1, 2], "y": [0, 0, 1]}, {"x": [5, 6], "y": [1, 2]}])
     assert strokes[0].t == [0.0, 0.01, 0.02]

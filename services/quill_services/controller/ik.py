@@ -1,0 +1,76 @@
+"""Inverse kinematics of the pen frame: damped least squares with joint-limit clipping.
+
+Error e = [p* − p; R·log3(Rᵀ R*)] in world axes (LOCAL_WORLD_ALIGNED Jacobian); step
+dq = Jᵀ(JJᵀ + λ²I)⁻¹ e, clipped to `max_step`, q kept inside the limits. With `free_yaw` the
+rotation about the pen axis is left free: only the pen axis z is aligned, e_rot = z × z*
+projected on the pen's x and y axes (5-D task).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from quill_services.controller.robot_model import RobotModel
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Solution `q`, whether it converged, the final error norm and iterations used."""
+
+    q: np.ndarray
+    success: bool
+    error: float
+    iterations: int
+
+
+def solve_ik(
+    robot: RobotModel,
+    world_T_target: pin.SE3,
+    q0: np.ndarray,
+    *,
+    free_yaw: bool = False,
+    tol: float = 1e-6,
+    max_iter: int = 300,
+    damping: float = 1e-3,
+    max_step: float = 0.2,
+    q_margin: float = 0.02,
+    data: pin.Data | None = None,
+) -> IKResult:
+    """Solve world_T_pen(q) = world_T_target from q0 (position m, rotation rad)."""
+    model, fid = robot.model, robot.pen_frame_id
+    d = data if data is not None else robot.data()
+    lo = robot.limits.q_min + q_margin
+    hi = robot.limits.q_max - q_margin
+    q = np.clip(np.asarray(q0, dtype=float).copy(), lo, hi)
+    err = np.inf
+    for it in range(1, max_iter + 1):
+        pin.computeJointJacobians(model, d, q)
+        pin.updateFramePlacement(model, d, fid)
+        J = pin.getFrameJacobian(model, d, fid, pin.LOCAL_WORLD_ALIGNED)
+        e, J = _error(d.oMf[fid], world_T_target, J, free_yaw)
+        err = float(np.linalg.norm(e))
+        if err < tol:
+            return IKResult(q, True, err, it)
+        dq = J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(J.shape[0]), e)
+        n = float(np.linalg.norm(dq))
+        if n > max_step:
+            dq *= max_step / n
+        q = np.clip(q + dq, lo, hi)
+    return IKResult(q, False, err, max_iter)
+
+
+def _error(
+    world_T_pen: pin.SE3, world_T_target: pin.SE3, J: np.ndarray, free_yaw: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Task error and the matching Jacobian rows (6-D, or 5-D with the pen yaw free)."""
+    R = world_T_pen.rotation
+    e_pos = world_T_target.translation - world_T_pen.translation
+    if not free_yaw:
+        e_rot = R @ pin.log3(R.T @ world_T_target.rotation)
+        return np.concatenate([e_pos, e_rot]), J
+    axis = np.cross(R[:, 2], world_T_target.rotation[:, 2])
+    xy = R[:, :2].T  # 2x3: the pen's x and y axes
+    return np.concatenate([e_pos, xy @ axis]), np.vstack([J[:3], xy @ J[3:]])

@@ -1,0 +1,190 @@
+"""The controller service: writes letters with the simulated Baxter arm, over Zenoh.
+
+- `quill/controller/write`: queryable (WriteRequest → WriteResult; bad input → ErrorReply) and
+  subscriber (a put of a WriteRequest is written too; its result is only published).
+- `quill/controller/state` (JointState), `quill/controller/pen` (PenState) every 10 ms of
+  simulated time (100 Hz), `quill/controller/ink` (InkChunk) when new ink was laid,
+  `quill/controller/result` (WriteResult) after every write.
+One arm: writes run one at a time on a worker thread; up to WRITE_QUEUE more wait their turn
+and a write beyond that is answered `busy`. Letters and plans over the limits of
+quill.messages.trajectory / writing_plan.PlanParams (`too_long`, `too_large`) are refused
+before anything is sampled, so no request can hold the arm for long. On
+SIGINT/SIGTERM a write in progress lifts the pen and ends with fault `aborted`.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import zenoh
+from quill import keys
+from quill.config import Settings, load_settings
+from quill.messages.base import MessageError
+from quill.messages.controller import InkChunk, JointState, PenState, WriteRequest, WriteResult
+from quill.transport import ServiceRunner, WorkQueue, serve
+
+from quill_services.controller.faults import REFUSALS
+from quill_services.controller.simulation import StepView
+from quill_services.controller.writer import Writer
+
+SERVICE = "controller"
+WRITE_QUEUE = 4  # writes waiting behind the one in progress; more are refused `busy`
+log = logging.getLogger("quill.controller")
+
+
+class StatePublisher:
+    """Observer of a write: publishes joint state, pen state and new ink; may pace real time."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        writer: Writer,
+        request_id: str,
+        stopping: threading.Event,
+        realtime: bool = False,
+    ) -> None:
+        self.session, self.request_id, self.stopping = session, request_id, stopping
+        self.names = list(writer.robot.joint_names)
+        self.realtime = realtime
+        self._sent: dict[int, int] = {}  # ink stroke index -> points already published
+        self._t0 = time.monotonic()
+        self._k_state = keys.controller("state")
+        self._k_pen = keys.controller("pen")
+        self._k_ink = keys.controller("ink")
+
+    def __call__(self, view: StepView) -> bool:
+        rid = self.request_id
+        self.session.put(
+            self._k_state,
+            JointState(
+                request_id=rid,
+                t=view.t,
+                names=self.names,
+                position=view.q.tolist(),
+                velocity=view.v.tolist(),
+                effort=view.tau.tolist(),
+            ).to_json(),
+        )
+        x, y, z = view.tip_mm
+        self.session.put(
+            self._k_pen,
+            PenState(
+                request_id=rid,
+                t=view.t,
+                x_mm=x,
+                y_mm=y,
+                z_mm=z,
+                force_n=view.force_n,
+                inking=view.inking,
+                planned_down=view.planned_down,
+            ).to_json(),
+        )
+        self._publish_ink(view)
+        if self.realtime:
+            ahead = view.t - (time.monotonic() - self._t0)
+            if ahead > 0:
+                self.stopping.wait(ahead)
+        return self.stopping.is_set()
+
+    def _publish_ink(self, view: StepView) -> None:
+        for idx, stroke in enumerate(view.ink.strokes):
+            sent = self._sent.get(idx, 0)
+            if len(stroke.x) > sent:
+                self.session.put(
+                    self._k_ink,
+                    InkChunk(
+                        request_id=self.request_id,
+                        stroke=idx,
+                        t=stroke.t[sent:],
+                        x=stroke.x[sent:],
+                        y=stroke.y[sent:],
+                    ).to_json(),
+                )
+                self._sent[idx] = len(stroke.x)
+
+
+class ControllerService:
+    """Glue between the Writer and Zenoh (one instance per process)."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        writer: Writer,
+        stopping: threading.Event,
+        realtime: bool = False,
+    ) -> None:
+        self.session, self.writer, self.stopping = session, writer, stopping
+        self.realtime = realtime
+        self._lock = threading.Lock()  # one arm: one write at a time
+        self._k_result = keys.controller("result")
+
+    def write(self, request: WriteRequest) -> WriteResult:
+        """Run one write, streaming state; publish and return the result."""
+        with self._lock:
+            observer = StatePublisher(
+                self.session, self.writer, request.request_id, self.stopping, self.realtime
+            )
+            result = self.writer.handle(request, observer=observer)
+        if result.fault in REFUSALS:  # nothing moved: an error reply with the fault's code
+            raise MessageError(str(result.fault), result.fault_detail)
+        self.session.put(self._k_result, result.to_json())
+        log.info(
+            "wrote %r (%s): %s",
+            request.trajectory.char,
+            request.request_id,
+            "ok" if result.ok else result.fault,
+        )
+        return result
+
+    def on_query(self, request: WriteRequest, _key: str) -> WriteResult:
+        return self.write(request)
+
+    def on_put(self, work: WorkQueue):
+        """Subscriber callback for puts on quill/controller/write (result published only)."""
+
+        def callback(sample: zenoh.Sample) -> None:
+            try:
+                request = WriteRequest.from_json(sample.payload.to_bytes())
+            except MessageError as exc:
+                log.warning("ignored a bad WriteRequest put: %s: %s", exc.code, exc)
+                return
+
+            def job() -> None:
+                try:
+                    self.write(request)
+                except MessageError as exc:
+                    log.warning("write %s refused: %s", request.request_id, exc)
+
+            if not work.submit(job):
+                log.warning("busy: dropped the WriteRequest put %s", request.request_id)
+
+        return callback
+
+
+def run(settings: Settings | None = None, *, realtime: bool = False) -> int:
+    """Serve until SIGINT/SIGTERM (module docstring)."""
+    settings = settings or load_settings()
+    writer = Writer()  # loads the model and checks the sheet before going on the network
+    with ServiceRunner(SERVICE, settings) as runner:
+        session = runner.session
+        svc = ControllerService(session, writer, runner.stopping, realtime)
+        work = WorkQueue("controller-write", maxsize=WRITE_QUEUE, workers=1)
+        key = keys.controller("write")
+        queryable = serve(session, SERVICE, "write", key, WriteRequest, svc.on_query, work)
+        subscriber = session.declare_subscriber(key, svc.on_put(work))
+
+        def close() -> None:
+            queryable.undeclare()
+            subscriber.undeclare()
+            work.close(timeout=10.0)
+
+        runner.add_closer(close)
+        print(
+            f"controller: writing on {key} (sheet {writer.plane.width_mm:.0f} x "
+            f"{writer.plane.height_mm:.0f} mm)",
+            flush=True,
+        )
+        runner.wait()
+    return 0

@@ -1,0 +1,364 @@
+"""`Writer`: the arm, the sheet and the controller together; `write(trajectory)` → outcome.
+
+Start-up: load the model, check the sheet (refuses an unreachable one), solve the ready pose.
+Each write: plan → pre-move reachability check (sheet bounds + IK along the plan) → simulate
+from rest at the ready pose → figures. Faults end the write with a code, never an exception.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from quill.messages.controller import (
+    MAX_SERIES,
+    Placement,
+    StiffnessMode,
+    WriteRequest,
+    WriteResult,
+)
+from quill.messages.trajectory import MAX_POINTS_PER_STROKE, StrokeMsg, Trajectory
+
+from quill_services.controller.contact import ContactParams
+from quill_services.controller.disturbance import Disturbance, DisturbanceParams, realize
+from quill_services.controller.faults import Fault, FaultLimits
+from quill_services.controller.ik import solve_ik
+from quill_services.controller.impedance import ImpedanceController, ImpedanceGains
+from quill_services.controller.ink import InkRecorder
+from quill_services.controller.metrics import coverage_share, force_in_band_share, ink_errors_mm
+from quill_services.controller.pen_plane import PenPlane, PlaneCheck, check_plane, default_plane
+from quill_services.controller.robot_model import RobotModel, load_baxter_right_arm
+from quill_services.controller.simulation import Observer, SimOutcome, simulate
+from quill_services.controller.stiffness import StiffnessParams
+from quill_services.controller.writing_plan import PlanError, PlanParams, WritingPlan, build_plan
+
+
+@dataclass
+class WriteOutcome:
+    """Everything about one write: plan, simulation, ink (paper mm), figures, fault."""
+
+    request_id: str
+    stiffness: StiffnessMode
+    target_force_n: float
+    plan: WritingPlan | None
+    sim: SimOutcome | None
+    fault: str | None
+    fault_detail: str
+    metrics: dict[str, float | int | None] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    char: str = ""
+    disturbance: Disturbance | None = None  # what was applied (None: an undisturbed write)
+
+    @property
+    def ok(self) -> bool:
+        return self.fault is None
+
+    @property
+    def ink_strokes_mm(self) -> list[np.ndarray]:
+        """Ink traces, each (n, 2) paper mm."""
+        if self.sim is None:
+            return []
+        return [np.column_stack([s.x, s.y]) for s in self.sim.ink.strokes]
+
+    def to_message(self) -> WriteResult:
+        """The wire form: force and commanded path at 100 Hz, 1-point ink traces dropped."""
+        m = self.metrics
+        ink, commanded, ft, fn = [], [], [], []
+        if self.sim is not None:
+            for s in self.sim.ink.strokes:
+                if len(s.x) >= 2:
+                    k = _stride(len(s.x), 1)
+                    ink.append(StrokeMsg(t=s.t[::k], x=s.x[::k], y=s.y[::k]))
+            k = _stride(len(self.sim.log.t), 10, MAX_SERIES)
+            ft = self.sim.log.t[::k].round(4).tolist()
+            fn = self.sim.log.force[::k].round(4).tolist()
+        if self.plan is not None:
+            plan = self.plan
+            finite = np.isfinite(plan.pos[:, :2]).all(axis=1)
+            for i in range(int(plan.stroke.max(initial=-1)) + 1):
+                idx = np.flatnonzero((plan.stroke == i) & finite)
+                idx = idx[:: _stride(len(idx), 10)]
+                if len(idx) >= 2:
+                    xy = plan.pos[idx, :2] * 1e3
+                    commanded.append(StrokeMsg.from_arrays(plan.t[idx], xy[:, 0], xy[:, 1]))
+        return WriteResult(
+            request_id=self.request_id,
+            char=self.char,
+            ok=self.ok,
+            fault=self.fault,
+            fault_detail=self.fault_detail,
+            stiffness=self.stiffness,
+            target_force_n=self.target_force_n,
+            ink=ink,
+            commanded=commanded,
+            force_t=ft,
+            force_n=fn,
+            ink_rms_mm=m.get("ink_rms_mm"),
+            ink_max_mm=m.get("ink_max_mm"),
+            force_in_band_share=m.get("force_in_band_share"),
+            ink_between_strokes_mm=m.get("ink_between_strokes_mm") or 0.0,
+            torque_violations=int(m.get("torque_violations") or 0),
+            torque_saturated_steps=int(m.get("torque_saturated_steps") or 0),
+            joint_limit_violations=int(m.get("joint_limit_violations") or 0),
+            duration_s=m.get("duration_s") or 0.0,
+            wall_s=m.get("wall_s") or 0.0,
+            rtf=m.get("rtf") or 0.0,
+            step_us=m.get("step_us") or 0.0,
+            warnings=self.warnings,
+            time_scale=self.plan.time_scale if self.plan is not None else 1.0,
+        )
+
+
+def _stride(n: int, at_least: int, cap: int = MAX_POINTS_PER_STROKE) -> int:
+    """Every how many samples to keep so that n samples fit in `cap` (and at least every k-th)."""
+    return max(at_least, -(-n // cap))
+
+
+@dataclass(frozen=True)
+class WriterConfig:
+    """All tunables of a write, grouped by the module that uses them."""
+
+    gains: ImpedanceGains = field(default_factory=ImpedanceGains)
+    stiffness: StiffnessParams = field(default_factory=StiffnessParams)
+    plan: PlanParams = field(default_factory=PlanParams)
+    contact: ContactParams = field(default_factory=ContactParams)
+    faults: FaultLimits = field(default_factory=FaultLimits)
+    disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)  # off
+    ink_threshold_n: float = 0.5
+    sheet_margin_mm: float = 2.0
+    ik_check_every_s: float = 0.02
+    ik_min_joint_margin: float = 0.05
+    ik_max_position_cond: float = 15.0
+
+
+class Writer:
+    """One simulated arm at one sheet; `write` may be called many times (not concurrently)."""
+
+    def __init__(
+        self,
+        robot: RobotModel | None = None,
+        plane: PenPlane | None = None,
+        config: WriterConfig | None = None,
+    ) -> None:
+        self.robot = robot or load_baxter_right_arm()
+        self.plane = plane or default_plane()
+        self.config = config or WriterConfig()
+        self.check: PlaneCheck = check_plane(self.robot, self.plane)  # raises PlaneUnreachable
+        self.ready_mm = (self.plane.width_mm / 2, self.plane.height_mm / 2)
+        ready = self.check.world_T_pen(self.plane, *self.ready_mm, self.config.plan.ready_height_m)
+        res = solve_ik(self.robot, ready, self.check.q_centre)
+        if not res.success:  # cannot happen after check_plane passed at 0.03 m; be explicit
+            raise RuntimeError(f"no IK for the ready pose (error {res.error:.3g})")
+        self.q_ready = res.q
+
+    def handle(self, request: WriteRequest, observer: Observer | None = None) -> WriteResult:
+        """Serve a WriteRequest: the same as `write`, as a WriteResult message."""
+        return self.write(
+            request.trajectory,
+            request.placement,
+            request.stiffness,
+            request.target_force_n,
+            time_scale=request.time_scale,
+            request_id=request.request_id,
+            observer=observer,
+        ).to_message()
+
+    def plan(
+        self,
+        trajectory: Trajectory,
+        placement: Placement | None = None,
+        stiffness: StiffnessMode = "learned",
+        target_force_n: float = 2.0,
+        time_scale: float = 1.0,
+        fixed_k: float | None = None,
+    ) -> WritingPlan:
+        """The 1 kHz reference for a letter (raises PlanError); fixed_k overrides the fixed K."""
+        cfg = self.config
+        sp = cfg.stiffness if fixed_k is None else replace(cfg.stiffness, fixed=fixed_k)
+        return build_plan(
+            trajectory,
+            placement or Placement(),
+            stiffness,
+            target_force_n,
+            ready_mm=self.ready_mm,
+            time_scale=time_scale,
+            params=replace(cfg.plan, press_stiffness=cfg.gains.k_normal),
+            stiffness_params=sp,
+        )
+
+    def write(
+        self,
+        trajectory: Trajectory,
+        placement: Placement | None = None,
+        stiffness: StiffnessMode = "learned",
+        target_force_n: float = 2.0,
+        *,
+        time_scale: float = 1.0,
+        request_id: str = "",
+        observer: Observer | None = None,
+        fixed_k: float | None = None,
+        disturbance: DisturbanceParams | None = None,
+    ) -> WriteOutcome:
+        """Plan, check, simulate and measure one letter; a fault is a result, not a raise.
+
+        fixed_k: N/m of the fixed mode (None: the configured one); disturbance: overrides the
+        configured (by default: none) disturbance for this write.
+        """
+
+        def refused(code: str, detail: str, plan: WritingPlan | None = None) -> WriteOutcome:
+            return WriteOutcome(
+                request_id,
+                stiffness,
+                target_force_n,
+                plan,
+                None,
+                code,
+                detail,
+                char=trajectory.char,
+            )
+
+        try:
+            plan = self.plan(trajectory, placement, stiffness, target_force_n, time_scale, fixed_k)
+        except PlanError as exc:
+            if exc.code in (Fault.TOO_LONG, Fault.TOO_LARGE):
+                return refused(Fault(exc.code), str(exc))
+            return refused(Fault.BAD_REQUEST, f"{exc.code}: {exc}")
+        problem = self.check_reachable(plan)
+        if problem:
+            return refused(Fault.UNREACHABLE, problem, plan)
+        out = self.run(
+            plan,
+            request_id=request_id,
+            stiffness=stiffness,
+            observer=observer,
+            disturbance=disturbance,
+        )
+        out.char = trajectory.char
+        return out
+
+    def run(
+        self,
+        plan: WritingPlan,
+        *,
+        request_id: str = "",
+        stiffness: StiffnessMode = "learned",
+        observer: Observer | None = None,
+        disturbance: DisturbanceParams | None = None,
+    ) -> WriteOutcome:
+        """Simulate an already-checked plan from the ready pose and measure it."""
+        cfg = self.config
+        dist = realize(plan, cfg.disturbance if disturbance is None else disturbance)
+        ctrl = ImpedanceController(
+            self.robot,
+            self.plane,
+            self.check.paper_R_pen,
+            self.check.q_centre,
+            plan.target_force_n,
+            cfg.gains,
+        )
+        sim = simulate(
+            self.robot,
+            plan,
+            ctrl,
+            self.q_ready,
+            contact=cfg.contact,
+            ink=InkRecorder(cfg.ink_threshold_n),
+            faults=cfg.faults,
+            observer=observer,
+            disturbance=dist,
+        )
+        out = WriteOutcome(
+            request_id,
+            stiffness,
+            plan.target_force_n,
+            plan,
+            sim,
+            None if sim.fault is None else str(sim.fault),
+            sim.fault_detail,
+            warnings=list(plan.warnings),
+            disturbance=dist,
+        )
+        out.metrics = measure(plan, sim)
+        return out
+
+    def check_reachable(self, plan: WritingPlan) -> str:
+        """'' if the plan stays on the sheet and IK follows it; else what is wrong."""
+        cfg = self.config
+        xy_mm = plan.pos[:, :2] * 1e3
+        if not self.plane.contains_mm(xy_mm[:, 0], xy_mm[:, 1], cfg.sheet_margin_mm):
+            lo, hi = xy_mm.min(0), xy_mm.max(0)
+            return (
+                f"the letter spans x {lo[0]:.1f}..{hi[0]:.1f} mm, y {lo[1]:.1f}..{hi[1]:.1f} mm "
+                f"but the sheet is {self.plane.width_mm:.0f} x {self.plane.height_mm:.0f} mm "
+                f"(keep {cfg.sheet_margin_mm} mm from the edges); change the placement"
+            )
+        every = max(int(round(cfg.ik_check_every_s / plan.dt)), 1)
+        data = self.robot.data()
+        q = self.q_ready
+        for i in range(0, len(plan), every):
+            x, y, z = plan.pos[i]
+            res = solve_ik(
+                self.robot,
+                self.check.world_T_pen(self.plane, x * 1e3, y * 1e3, z),
+                q,
+                data=data,
+                max_iter=50,
+            )
+            if not res.success:
+                return f"no IK at t = {plan.t[i]:.2f} s (paper {x * 1e3:.1f}, {y * 1e3:.1f} mm)"
+            margin = self.robot.limits.position_margin(res.q)
+            if margin < cfg.ik_min_joint_margin:
+                return (
+                    f"at t = {plan.t[i]:.2f} s a joint comes within {margin:.3f} rad of its limit"
+                )
+            J = self.robot.pen_jacobian(res.q, data)[:3]
+            s = np.linalg.svd(J, compute_uv=False)
+            if s[0] / s[-1] > cfg.ik_max_position_cond:
+                return f"at t = {plan.t[i]:.2f} s the arm is near a singularity"
+            q = res.q
+        return ""
+
+
+def measure(plan: WritingPlan, sim: SimOutcome) -> dict[str, float | int | None]:
+    """The figures of a write (metrics.py), plus counts and timing."""
+    commanded = plan.commanded_strokes_mm()
+    cmd = np.concatenate(commanded) if commanded else np.zeros((0, 2))
+    ink = sim.ink.points_mm()
+    errs = ink_errors_mm(ink, cmd)
+    duration = sim.steps * plan.dt
+    log = sim.log
+    return {
+        "ink_rms_mm": None if errs is None else errs[0],
+        "ink_max_mm": None if errs is None else errs[1],
+        "ink_coverage_share": coverage_share(ink, cmd),
+        "force_in_band_share": force_in_band_share(log.force, log.force_on, plan.target_force_n),
+        "force_mean_down_n": float(np.mean(log.force[log.force_on]))
+        if log.force_on.any()
+        else None,
+        "ink_between_strokes_mm": sim.ink.between_strokes_mm,
+        "torque_violations": sim.torque_violations,
+        "torque_saturated_steps": sim.torque_saturated_steps,
+        "joint_limit_violations": sim.joint_limit_violations,
+        "duration_s": duration,
+        "wall_s": sim.wall_s,
+        "rtf": duration / sim.wall_s if sim.wall_s > 0 else 0.0,
+        "step_us": sim.wall_s / max(sim.steps, 1) * 1e6,
+        "step_us_cpu": sim.cpu_s / max(sim.steps, 1) * 1e6,
+    }
+
+
+_DEFAULT: Writer | None = None
+
+
+def write(
+    trajectory: Trajectory,
+    placement: Placement | None = None,
+    stiffness: StiffnessMode = "learned",
+    target_force_n: float = 2.0,
+    **kw,
+) -> WriteOutcome:
+    """Write with a process-wide default Writer (Baxter, default sheet), built on first use."""
+    global _DEFAULT
+    if _DEFAULT is None:
+        _DEFAULT = Writer()
+    return _DEFAULT.write(trajectory, placement, stiffness, target_force_n, **kw)

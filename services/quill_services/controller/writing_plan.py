@@ -1,0 +1,424 @@
+"""Writing plan: the whole motion as a time-indexed reference sampled at 1 kHz.
+
+Sequence: hold at the ready pose (above the sheet's centre) → approach above the first stroke
+→ pen down (descend to the surface, come to rest, press to `press` = −f*/k_z below it, dwell;
+while pressing, the normal reference moves but its velocity and acceleration are zero, so the
+force builds on the spring alone and the damper only acts on the pen's own motion)
+→ stroke along the trajectory with its own time stamps → pen up (lift `lift_m`) → travel to
+the next stroke → … → retreat to ready. Pen-up moves are minimum-jerk.
+
+A letter whose pen speed or acceleration would exceed `max_speed` / `max_acc` is slowed down
+uniformly (all stroke clocks stretched by the same factor; a warning says so).
+Bounds, checked before any sample is allocated: the letter itself within
+quill.messages.trajectory's MAX_LETTER_S / MAX_POINTS_PER_LETTER, and the whole plan (moves,
+strokes after slowing down) within `max_duration_s` (PlanError `too_long`): at most
+`max_duration_s / dt` rows of about PLAN_ROW_BYTES each (MAX_PLAN_ALLOC_MB).
+Strokes are cubic splines through their points, evaluated at a warped time τ(u): over the
+first and last `ramp_s` the clock speed w = dτ/du rises from 0 to 1 (and falls back) as a
+quintic smoothstep, so the pen starts and stops at rest on the path without changing it;
+each stroke lasts `ramp_s` longer than its time stamps say. v = w·x'(τ), a = w'·x'(τ) + w²·x''(τ).
+Positions are in the paper frame (m; z = height above the sheet); strokes come from paper
+millimetres: p = placement offset + scale · trajectory point. Where the trajectory carries a
+covariance Σ (both stiffness modes), every writing sample also gets the variance across the
+path σ⊥² = n̂ᵀΣn̂ (n̂ the unit normal of the spline, Σ interpolated, paper mm²): it tells the
+stiff (consistent) parts of a letter from the compliant ones (variance_parts.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from quill.messages.controller import Placement, StiffnessMode
+from quill.messages.trajectory import (
+    MAX_LETTER_S,
+    MAX_POINTS_PER_LETTER,
+    StrokeMsg,
+    Trajectory,
+    letter_span_s,
+)
+from scipy.interpolate import CubicSpline
+
+from quill_services.controller.stiffness import (
+    StiffnessParams,
+    fixed_stiffness,
+    learned_stiffness,
+    smooth,
+)
+
+
+class PlanError(ValueError):
+    """The trajectory cannot be turned into a plan; `code` is stable."""
+
+    def __init__(self, code: str, message: str) -> None:
+        self.code = code
+        super().__init__(message)
+
+
+@dataclass(frozen=True)
+class PlanParams:
+    """Timing and heights of the non-writing parts of the motion."""
+
+    dt: float = 1e-3
+    lift_m: float = 0.02
+    ready_height_m: float = 0.05
+    travel_speed: float = 0.10  # m/s, average speed of pen-up moves
+    min_move_s: float = 0.25
+    descend_s: float = 0.40  # lift height -> surface, arriving at rest
+    touch_s: float = 0.25  # surface -> press depth (the force builds up on the normal spring)
+    dwell_s: float = 0.15
+    ramp_s: float = 0.10  # stroke clock ramp at each end (module docstring)
+    max_speed: float = 0.30  # m/s: a faster letter is slowed down uniformly
+    max_acc: float = 5.0  # m/s²: likewise (Baxter's 50 N·m shoulder saturates beyond)
+    lift_s: float = 0.30
+    hold_s: float = 0.20
+    press_stiffness: float = 1000.0  # N/m of the pen-up normal spring (sets the press depth)
+    max_duration_s: float = 120.0  # a longer plan is refused before it is sampled
+
+
+PLAN_ROW_BYTES = 8 * (1 + 3 * 4 + 1) + 4 + 8  # t, pos/vel/acc/stiffness, var; flags, stroke
+MAX_PLAN_ALLOC_MB = PlanParams.max_duration_s / PlanParams.dt * PLAN_ROW_BYTES / 2**20
+
+
+@dataclass
+class WritingPlan:
+    """Reference arrays, one row per step of `dt` (vectorized; built once)."""
+
+    t: np.ndarray  # (n,) s
+    pos: np.ndarray  # (n, 3) paper frame, m
+    vel: np.ndarray  # (n, 3) m/s
+    acc: np.ndarray  # (n, 3) m/s²
+    stiffness: np.ndarray  # (n, 3) [kxx, kxy, kyy] N/m
+    pen_down: np.ndarray  # (n,) bool: the plan puts the pen on the sheet (touch, dwell, stroke)
+    force_on: np.ndarray  # (n,) bool: normal force regulated to the target (dwell, stroke)
+    stroke: np.ndarray  # (n,) int: index of the stroke being written, −1 otherwise
+    dt: float
+    target_force_n: float
+    ready_m: np.ndarray  # (3,) ready pose above the sheet, paper frame
+    time_scale: float = 1.0  # the stroke clocks were slowed this many times
+    warnings: list[str] = field(default_factory=list)
+    writing: np.ndarray | None = None  # (n,) bool: tracing a stroke (force_on minus the dwell)
+    var_across_mm2: np.ndarray | None = None  # (n,) σ⊥² = n̂ᵀΣn̂ while writing, NaN elsewhere
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @property
+    def duration_s(self) -> float:
+        return float(len(self.t) * self.dt)
+
+    @property
+    def stiffness_2x2(self) -> np.ndarray:
+        """(n, 2, 2) in-plane stiffness matrices K_t, N/m."""
+        k = self.stiffness
+        return np.stack([k[:, [0, 1]], k[:, [1, 2]]], axis=1)
+
+    def commanded_strokes_mm(self) -> list[np.ndarray]:
+        """Pen-down reference per stroke, (n_i, 2) paper mm (the path ink is judged by).
+
+        Non-finite samples (a corrupted reference) are left out.
+        """
+        out = []
+        finite = np.isfinite(self.pos[:, :2]).all(axis=1)
+        for i in range(int(self.stroke.max(initial=-1)) + 1):
+            out.append(self.pos[(self.stroke == i) & finite, :2] * 1e3)
+        return out
+
+
+def placement_scale(traj: Trajectory, placement: Placement) -> float:
+    """Paper mm per trajectory mm: height_mm / bounding-box height, or `scale`."""
+    if placement.height_mm is None:
+        return placement.scale
+    y = np.concatenate([s.y for s in traj.strokes])
+    h = float(np.ptp(y))
+    if h <= 1e-9:
+        raise PlanError("flat_letter", "the trajectory has zero height; give `scale` instead")
+    return placement.height_mm / h
+
+
+def _min_jerk(p0: np.ndarray, p1: np.ndarray, duration: float, dt: float) -> tuple:
+    """Quintic rest-to-rest p(s) = p0 + (p1 − p0)(10s³ − 15s⁴ + 6s⁵), samples k·dt, k < n."""
+    n = max(int(round(duration / dt)), 1)
+    T = n * dt
+    s = np.arange(n) * dt / T
+    d = (p1 - p0)[None, :]
+    pos = p0 + d * (10 * s**3 - 15 * s**4 + 6 * s**5)[:, None]
+    vel = d * ((30 * s**2 - 60 * s**3 + 30 * s**4) / T)[:, None]
+    acc = d * ((60 * s - 180 * s**2 + 120 * s**3) / T**2)[:, None]
+    return pos, vel, acc
+
+
+def _smoothstep(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Quintic S(s) = 10s³ − 15s⁴ + 6s⁵ on [0, 1]: (∫₀ˢS, S, S')."""
+    return 2.5 * s**4 - 3 * s**5 + s**6, 10 * s**3 - 15 * s**4 + 6 * s**5, 30 * s**2 * (1 - s) ** 2
+
+
+def clock_warp(duration: float, ramp: float, dt: float) -> tuple:
+    """Samples u = k·dt of the warped clock: (τ(u), w = dτ/du, w' = d²τ/du²), τ ∈ [0, T]."""
+    L = min(ramp, duration)
+    if L <= 0.0:
+        u = np.arange(max(int(np.ceil(duration / dt)), 1)) * dt
+        return u, np.ones_like(u), np.zeros_like(u)
+    U = duration + L
+    u = np.arange(int(np.ceil(U / dt))) * dt
+    tau, w, wd = u - 0.5 * L, np.ones_like(u), np.zeros_like(u)
+    head, tail = u < L, u > U - L
+    i0, s0, d0 = _smoothstep(u[head] / L)
+    tau[head], w[head], wd[head] = L * i0, s0, d0 / L
+    i1, s1, d1 = _smoothstep((U - u[tail]) / L)
+    tau[tail], w[tail], wd[tail] = duration - L * i1, s1, -d1 / L
+    return np.clip(tau, 0.0, duration), w, wd
+
+
+@dataclass(frozen=True)
+class _StrokeCurve:
+    """A stroke on the sheet: cubic spline of paper mm over its own time (s, from 0)."""
+
+    spline: CubicSpline
+    t: np.ndarray  # knot times, s (distinct)
+    xy: np.ndarray  # knot points, paper mm
+    keep: np.ndarray  # indices of the kept input points
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1])
+
+    def peaks(self, dt: float) -> tuple[float, float]:
+        """(max speed m/s, max acceleration m/s²) on the stroke's own clock."""
+        ts = np.arange(0.0, self.duration + dt, dt)
+        v = np.linalg.norm(self.spline(ts, 1), axis=1).max() * 1e-3
+        a = np.linalg.norm(self.spline(ts, 2), axis=1).max() * 1e-3
+        return float(v), float(a)
+
+    def samples(self, time_scale: float, pp: PlanParams) -> tuple:
+        """Warped samples at dt for the clock slowed `time_scale` times: pos/vel/acc (m), τ."""
+        tau, w, wd = clock_warp(self.duration * time_scale, pp.ramp_s, pp.dt)
+        tau_d = tau / time_scale  # the stroke's own time
+        d1 = self.spline(tau_d, 1) / time_scale
+        d2 = self.spline(tau_d, 2) / time_scale**2
+        z = np.zeros((len(tau), 1))
+        pos = np.hstack([self.spline(tau_d) * 1e-3, z])
+        vel = np.hstack([w[:, None] * d1 * 1e-3, z])
+        acc = np.hstack([(wd[:, None] * d1 + (w**2)[:, None] * d2) * 1e-3, z])
+        return pos, vel, acc, tau_d
+
+
+def _stroke_curve(stroke: StrokeMsg, scale: float, offset_mm: np.ndarray) -> _StrokeCurve:
+    """Place a stroke on the sheet (offset + scale·point) and fit its spline."""
+    t = np.asarray(stroke.t, float) - stroke.t[0]
+    xy = offset_mm + scale * np.column_stack([stroke.x, stroke.y])
+    t, keep = np.unique(t, return_index=True)  # stamps may repeat; keep the first point
+    xy = xy[keep]
+    if len(t) < 2:
+        raise PlanError("bad_timing", "a stroke needs at least 2 distinct time stamps")
+    spline = CubicSpline(t, xy, bc_type="clamped" if len(xy) == 2 else "not-a-knot")
+    return _StrokeCurve(spline, t, xy, keep)
+
+
+def effective_time_scale(curves: list[_StrokeCurve], time_scale: float, pp: PlanParams) -> float:
+    """max(requested, v_peak / max_speed, √(a_peak / max_acc)): slow down, never speed up."""
+    need = time_scale
+    for c in curves:
+        v, a = c.peaks(pp.dt)
+        need = max(need, v / pp.max_speed, float(np.sqrt(a / pp.max_acc)))
+    return float(need)
+
+
+def _interp_rows(ts: np.ndarray, t_knots: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Each column of `rows` (given at t_knots) interpolated linearly at ts."""
+    return np.column_stack([np.interp(ts, t_knots, rows[:, i]) for i in range(rows.shape[1])])
+
+
+class _Builder:
+    """Accumulates segments: each gives samples k·dt, k < n, and ends where the next starts."""
+
+    def __init__(self, dt: float, k_travel: float) -> None:
+        self.dt, self.k_travel = dt, k_travel
+        self.parts: list[tuple] = []
+
+    def add(
+        self, pos, vel, acc, k=None, down=False, force=False, stroke=-1, var=None, writing=False
+    ) -> None:
+        n = len(pos)
+        kk = fixed_stiffness(n, self.k_travel) if k is None else k
+        vv = np.full(n, np.nan) if var is None else var
+        flags = (np.full(n, down), np.full(n, force), np.full(n, stroke), np.full(n, writing))
+        self.parts.append((pos, vel, acc, kk, vv, *flags))
+
+    def move(self, p0, p1, duration, **kw) -> None:
+        self.add(*_min_jerk(p0, p1, duration, self.dt), **kw)
+
+    def hold(self, p, duration, **kw) -> None:
+        n = max(int(round(duration / self.dt)), 1)
+        z = np.zeros((n, 3))
+        self.add(np.repeat(p[None, :], n, 0), z, z.copy(), **kw)
+
+    def arrays(self) -> tuple:
+        return tuple(np.concatenate([part[i] for part in self.parts]) for i in range(9))
+
+
+def build_plan(
+    traj: Trajectory,
+    placement: Placement,
+    stiffness_mode: StiffnessMode,
+    target_force_n: float,
+    *,
+    ready_mm: tuple[float, float],
+    time_scale: float = 1.0,
+    params: PlanParams | None = None,
+    stiffness_params: StiffnessParams | None = None,
+) -> WritingPlan:
+    """Turn a Trajectory (mm, y up) into a 1 kHz reference on the sheet (module docstring)."""
+    pp = params or PlanParams()
+    sp = stiffness_params or StiffnessParams()
+    dt = pp.dt
+    check_letter(traj)
+    scale = placement_scale(traj, placement)
+    offset = np.array([placement.x_mm, placement.y_mm])
+    warnings: list[str] = []
+    k_knots = _knot_stiffness(traj, scale, stiffness_mode, sp, warnings)
+    cov_knots = _knot_covariance(traj, scale)
+    press = -target_force_n / pp.press_stiffness
+    ready = np.array([ready_mm[0] / 1e3, ready_mm[1] / 1e3, pp.ready_height_m])
+    curves = [_stroke_curve(s, scale, offset) for s in traj.strokes]
+    ts = effective_time_scale(curves, time_scale, pp)
+    planned = plan_duration_s(curves, ts, pp, ready, press)
+    if not planned <= pp.max_duration_s:
+        raise PlanError(
+            "too_long",
+            f"the motion would last {planned:.4g} s (the letter slowed {ts:.3g}x); at most "
+            f"{pp.max_duration_s:g} s: write it faster (time_scale) or smaller",
+        )
+    if ts > time_scale * (1 + 1e-9):
+        warnings.append(
+            f"slowed down {ts:.2f}x (asked {time_scale:g}x) to keep the pen within "
+            f"{pp.max_speed} m/s and {pp.max_acc} m/s²"
+        )
+    b = _Builder(dt, sp.nominal)  # pen-up moves: the nominal stiffness in both modes
+    b.hold(ready, pp.hold_s)
+    here = ready
+    for i, curve in enumerate(curves):
+        pos, vel, acc, tau = curve.samples(ts, pp)
+        ks = _interp_rows(tau, curve.t, k_knots[i][curve.keep])
+        xy_knots = curve.xy
+        n_dwell = max(int(round(pp.dwell_s / dt)), 1)
+        start = pos[0].copy()
+        above = start + np.array([0.0, 0.0, pp.lift_m])
+        dist = float(np.linalg.norm(above - here))
+        b.move(here, above, max(pp.min_move_s, 1.875 * dist / pp.travel_speed))
+        b.move(above, start, pp.descend_s)
+        touch = _min_jerk(start, start + [0.0, 0.0, press], pp.touch_s, dt)
+        touch[1][:] = touch[2][:] = 0.0  # pressing into the sheet: no feed-forward motion
+        b.add(*touch, k=ks[:1].repeat(len(touch[0]), 0), down=True, stroke=i)
+        b.hold(
+            start + [0.0, 0.0, press],
+            pp.dwell_s,
+            k=ks[:1].repeat(n_dwell, 0),
+            down=True,
+            force=True,
+            stroke=i,
+        )
+        pos[:, 2] = press
+        var = None if cov_knots is None else _across_variance(curve, tau, cov_knots[i])
+        b.add(pos, vel, acc, k=ks, down=True, force=True, stroke=i, var=var, writing=True)
+        end = np.array([xy_knots[-1, 0] * 1e-3, xy_knots[-1, 1] * 1e-3, press])
+        top = end + np.array([0.0, 0.0, pp.lift_m - press])
+        b.move(end, top, pp.lift_s)
+        here = top
+    dist = float(np.linalg.norm(ready - here))
+    b.move(here, ready, max(pp.min_move_s, 1.875 * dist / pp.travel_speed))
+    b.hold(ready, pp.hold_s)
+    pos, vel, acc, k, var, down, force, idx, writing = b.arrays()
+    t = np.arange(len(pos)) * dt
+    return WritingPlan(
+        t=t,
+        pos=pos,
+        vel=vel,
+        acc=acc,
+        stiffness=smooth(k, dt, sp.smooth_s),
+        pen_down=down.astype(bool),
+        force_on=force.astype(bool),
+        stroke=idx.astype(int),
+        dt=dt,
+        target_force_n=target_force_n,
+        ready_m=ready,
+        time_scale=ts,
+        warnings=warnings,
+        writing=writing.astype(bool),
+        var_across_mm2=var,
+    )
+
+
+def check_letter(traj: Trajectory) -> None:
+    """PlanError `too_large`/`too_long` for a letter over the message limits (the Trajectory
+    may have been built without validation, e.g. by `model_construct`)."""
+    points = sum(len(s.x) for s in traj.strokes)
+    if points > MAX_POINTS_PER_LETTER:
+        raise PlanError(
+            "too_large", f"the letter has {points} points; at most {MAX_POINTS_PER_LETTER}"
+        )
+    span = letter_span_s(traj.strokes)
+    if not span <= MAX_LETTER_S:
+        raise PlanError("too_long", f"the letter lasts {span:.4g} s; at most {MAX_LETTER_S:g} s")
+
+
+def plan_duration_s(
+    curves: list[_StrokeCurve], ts: float, pp: PlanParams, ready: np.ndarray, press: float
+) -> float:
+    """Seconds `build_plan` will sample for these curves at time scale `ts` (no arrays made)."""
+
+    def move(a: np.ndarray, b: np.ndarray) -> float:
+        return max(pp.min_move_s, 1.875 * float(np.linalg.norm(b - a)) / pp.travel_speed)
+
+    total, here = 2 * pp.hold_s, ready
+    for c in curves:
+        start = np.array([c.xy[0, 0] * 1e-3, c.xy[0, 1] * 1e-3, 0.0])
+        above = start + np.array([0.0, 0.0, pp.lift_m])
+        stroke = c.duration * ts + min(pp.ramp_s, c.duration * ts)
+        total += move(here, above) + pp.descend_s + pp.touch_s + pp.dwell_s + stroke + pp.lift_s
+        here = np.array([c.xy[-1, 0] * 1e-3, c.xy[-1, 1] * 1e-3, pp.lift_m])
+    return total + move(here, ready)
+
+
+def _knot_stiffness(
+    traj: Trajectory, scale: float, mode: StiffnessMode, sp: StiffnessParams, warnings: list[str]
+) -> list[np.ndarray]:
+    """Per stroke, stiffness rows at the trajectory's own points (learned or fixed)."""
+    sizes = [len(s.x) for s in traj.strokes]
+    k_fixed = sp.fixed_k
+    if mode == "learned":
+        if all(s.cov is not None for s in traj.strokes):
+            cov = np.concatenate([np.asarray(s.cov, float) for s in traj.strokes]) * scale**2
+            k = learned_stiffness(cov, sp)
+            return np.split(k, np.cumsum(sizes)[:-1])
+        warnings.append(
+            "stiffness 'learned' asked for but the trajectory has no covariance; "
+            f"used the fixed {k_fixed:.0f} N/m"
+        )
+    return [fixed_stiffness(n, k_fixed) for n in sizes]
+
+
+def _knot_covariance(traj: Trajectory, scale: float) -> list[np.ndarray] | None:
+    """Per stroke, covariance rows [sxx, sxy, syy] in paper mm² at the points; None if absent."""
+    if not all(s.cov is not None for s in traj.strokes):
+        return None
+    return [np.asarray(s.cov, float) * scale**2 for s in traj.strokes]
+
+
+def _across_variance(curve: _StrokeCurve, tau: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """σ⊥² at stroke times tau (module docstring): Σ interpolated, n̂ ⟂ the spline (mm²).
+
+    Where the path has no direction (the spline stops), tr Σ / 2 stands in.
+    """
+    c = _interp_rows(tau, curve.t, cov[curve.keep])
+    d = curve.spline(tau, 1)
+    norm2 = d[:, 0] ** 2 + d[:, 1] ** 2
+    var = 0.5 * (c[:, 0] + c[:, 2])
+    ok = norm2 > 1e-18
+    nx2, nxy, ny2 = (
+        d[ok, 1] ** 2 / norm2[ok],
+        -d[ok, 0] * d[ok, 1] / norm2[ok],
+        d[ok, 0] ** 2 / norm2[ok],
+    )
+    var[ok] = c[ok, 0] * nx2 + 2.0 * c[ok, 1] * nxy + c[ok, 2] * ny2
+    return var

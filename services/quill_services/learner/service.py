@@ -1,0 +1,480 @@
+"""The learner service: models on disk, published for late joiners, improved by demonstrations.
+
+On start it loads every snapshot in its model folder and trains the characters it lacks from
+the configured data (rich progress on stderr). Each character's snapshot goes out as a
+`ModelSnapshot` on `quill/model/<char>` through a zenoh.ext AdvancedPublisher with a one-sample
+cache, publisher detection and sequence numbers: an AdvancedSubscriber with history and late
+publisher detection (the synthesizer) gets the latest snapshot of every character whether it
+joins before or after the learner, and per-publisher sequencing means snapshots of different
+characters never shadow one another (with timestamp-only tracking they do).
+
+Demonstrations arrive on `quill/demo/<char>` as a put or a query (`Demonstration` -> `DemoAck`
+or an error reply). A good one is stored with its provenance (demonstrations.py) and the
+character is retrained in the background (retrain.py) on the original data plus every accepted
+demonstration, then published as version + 1 (the snapshot file holds the version). A bad one
+changes nothing and is reported on `quill/events/learner/demo_rejected`. `quill/learner/models`
+lists what the learner holds. A restart resumes from disk: same versions, no retraining, except
+for demonstrations stored but not yet in a model (learner-state.json says which are in).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import zenoh
+import zenoh.ext as zext
+from quill import keys
+from quill.config import Settings, load_settings
+from quill.messages.base import Message, MessageError
+from quill.messages.demo import MAX_DEMO_BYTES, DemoAck, Demonstration, DemoRejected
+from quill.messages.events import ErrorReply
+from quill.messages.model import (
+    LEARNER_MODELS_KEY,
+    ModelInfo,
+    ModelSnapshot,
+    ModelsQuery,
+    ModelsReply,
+    RetrainReport,
+)
+from quill.model_store import LoadedModel, from_bytes, save, snapshot_name
+from quill.samples import Sample
+from quill.snapshot import SnapshotError, write_atomic
+from quill.transport import ServiceRunner, WorkQueue, publish_event, serve
+
+from quill_services.learner.demonstrations import DemoError, DemoStore, check
+from quill_services.learner.options import LearnerOptions
+from quill_services.learner.retrain import Retrainer
+
+log = logging.getLogger("quill.learner")
+SERVICE = "learner"
+STATE_FILE = "learner-state.json"
+STATE_FORMAT = "quill.learner-state"
+HEARTBEAT_S = 1.0  # sporadic heartbeat: a subscriber that missed the last snapshot recovers it
+DEMO_QUEUE = 32
+
+
+def say(text: str) -> None:
+    """A status line on stdout (tests and `quill up` read these)."""
+    print(f"{SERVICE}: {text}", flush=True)
+
+
+# --- the original data -------------------------------------------------------------------
+
+
+class OriginalData:
+    """The configured datasets, loaded once on first use (thread-safe), by character."""
+
+    def __init__(self, paths: list[Path] | None) -> None:
+        self.paths = paths
+        self.error: str | None = None
+        self._by_char: dict[str, list[Sample]] | None = None
+        self._lock = threading.Lock()
+
+    def ensure(self) -> bool:
+        """Load if not loaded yet; False (and `error` set) when the data cannot be read."""
+        from quill.datasets import NoDataError, load_paths
+        from quill.samples import DataFormatError
+
+        with self._lock:
+            if self._by_char is None and self.error is None:
+                try:
+                    samples = load_paths(self.paths).samples
+                except (NoDataError, FileNotFoundError, DataFormatError, OSError) as exc:
+                    self.error = str(exc)
+                else:
+                    by_char: dict[str, list[Sample]] = {}
+                    for s in samples:
+                        by_char.setdefault(s.char, []).append(s)
+                    self._by_char = by_char
+            return self._by_char is not None
+
+    def chars(self) -> list[str]:
+        return sorted(self._by_char or {}) if self.ensure() else []
+
+    def samples(self, char: str) -> list[Sample]:
+        if not self.ensure():
+            raise RuntimeError(f"no original data to train on: {self.error}")
+        return list((self._by_char or {}).get(char, []))
+
+
+# --- which demonstrations each model holds -----------------------------------------------
+
+
+class LearnerState:
+    """`learner-state.json`: per character, the version, hash and demonstration ids it holds."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.chars: dict[str, dict] = {}
+        self._lock = threading.Lock()
+
+    def load(self) -> None:
+        try:
+            doc = json.loads(self.path.read_bytes())
+        except FileNotFoundError:
+            return
+        except (OSError, ValueError) as exc:
+            log.warning("%s unreadable (%s); demonstrations will be re-applied", self.path, exc)
+            return
+        if isinstance(doc, dict) and doc.get("format") == STATE_FORMAT:
+            self.chars = {str(c): v for c, v in doc.get("chars", {}).items() if isinstance(v, dict)}
+
+    def demos_in(self, char: str, loaded: LoadedModel) -> set[str]:
+        """Demonstration ids inside the model `loaded` (empty if the state is of another model)."""
+        entry = self.chars.get(char, {})
+        if entry.get("hash") != loaded.snapshot.hash:
+            return set()
+        return set(entry.get("demos", []))
+
+    def version_floor(self, char: str) -> int:
+        return int(self.chars.get(char, {}).get("version", 0))
+
+    def record(self, char: str, loaded: LoadedModel, demos: list[str]) -> None:
+        with self._lock:
+            snap = loaded.snapshot
+            self.chars[char] = {"version": snap.version, "hash": snap.hash, "demos": demos}
+            doc = {"format": STATE_FORMAT, "format_version": 1, "chars": self.chars}
+            write_atomic(self.path, json.dumps(doc, sort_keys=True).encode())
+
+
+def fit_snapshot(char: str, samples: list[Sample], params: dict, version: int) -> bytes:
+    """Train one character's model and encode it as snapshot bytes (ValueError if it cannot)."""
+    from quill.preprocessing import prepare_all
+    from quill.training import train_prepared
+
+    prepared, _ = prepare_all(s for s in samples if s.char == char)
+    if not prepared:
+        raise ValueError(f"no usable samples of {char!r}")
+    result = train_prepared({char: prepared}, params, version, progress=False)
+    if char not in result.snapshots:
+        raise ValueError(result.failed.get(char, f"training {char!r} failed"))
+    return result.snapshots[char]
+
+
+# --- the service -------------------------------------------------------------------------
+
+
+class Learner:
+    """Holds, trains, stores and publishes the models; takes demonstrations (module doc)."""
+
+    def __init__(self, session: zenoh.Session, settings: Settings, options: LearnerOptions):
+        self.session = session
+        self.options = options
+        self.model_dir = Path(options.model_dir or settings.model_dir)
+        self.data = OriginalData(options.data or settings.data or None)
+        self.store = DemoStore(
+            self.model_dir / "demonstrations", max_per_char=options.max_demos_per_char
+        )
+        self.state = LearnerState(self.model_dir / STATE_FILE)
+        self.models: dict[str, LoadedModel] = {}
+        self.ready = threading.Event()
+        self._pubs: dict[str, zext.AdvancedPublisher] = {}
+        self._lock = threading.Lock()
+        self._closed = False
+        self.retrainer = Retrainer(self._retrain)
+        self.work = WorkQueue("learner-demo", maxsize=DEMO_QUEUE, workers=1)
+        self._entities: list = []
+
+    # -- wiring --
+
+    def declare(self) -> None:
+        """Declare the demonstration subscriber and queryable and the models queryable."""
+        key = f"{keys.ROOT}/demo/*"
+        self._entities = [
+            self.session.declare_subscriber(key, self._on_demo_put),
+            self.session.declare_queryable(key, self._on_demo_query),
+            serve(self.session, SERVICE, "models", LEARNER_MODELS_KEY, ModelsQuery, self._models),
+        ]
+
+    def close(self) -> None:
+        self._closed = True
+        for entity in self._entities:
+            entity.undeclare()
+        self.work.close(timeout=2.0)
+        self.retrainer.close()
+        with self._lock:
+            pubs, self._pubs = list(self._pubs.values()), {}
+        for pub in pubs:
+            pub.undeclare()
+
+    # -- models on disk and on the wire --
+
+    def _publisher(self, char: str) -> zext.AdvancedPublisher:
+        with self._lock:
+            pub = self._pubs.get(char)
+            if pub is None:
+                pub = self._pubs[char] = zext.declare_advanced_publisher(
+                    self.session,
+                    keys.model(char),
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                    cache=zext.CacheConfig(
+                        1,
+                        replies_config=zext.RepliesConfig(
+                            congestion_control=zenoh.CongestionControl.BLOCK
+                        ),
+                    ),
+                    sample_miss_detection=zext.MissDetectionConfig(
+                        heartbeat=None, sporadic_heartbeat=HEARTBEAT_S
+                    ),
+                    publisher_detection=True,
+                )
+            return pub
+
+    def install(self, char: str, loaded: LoadedModel, payload: bytes) -> None:
+        """Hold `loaded` as the model of `char` and publish it."""
+        with self._lock:
+            self.models[char] = loaded
+        message = ModelSnapshot.of(payload).to_json()
+        if len(message) > ModelSnapshot.MAX_BYTES:
+            log.error("snapshot of %r is %d bytes, over the wire limit", char, len(message))
+            return
+        try:
+            self._publisher(char).put(message)
+        except zenoh.ZError as exc:  # the session is closing (or closed)
+            if not self._closed:
+                log.warning("could not publish %r: %s", char, exc)
+
+    def _load_dir(self) -> None:
+        for path in sorted(self.model_dir.glob("char-*.json")):
+            try:
+                payload = path.read_bytes()
+                loaded = from_bytes(payload)
+            except (OSError, SnapshotError) as exc:
+                print(f"{SERVICE}: skipped {path}: {exc}", file=sys.stderr, flush=True)
+                continue
+            char = loaded.snapshot.char
+            if path.name != snapshot_name(char):
+                print(f"{SERVICE}: skipped {path}: holds {char!r}", file=sys.stderr, flush=True)
+                continue
+            self.install(char, loaded, payload)
+
+    def _to_train(self) -> list[str]:
+        if self.options.chars:
+            wanted = dict.fromkeys(self.options.chars)
+            return [c for c in wanted if c not in self.models and not c.isspace()]
+        return [] if self.models else self.data.chars()
+
+    def _train_missing(self, todo: list[str], stopping: threading.Event) -> int:
+        from quill.training import DEFAULT_PARAMS
+        from rich.console import Console
+        from rich.progress import Progress
+
+        params = {**DEFAULT_PARAMS, "kinematics": True, **self.options.params}
+        trained = 0
+        with Progress(console=Console(stderr=True)) as bar:
+            task = bar.add_task("training", total=len(todo))
+            for char in todo:
+                if stopping.is_set():
+                    break
+                bar.update(task, description=f"training {char!r}")
+                try:
+                    samples = self.data.samples(char) + self.store.samples(char)
+                    version = self.state.version_floor(char) + 1
+                    payload = fit_snapshot(char, samples, params, version)
+                except (ValueError, RuntimeError) as exc:
+                    print(f"{SERVICE}: cannot train {char!r}: {exc}", file=sys.stderr, flush=True)
+                else:
+                    loaded = from_bytes(payload)
+                    save(self.model_dir, payload, char)
+                    self.state.record(char, loaded, self.store.ids(char))
+                    self.install(char, loaded, payload)
+                    trained += 1
+                bar.advance(task)
+        return trained
+
+    def load(self) -> None:
+        """Index stored demonstrations, read the state, load and publish every snapshot."""
+        errors = self.store.load()
+        for path, why in errors.items():
+            print(f"{SERVICE}: skipped demonstration {path}: {why}", file=sys.stderr, flush=True)
+        self.state.load()
+        self._load_dir()
+        loaded = "".join(sorted(self.models))
+        say(f"loaded {len(self.models)} snapshots from {self.model_dir} ({loaded})")
+
+    def start(self, stopping: threading.Event) -> None:
+        """Train what is missing, queue demonstrations not yet in a model, preload the data."""
+        loaded = len(self.models)
+        todo = self._to_train()
+        if todo and not self.data.ensure():
+            print(f"{SERVICE}: cannot train {''.join(todo)}: {self.data.error}", file=sys.stderr)
+            todo = []
+        trained = self._train_missing(todo, stopping) if todo else 0
+        for char in self.store.chars():
+            lm = self.models.get(char)
+            if lm is not None and set(self.store.ids(char)) - self.state.demos_in(char, lm):
+                self.retrainer.request(char)
+        self.ready.set()
+        say(f"ready models={len(self.models)} loaded={loaded} trained={trained}")
+        if self.models:
+            self.data.ensure()  # so the first retrain does not wait for the data
+
+    # -- retraining --
+
+    def _retrain(self, char: str) -> None:
+        started = time.perf_counter()
+        current = self.models.get(char)
+        if current is None:
+            return
+        ids = self.store.ids(char)
+        try:
+            samples = self.data.samples(char) + self.store.samples(char, ids)
+            params = dict(current.snapshot.params)
+            payload = fit_snapshot(char, samples, params, current.snapshot.version + 1)
+            loaded = from_bytes(payload)
+        except (ValueError, RuntimeError, OSError) as exc:
+            self._event("retrained", RetrainReport(char=char, ok=False, message=str(exc)[:4096]))
+            log.error("retraining %r failed: %s", char, exc)
+            return
+        if self._closed:
+            return
+        save(self.model_dir, payload, char)
+        self.state.record(char, loaded, ids)
+        self.install(char, loaded, payload)
+        seconds = time.perf_counter() - started
+        snap = loaded.snapshot
+        say(f"retrained {char!r} v{snap.version} with {len(ids)} demonstrations in {seconds:.1f} s")
+        report = RetrainReport(
+            char=char,
+            ok=True,
+            version=snap.version,
+            hash=snap.hash,
+            n_train=snap.n_train,
+            n_demos=len(ids),
+            seconds=seconds,
+        )
+        self._event("retrained", report)
+
+    # -- demonstrations --
+
+    def accept(self, payload: bytes, key: str) -> tuple[Demonstration | None, DemoAck]:
+        """Validate, store and queue a retrain; raise MessageError (nothing changed) if bad.
+
+        Returns the decoded demonstration (for the event) and the ack.
+        """
+        if len(payload) > MAX_DEMO_BYTES:
+            raise DemoError("too_large", f"{len(payload)} bytes; at most {MAX_DEMO_BYTES}")
+        if "*" in key:
+            raise DemoError("invalid", f"send to one character's key {keys.demo('a')}, not {key}")
+        try:
+            char = keys.char_of(key)
+        except keys.KeyExprError as exc:
+            raise DemoError("invalid", str(exc)) from None
+        demo = Demonstration.from_json(payload or b"{}")
+        if demo.char != char:
+            raise DemoError("invalid", f"a demonstration of {demo.char!r} sent on {key}")
+        with self._lock:
+            known = {c: lm.model.stroke_counts_.tolist() for c, lm in self.models.items()}
+            current = self.models.get(char)
+        check(demo, known)
+        if not self.data.ensure():
+            raise DemoError("no_data", f"no original data to retrain on: {self.data.error}")
+        added = self.store.add(demo, key)
+        queued = self.retrainer.request(char) if added.new else char in self.retrainer.pending()
+        ack = DemoAck(
+            demo_id=added.demo_id,
+            char=char,
+            status="accepted" if added.new else "duplicate",
+            n_demos=added.n_demos,
+            current_version=current.snapshot.version if current else 0,
+            retrain_queued=queued,
+        )
+        return demo, ack
+
+    def _handle_demo(self, payload: bytes, key: str, reply: Callable[[Message, bool], None]):
+        started = time.perf_counter()
+        demo, ack, error = None, None, None
+        try:
+            demo, ack = self.accept(payload, key)
+        except MessageError as exc:
+            error = ErrorReply(code=exc.code, message=str(exc)[:4096])
+        except Exception as exc:  # a bug must not take the service down
+            log.exception("demonstration on %s failed", key)
+            error = ErrorReply(code="internal", message=f"{type(exc).__name__}: {exc}"[:4096])
+        reply(ack if error is None else error, error is None)
+        if error is not None:
+            self._rejected(key, error, demo, payload)
+        else:
+            self._event("demo_accepted", ack)
+        ms = (time.perf_counter() - started) * 1e3
+        publish_event(self.session, SERVICE, "demo", key, demo, ack, error, ms)
+
+    def _rejected(self, key: str, error: ErrorReply, demo: Demonstration | None, raw: bytes):
+        writer, source, char = "", "", ""
+        if demo is not None:
+            writer, source, char = demo.writer, demo.source, demo.char
+        else:
+            try:
+                char = keys.char_of(key)
+            except keys.KeyExprError:
+                char = ""
+        rejected = DemoRejected(
+            key=key[:1024],
+            char=char,
+            code=error.code,
+            message=error.message,
+            writer=writer,
+            source=source,
+        )
+        self._event("demo_rejected", rejected)
+        log.info("rejected a demonstration on %s (%d bytes): %s", key, len(raw), error.message)
+
+    def _on_demo_put(self, sample: zenoh.Sample) -> None:
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        job = lambda: self._handle_demo(payload, key, lambda _m, _ok: None)  # noqa: E731
+        if not self.work.submit(job):
+            busy = ErrorReply(code="busy", message="the learner is busy; send it again shortly")
+            self._rejected(key, busy, None, payload)
+
+    def _on_demo_query(self, query: zenoh.Query) -> None:
+        key = str(query.key_expr)
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+
+        def reply(message: Message, ok: bool) -> None:
+            try:
+                if ok:
+                    query.reply(query.key_expr, message.to_json())
+                else:
+                    query.reply_err(message.to_json())
+            finally:
+                query.drop()
+
+        if not self.work.submit(lambda: self._handle_demo(payload, key, reply)):
+            busy = ErrorReply(code="busy", message="the learner is busy; send it again shortly")
+            reply(busy, False)
+            self._rejected(key, busy, None, payload)
+
+    # -- listing and events --
+
+    def _models(self, _request: ModelsQuery, _key: str) -> ModelsReply:
+        with self._lock:
+            held = dict(self.models)
+        infos = [ModelInfo.of(lm, self.store.count(c)) for c, lm in sorted(held.items())]
+        return ModelsReply(service=SERVICE, models=infos, pending=self.retrainer.pending())
+
+    def _event(self, what: str, message: Message) -> None:
+        try:
+            self.session.put(keys.event(SERVICE, what), message.to_json())
+        except zenoh.ZError as exc:
+            log.debug("event %s not published: %s", what, exc)
+
+
+def run(options: LearnerOptions | None = None, settings: Settings | None = None) -> int:
+    """Serve until SIGINT/SIGTERM (module docstring)."""
+    settings = settings or load_settings()
+    with ServiceRunner(SERVICE, settings) as runner:
+        learner = Learner(runner.session, settings, options or LearnerOptions())
+        runner.add_closer(learner.close)
+        learner.load()
+        learner.declare()
+        threading.Thread(
+            target=learner.start, args=(runner.stopping,), name="learner-start", daemon=True
+        ).start()
+        runner.wait()
+    return 0

@@ -1,0 +1,118 @@
+"""`quill bench learn`: training time, held-out cost against the baselines, sampling time."""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+from collections.abc import Iterator
+
+import numpy as np
+from rich.progress import track
+
+from quill.bench.common import best_time, load_by_source, row
+from quill.character_model import CharacterModel
+from quill.preprocessing import prepare_all, writer_split
+from quill.training import by_char, train_prepared
+
+
+def _heldout(groups, train_w, test_w, estimators, progress) -> dict[str, dict[str, float]]:
+    """Mean held-out negative log-likelihood per character and estimator (known S only)."""
+    out: dict[str, dict[str, float]] = {}
+    for char, items in track(groups.items(), description="held-out cost", disable=not progress):
+        tr = [p for p in items if p.writer in train_w]
+        te = [p for p in items if p.writer in test_w]
+        try:
+            fitted = {e: CharacterModel(e, max_components=4).fit(tr) for e in estimators}
+        except ValueError:
+            continue
+        known = set(fitted[estimators[0]].stroke_counts_.tolist())
+        te = [p for p in te if p.n_strokes in known]
+        if te:
+            out[char] = {e: float(-m.score_samples(te).mean()) for e, m in fitted.items()}
+    return out
+
+
+def run(args: argparse.Namespace) -> Iterator[dict]:
+    quick = getattr(args, "quick", False)
+    data = load_by_source(args.data)
+    info = {"machine": platform.processor() or platform.machine()}
+    uji = data.get("uji-v1") or data.get("uji-v2") or []
+    unipen = data.get("unipen", [])
+
+    # 1. 100 demonstrations of one character (position-space stage), against one Gaussian.
+    pool = [s for s in (unipen or uji) if s.char == "a"]
+    prepared, _ = prepare_all(pool[:150])
+    demos = [p for p in prepared if p.n_strokes == prepared[0].n_strokes][:100]
+    t_ens = best_time(lambda: CharacterModel().fit(demos))
+    t_one = best_time(lambda: CharacterModel("single").fit(demos))
+    yield row(
+        "train_100_demos_s",
+        t_ens,
+        "s",
+        n=len(demos),
+        baseline_single_s=round(t_one, 4),
+        ratio=round(t_ens / t_one, 2),
+        **info,
+    )
+
+    # 2. All UJI symbols; all UNIPEN letters.
+    uji_groups = by_char(prepare_all(uji)[0])
+    t0 = time.perf_counter()
+    res = train_prepared(uji_groups, progress=not args.json)
+    yield row(
+        "train_uji_all_s", time.perf_counter() - t0, "s", n=len(res.models), n_samples=len(uji)
+    )
+    if unipen:
+        letters = [s for s in unipen if s.char.isalpha()]
+        if quick:
+            letters = letters[:5000]
+        groups = by_char(prepare_all(letters)[0])
+        t0 = time.perf_counter()
+        res = train_prepared(groups, progress=not args.json)
+        yield row(
+            "train_unipen_letters_s",
+            time.perf_counter() - t0,
+            "s",
+            n=len(res.models),
+            n_samples=len(letters),
+        )
+
+    # 3. Held-out cost on writers never seen in training (writer split), per character.
+    estimators = ["ensemble", "single", "gmm"]
+    for name, samples in (("uji", uji), ("unipen", unipen[:20000] if quick else unipen)):
+        if not samples:
+            continue
+        groups = by_char(prepare_all(samples)[0])
+        train_w, test_w = writer_split([s.writer for s in samples], 0.3, random_state=0)
+        nll = _heldout(groups, train_w, test_w, estimators, progress=not args.json)
+        if not nll:
+            continue
+        beats = np.mean([v["ensemble"] < v["single"] for v in nll.values()])
+        beats_gmm = np.mean([v["ensemble"] < v["gmm"] for v in nll.values()])
+        suffix = "" if name == "uji" else "_unipen"
+        yield row(f"ensemble_beats_single_share{suffix}", beats, "", n=len(nll))
+        yield row(f"ensemble_beats_gmm_share{suffix}", beats_gmm, "", n=len(nll))
+        for e in estimators:
+            yield row(
+                f"heldout_nll_median_{e}{suffix}",
+                np.median([v[e] for v in nll.values()]),
+                "nats",
+                n=len(nll),
+            )
+
+    # 4. Sampling time, single call and batched, from the 100-demo model.
+    model = CharacterModel().fit(demos)
+    rng = np.random.default_rng(0)
+    n_single = 200
+    t_single = best_time(lambda: [model.sample(1, rng) for _ in range(n_single)]) / n_single
+    n_batch = 2000
+    t_batch = best_time(lambda: model.sample(n_batch, rng)) / n_batch
+    yield row("sample_single_us", t_single * 1e6, "us", n=n_single)
+    yield row(
+        "sample_batch_us_per_sample",
+        t_batch * 1e6,
+        "us",
+        n=n_batch,
+        ratio_single_over_batch=round(t_single / t_batch, 2),
+    )

@@ -1,0 +1,91 @@
+"""`quill bench synth`: synthesis time (single and batched), full training time, deformities."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Iterator
+
+import numpy as np
+from scipy import stats
+
+from quill.bench.common import best_time, load_by_source, row
+from quill.character_model import CharacterModel
+from quill.deformities import KINDS, Deformity
+from quill.deformity_measures import SWEEP_SIGN, measure
+from quill.preprocessing import prepare_all
+from quill.synthesis import draw, synthesize
+
+AMOUNTS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
+
+
+def _demos(data: dict, char: str, n: int):
+    pool = data.get("unipen") or data.get("uji-v1") or data.get("uji-v2") or []
+    prepared, _ = prepare_all([s for s in pool if s.char == char][: 2 * n])
+    S = max({p.n_strokes for p in prepared}, key=[p.n_strokes for p in prepared].count)
+    return [p for p in prepared if p.n_strokes == S][:n]
+
+
+def _spearman(model: CharacterModel, kind: str, seeds) -> tuple[float, float]:
+    """Median Spearman rho of measured deformity against amount, and the measure at amount 1."""
+    rhos, top = [], []
+    for seed in seeds:
+        nat = synthesize(model, 1, seed)[0]
+        sign = SWEEP_SIGN.get(kind, 1.0)
+        vals = [
+            measure(kind, nat, synthesize(model, 1, seed, [Deformity(kind, sign * a)])[0])
+            for a in AMOUNTS
+        ]
+        rhos.append(stats.spearmanr(AMOUNTS, vals)[0])
+        top.append(vals[-1])
+    return float(np.nanmedian(rhos)), float(np.median(top))
+
+
+def run(args: argparse.Namespace) -> Iterator[dict]:
+    quick = getattr(args, "quick", False)
+    data = load_by_source(args.data)
+    n_demo = 30 if quick else 100
+    demos = _demos(data, "a", n_demo)
+
+    # Training with the lognormal stage, against the position-space stage alone.
+    t0 = time.perf_counter()
+    model = CharacterModel(kinematics=True).fit(demos)
+    t_full = time.perf_counter() - t0
+    t_pos = best_time(lambda: CharacterModel().fit(demos), repeat=1)
+    leaves = sum(len(k.ok) for k in model.kinematics_.values())
+    comps = np.concatenate([k.n_components[k.ok] for k in model.kinematics_.values()])
+    yield row(
+        "train_100_demos_full_s",
+        t_full,
+        "s",
+        n=len(demos),
+        position_stage_s=round(t_pos, 3),
+        unique_leaves=leaves,
+        components_median=float(np.median(comps)),
+        paper_s=381.7,
+    )
+
+    # Synthesis (Algorithm 2 up to the closed-form trajectory) and with the mm/message stage.
+    draw(model, 1, 0)
+    n1 = 300
+    t_single = best_time(lambda: [draw(model, 1, i) for i in range(n1)]) / n1
+    nb = 5000
+    t_batch = best_time(lambda: draw(model, nb, 1)) / nb
+    t_msg = best_time(lambda: synthesize(model, 200, 2), repeat=1) / 200
+    yield row("synth_single_ms", t_single * 1e3, "ms", n=n1, paper_ms=0.64)
+    yield row(
+        "synth_batch_us_per_sample",
+        t_batch * 1e6,
+        "us",
+        n=nb,
+        ratio_single_over_batch=round(t_single / t_batch, 1),
+    )
+    yield row("synth_with_message_us_per_sample", t_msg * 1e6, "us", n=200)
+
+    # Each deformity: measured against requested amount (multi-stroke letter for placement).
+    multi = CharacterModel(kinematics=True, n_estimators=10).fit(_demos(data, "t", 40))
+    seeds = range(5 if quick else 12)
+    for kind in KINDS:
+        m = multi if kind == "placement" else model
+        rho, at_one = _spearman(m, kind, seeds)
+        yield row(f"deform_spearman_{kind}", rho, "", n=len(seeds), measure_at_1=round(at_one, 3))

@@ -1,0 +1,242 @@
+"""The client a dialogue manager (or tablet UI) uses to ask for letters and teach new ones.
+
+    with QuillClient() as quill:
+        letters = quill.synthesize("a", deform={"slant": 0.5}, count=3, seed=1)
+        ack = quill.teach("a", strokes, writer="child-07")
+        held = quill.models()            # {"a": ModelInfo(version=.., hash=..), ...}
+
+Every call raises `RequestError` (`.code`: the service's error code, or `no_reply`) when the
+service refuses or does not answer. Settings (mode, endpoints, TLS) come from
+`quill.config.load_settings()` unless given.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any, TypeVar
+
+import numpy as np
+import zenoh
+from pydantic import ValidationError
+
+from quill import keys
+from quill.config import Settings, load_settings
+from quill.deformities import Deformity, normalize
+from quill.messages.base import Message, error_code
+from quill.messages.demo import DemoAck, Demonstration
+from quill.messages.model import (
+    LEARNER_MODELS_KEY,
+    SYNTH_MODELS_KEY,
+    ModelInfo,
+    ModelsQuery,
+    ModelsReply,
+)
+from quill.messages.synth import DeformSpec, SynthReply, SynthRequest
+from quill.messages.trajectory import StrokeMsg, Trajectory
+from quill.transport import RequestError, alive_services, open_session, request, wait_until
+
+DEFAULT_TIMEOUT_S = 10.0
+UNTIMED_RATE_HZ = 100.0  # strokes given without t get this sampling rate
+UNTIMED_GAP_S = 0.25
+RETRY_S = 0.05
+M = TypeVar("M", bound=Message)
+
+__all__ = ["QuillClient", "RequestError", "strokes_of"]
+
+DeformArg = Mapping[str, float] | Iterable[Deformity | str | DeformSpec] | None
+
+
+def _deform_specs(deform: DeformArg) -> list[DeformSpec]:
+    if not deform:
+        return []
+    if not isinstance(deform, Mapping):
+        items = list(deform)
+        if all(isinstance(d, DeformSpec) for d in items):
+            return items  # type: ignore[return-value]
+        deform = [d.to_deformity() if isinstance(d, DeformSpec) else d for d in items]
+    return [DeformSpec.of(d) for d in normalize(deform)]
+
+
+def _stroke_fields(item: Any) -> StrokeMsg | dict:
+    if isinstance(item, StrokeMsg):
+        return item
+    if isinstance(item, Mapping):
+        return dict(item)
+    if hasattr(item, "x") and hasattr(item, "y"):  # quill.samples.Stroke
+        t = getattr(item, "t", None)
+        fields = {"x": item.x, "y": item.y, "t": t}
+        return {k: None if v is None else np.asarray(v, float).tolist() for k, v in fields.items()}
+    raise TypeError(f"cannot use {type(item).__name__} as a stroke; give t, x, y lists")
+
+
+def _with_times(items: list[Any]) -> list[StrokeMsg]:
+    """Strokes as StrokeMsg; those without `t` get a 100 Hz clock and a pen-up gap between."""
+    out, t0 = [], 0.0
+    for item in items:
+        stroke = _stroke_fields(item)
+        if isinstance(stroke, dict):
+            if not stroke.get("t"):
+                n = len(stroke.get("x") or [])
+                stroke["t"] = (t0 + np.arange(n) / UNTIMED_RATE_HZ).tolist()
+            stroke = StrokeMsg.model_validate(stroke)
+        out.append(stroke)
+        t0 = stroke.t[-1] + UNTIMED_GAP_S
+    return out
+
+
+def strokes_of(strokes: Trajectory | Sequence[Any]) -> list[StrokeMsg]:
+    """StrokeMsg list from a Trajectory, StrokeMsg/dict/Stroke items (no `t`: 100 Hz assumed)."""
+    if isinstance(strokes, Trajectory):
+        return list(strokes.strokes)
+    return _with_times(list(strokes))
+
+
+class QuillClient:
+    """A zenoh session and typed calls to the synthesizer and the learner (module doc)."""
+
+    def __init__(self, settings: Settings | None = None, timeout: float = DEFAULT_TIMEOUT_S):
+        self.settings = settings or load_settings()
+        self.timeout = timeout
+        self._session: zenoh.Session | None = None
+
+    def __enter__(self) -> QuillClient:
+        self.open()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def open(self) -> QuillClient:
+        if self._session is None:
+            self._session = open_session(self.settings)
+        return self
+
+    def close(self) -> None:
+        if self._session is not None and not self._session.is_closed():
+            self._session.close()
+        self._session = None
+
+    @property
+    def session(self) -> zenoh.Session:
+        if self._session is None:
+            raise RuntimeError("QuillClient is not open; use it as a context manager")
+        return self._session
+
+    def call(self, key: str, message: Message, reply_type: type[M], timeout: float | None) -> M:
+        """`request`, retried while nothing answers yet (a fresh session is still connecting,
+        or the service is starting) until `timeout`; every call here is idempotent."""
+        deadline = time.monotonic() + (timeout or self.timeout)
+        while True:
+            left = deadline - time.monotonic()
+            try:
+                return request(self.session, key, message, reply_type, max(left, 0.05))
+            except RequestError as exc:
+                if exc.code != "no_reply" or deadline - time.monotonic() < RETRY_S:
+                    raise
+            time.sleep(RETRY_S)
+
+    # -- synthesis --
+
+    def synth(
+        self,
+        char: str,
+        deform: DeformArg = None,
+        count: int = 1,
+        seed: int | None = None,
+        height_mm: float | None = None,
+        speed: float = 1.0,
+        timeout: float | None = None,
+    ) -> SynthReply:
+        """The whole reply (letters, model version and hash, the seed used)."""
+        try:
+            req = SynthRequest(
+                char=char,
+                count=count,
+                seed=seed,
+                deform=_deform_specs(deform),
+                height_mm=None if height_mm is None else float(height_mm),
+                speed=float(speed),
+            )
+        except ValidationError as exc:  # a limit broken keeps its code (out_of_range, ...)
+            raise RequestError(error_code(exc), f"bad synthesis request: {exc}") from None
+        except ValueError as exc:
+            raise RequestError("invalid", f"bad synthesis request: {exc}") from None
+        return self.call(keys.SYNTH, req, SynthReply, timeout)
+
+    def synthesize(
+        self,
+        char: str,
+        deform: DeformArg = None,
+        count: int = 1,
+        seed: int | None = None,
+        height_mm: float | None = None,
+        speed: float = 1.0,
+    ) -> list[Trajectory]:
+        """`count` letters `char` in mm, deformed as asked ({'slant': 0.5} or ['slant=0.5'])."""
+        return self.synth(char, deform, count, seed, height_mm, speed).trajectories
+
+    # -- teaching --
+
+    def teach(
+        self,
+        char: str,
+        strokes: Trajectory | Sequence[Any],
+        writer: str = "unknown",
+        source: str = "tablet",
+        session: str | None = None,
+        note: str | None = None,
+        timeout: float | None = None,
+    ) -> DemoAck:
+        """Send one demonstration of `char`; the ack says it is stored and a retrain queued."""
+        try:
+            demo = Demonstration(
+                char=char,
+                strokes=strokes_of(strokes),
+                writer=writer,
+                source=source,
+                session=session,
+                note=note,
+                time_ns=time.time_ns(),
+            )
+        except (ValueError, TypeError) as exc:
+            raise RequestError("invalid", f"bad demonstration: {exc}") from None
+        return self.send_demo(demo, timeout)
+
+    def send_demo(self, demo: Demonstration, timeout: float | None = None) -> DemoAck:
+        return self.call(keys.demo(demo.char), demo, DemoAck, timeout)
+
+    # -- listings --
+
+    def models(self, timeout: float | None = None) -> dict[str, ModelInfo]:
+        """What the synthesizer holds, by character."""
+        return self.call(SYNTH_MODELS_KEY, ModelsQuery(), ModelsReply, timeout).by_char()
+
+    def learner_models(self, timeout: float | None = None) -> ModelsReply:
+        """What the learner holds (with demonstration counts and pending retrains)."""
+        return self.call(LEARNER_MODELS_KEY, ModelsQuery(), ModelsReply, timeout)
+
+    def alive(self) -> set[str]:
+        """Services whose liveliness token is visible."""
+        return alive_services(self.session)
+
+    def wait_for_models(self, chars: str | None = None, timeout: float = 30.0) -> dict:
+        """Wait until the synthesizer holds a model of every char in `chars` (or of any)."""
+        held: dict[str, ModelInfo] = {}
+
+        def ready() -> bool:
+            nonlocal held
+            try:
+                held = self.models(timeout=1.0)
+            except RequestError:
+                return False
+            return bool(held) and all(c in held for c in chars or "")
+
+        if not wait_until(ready, timeout, interval=0.1):
+            want = f" of {chars!r}" if chars else ""
+            raise RequestError(
+                "no_model",
+                f"the synthesizer holds no models{want} after {timeout:g} s "
+                f"(has: {''.join(sorted(held)) or 'none'}); are the learner and synthesizer up?",
+            )
+        return held

@@ -1,0 +1,137 @@
+"""Ensemble inverse optimal control by random partitions (paper Eqs. 1, 2, 4; Algorithms 1-2).
+
+Each of M trees partitions the demonstrations; each leaf k of tree m gets a local quadratic cost
+J_k = 1/2 |zeta - mu_k|^2_{(Sigma_k + lam I)^-1} + beta_k, beta_k = 1/2 log|2 pi (Sigma_k + lam I)|,
+so exp(-J_k) is a normalized Gaussian (the 1/2 that Eq. 2 omits). The cost is Eq. 4:
+  c(zeta) = -logsumexp_{m,k} [ log(|D_k^m| / (M |D|)) - J_k^m(zeta) ].
+Leaves with identical member sets in different trees are the same Gaussian, so they are merged
+and their weights added: Eq. 4 is unchanged and each is fitted once.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.special import logsumexp
+from sklearn.base import BaseEstimator, DensityMixin
+from sklearn.utils.validation import check_is_fitted
+
+from quill.gaussian import LowRankGaussian
+from quill.partition import partition
+
+
+class EnsembleIOC(DensityMixin, BaseEstimator):
+    """Mixture of local quadratic costs over M random partitions.
+
+    reg_covar is the ridge lam of each leaf's cost (and of score_samples); shrinkage a in [0, 1]
+    pulls each leaf covariance toward the pooled one, (1 - a) Sigma_k + a Sigma_all (small leaves
+    are rank-deficient); sample_jitter the isotropic variance added when sampling.
+    """
+
+    def __init__(
+        self,
+        n_estimators: int = 30,
+        max_depth: int = 3,
+        min_samples_leaf: int = 3,
+        splitter: str = "random",
+        reg_covar: float = 1e-2,
+        shrinkage: float = 0.5,
+        sample_jitter: float = 0.0,
+        random_state: int | None = 0,
+    ) -> None:
+        self.n_estimators = n_estimators
+        self.max_depth = max_depth
+        self.min_samples_leaf = min_samples_leaf
+        self.splitter = splitter
+        self.reg_covar = reg_covar
+        self.shrinkage = shrinkage
+        self.sample_jitter = sample_jitter
+        self.random_state = random_state
+
+    def fit(self, X: np.ndarray, y: Any = None) -> EnsembleIOC:
+        """Grow the partitions and fit one Gaussian per distinct leaf."""
+        X = np.asarray(X, dtype=float)
+        if X.ndim != 2 or len(X) < 1:
+            raise ValueError(f"X must be (n_samples, n_features) with n >= 1, got {X.shape}")
+        labels = partition(
+            X,
+            splitter=self.splitter,
+            n_trees=self.n_estimators,
+            max_depth=self.max_depth,
+            min_samples_leaf=self.min_samples_leaf,
+            random_state=self.random_state,
+        )
+        self._set_leaves(X, labels)
+        return self
+
+    def _set_leaves(self, X: np.ndarray, labels: np.ndarray) -> None:
+        n, M = labels.shape
+        index: dict[tuple[int, ...], int] = {}
+        leaf_of = np.empty((n, M), dtype=np.int64)
+        weights: list[float] = []
+        members: list[np.ndarray] = []
+        for m in range(M):
+            for lab in np.unique(labels[:, m]):
+                idx = np.flatnonzero(labels[:, m] == lab)
+                key = tuple(idx.tolist())
+                k = index.setdefault(key, len(members))
+                if k == len(members):
+                    members.append(idx)
+                    weights.append(0.0)
+                weights[k] += len(idx) / (M * n)
+                leaf_of[idx, m] = k
+        self.X_ = X
+        self.partition_ = labels
+        self.leaf_of_ = leaf_of
+        self.leaf_members_ = members
+        self.leaf_weights_ = np.asarray(weights)
+        prior = LowRankGaussian.fit(X).factor if self.shrinkage > 0 else None
+        self.leaves_ = [LowRankGaussian.fit(X[idx], prior, self.shrinkage) for idx in members]
+        self.n_features_in_ = X.shape[1]
+
+    def component_logpdf(self, X: np.ndarray) -> np.ndarray:
+        """(n, L) log N(X; mu_k, Sigma_k + lam I) for every distinct leaf."""
+        check_is_fitted(self, "leaves_")
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        return np.column_stack([g.logpdf(X, self.reg_covar) for g in self.leaves_])
+
+    def score_samples(self, X: np.ndarray) -> np.ndarray:
+        """log of the Eq. 4 mixture density; the cost is its negative."""
+        return logsumexp(self.component_logpdf(X) + np.log(self.leaf_weights_), axis=1)
+
+    def cost(self, X: np.ndarray) -> np.ndarray:
+        """Eq. 4 cost c(zeta) = -log sum_{m,k} w_k^m / M N(zeta; mu_k^m, Sigma_k^m + lam I)."""
+        return -self.score_samples(X)
+
+    def sample_leaves(self, n: int, random_state: Any = None) -> np.ndarray:
+        """Leaf indices drawn as Eq. 4 implies: tree m uniform, then leaf k with |D_k|/|D|."""
+        check_is_fitted(self, "leaves_")
+        rng = np.random.default_rng(random_state)
+        trees = rng.integers(self.leaf_of_.shape[1], size=n)
+        members = rng.integers(self.leaf_of_.shape[0], size=n)
+        return self.leaf_of_[members, trees]
+
+    def sample(self, n_samples: int = 1, random_state: Any = None):
+        """(X, leaf) with X drawn from the chosen leaf's Gaussian in its data span."""
+        rng = np.random.default_rng(random_state)
+        leaves = self.sample_leaves(n_samples, rng)
+        X = np.empty((n_samples, self.n_features_in_))
+        for k in np.unique(leaves):
+            sel = leaves == k
+            X[sel] = self.leaves_[k].sample(int(sel.sum()), rng, jitter=self.sample_jitter)
+        return X, leaves
+
+    def get_state(self) -> tuple[dict, dict[str, np.ndarray]]:
+        """Hyper-parameters and the arrays that rebuild the fitted model exactly."""
+        check_is_fitted(self, "leaves_")
+        return self.get_params(), {"X": self.X_, "partition": self.partition_}
+
+    @classmethod
+    def from_state(cls, params: dict, arrays: dict[str, np.ndarray]) -> EnsembleIOC:
+        model = cls(**params)
+        X, labels = arrays["X"], arrays["partition"]
+        if labels.ndim != 2 or labels.shape[0] != X.shape[0]:
+            raise ValueError("partition does not match the training data")
+        model._set_leaves(np.asarray(X, float), np.asarray(labels, np.int64))
+        return model

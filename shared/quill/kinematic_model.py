@@ -1,0 +1,240 @@
+"""Per-unit kinematic model (paper Algorithm 2, Eq. 8 read as a push-forward; algorithms.md §4).
+
+A unit k is one stroke of an anchor (quill.anchors: a single-style neighbourhood inside a leaf;
+the paper uses the leaf itself). For every unit we extract sigma-lognormal parameters from its
+centre trajectory on the phase grid, f_k = [x0, y0, p_1..p_K] (6K + 2), and push the leaf's
+position covariance forward to parameter space:
+    Sigma_f = (J^+ F)(J^+ F)^T,   J = d zeta / d f at f_k (analytic),  J^+ = (J^T J + rho I)^-1 J^T
+with F the factor of the leaf members' own covariance (Sigma_zeta = F F^T, without the shrinkage
+toward the pooled covariance that the cost uses: that pooled spread mixes writing styles and
+the linearization does not hold across them).
+We use the push-forward, not Eq. 8's information form G^T Sigma_zeta^-1 G: with N_k << 200 the
+leaf covariance is singular and the information form measures the ridge, not the data (§4.1).
+We keep the low-rank factor G_k = J^+ F (P x r), so Sigma_f = G G^T is full and sampling is
+f = f_k + sqrt(s) G eps. Units whose extraction fails are never drawn (a letter with none left
+is drawn in position space).
+
+What the lognormal draw misses is kept in position space, from the members' own trajectories:
+    offset    o_k = mu_k - g(f_k)                     (the fit's error on the leaf mean)
+    residual  R_k = F - J S G,  S = diag(1, .., sqrt(RESIDUAL_TIMING) on t0, mu, sigma, ..)
+so a draw g(f_k + sqrt(s) S G eps) + o_k + sqrt(s) R_k eps has, to first order, exactly the
+leaf's mean and spread F eps. R_k is smooth (built from real strokes) and carries the timing
+part of the spread linearly: drawing (t0, mu, sigma) of each component independently through
+g makes speed profiles jerkier than human ones. R_k keeps RESIDUAL_RANK leading directions
+(R_k ~ U_q (V_q^T eps)), which bounds the snapshot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from quill.extraction import Fit, extract, refit
+from quill.lognormal import PHASE_GRID, position_jacobian, positions
+from quill.preprocessing import stroke_points
+
+N_GRID = len(PHASE_GRID)
+MAX_FACTOR_RANK = 32  # leading directions of a leaf's spread kept for the push-forward
+WARM_ACCEPT_DB = 20.0  # a warm refit this good is kept; below it the leaf is extracted afresh
+JACOBIAN_RIDGE = 1e-2  # rho, relative to the largest eigenvalue of J^T J (see push_forward)
+RESIDUAL_TIMING = 0.0  # share of the timing spread drawn through g (= synthesis.TIMING_NOISE)
+RESIDUAL_RANK = 8  # leading directions of the position-space residual kept per leaf
+
+
+@dataclass(frozen=True)
+class StrokeKinematics:
+    """Padded per-leaf arrays for one (S, j) stroke model, L leaves, at most K components.
+
+    mean (L, 6K + 2) = [x0, y0, p_1..p_K] with padded components at D = 0; factor (L, 6K + 2, r);
+    n_components (L,); ok (L,) False where extraction failed; snr_db (L,). Position-space
+    terms on the phase grid (None in snapshots from before them): offset (L, 100, 2),
+    residual (L, 100, 2, q) and residual_map (L, q, r), the residual being
+    residual @ (residual_map @ eps) for the eps of the factor.
+    """
+
+    mean: np.ndarray
+    factor: np.ndarray
+    n_components: np.ndarray
+    ok: np.ndarray
+    snr_db: np.ndarray
+    offset: np.ndarray | None = None
+    residual: np.ndarray | None = None
+    residual_map: np.ndarray | None = None
+
+    @property
+    def k_max(self) -> int:
+        return (self.mean.shape[1] - 2) // 6
+
+    @cached_property
+    def sigma(self) -> np.ndarray:
+        """(L, K) every unit's sigma of each component (0 for padding)."""
+        return self.mean[:, 2:].reshape(len(self.mean), self.k_max, 6)[..., 3]
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {
+            "kin_mean": self.mean,
+            "kin_factor": self.factor,
+            "kin_k": self.n_components,
+            "kin_ok": self.ok,
+            "kin_snr": self.snr_db,
+        }
+        if self.offset is not None:
+            out.update(
+                kin_offset=self.offset,
+                kin_residual=self.residual,
+                kin_residual_map=self.residual_map,
+            )
+        return out
+
+    @classmethod
+    def from_arrays(cls, a: dict[str, np.ndarray]) -> StrokeKinematics:
+        kin = cls(
+            a["kin_mean"],
+            a["kin_factor"],
+            a["kin_k"].astype(int),
+            a["kin_ok"].astype(bool),
+            a["kin_snr"],
+            a.get("kin_offset"),
+            a.get("kin_residual"),
+            a.get("kin_residual_map"),
+        )
+        L, P = kin.mean.shape
+        if kin.factor.shape[:2] != (L, P) or (P - 2) % 6 or len(kin.ok) != L:
+            raise ValueError("kinematic arrays have inconsistent shapes")
+        if kin.offset is not None and not _residual_shapes_ok(kin):
+            raise ValueError("kinematic residual arrays have inconsistent shapes")
+        return kin
+
+
+def _residual_shapes_ok(kin: StrokeKinematics) -> bool:
+    L, _, r = kin.factor.shape
+    if kin.residual is None or kin.residual_map is None:
+        return False
+    q = kin.residual.shape[-1]
+    return (
+        kin.offset.shape == (L, N_GRID, 2)
+        and kin.residual.shape == (L, N_GRID, 2, q)
+        and kin.residual_map.shape == (L, q, r)
+    )
+
+
+def push_forward(params: np.ndarray, start: np.ndarray, factor: np.ndarray) -> np.ndarray:
+    """G = J^+ F: parameter-space factor of the position covariance F F^T (ridge pseudo-inverse).
+
+    The ridge rho = 1e-2 max eig(J^T J) damps the ill-conditioned directions (overlapping
+    components trade t0, mu, sigma and D): with a tiny ridge a full-spread draw leaves the range
+    where the linearization holds and letters break up.
+    """
+    return _push_forward(position_jacobian(params, PHASE_GRID), factor)
+
+
+def _push_forward(J: np.ndarray, factor: np.ndarray) -> np.ndarray:
+    """(J^T J + rho I)^-1 J^T F for a Jacobian J (200, P)."""
+    JtJ = J.T @ J
+    rho = JACOBIAN_RIDGE * max(float(np.linalg.eigvalsh(JtJ)[-1]), 1e-12)
+    return np.linalg.solve(JtJ + rho * np.eye(len(JtJ)), J.T @ factor)
+
+
+def timing_scale(n_components: int, timing: float = RESIDUAL_TIMING) -> np.ndarray:
+    """S = diag(1, 1, [1, sqrt(timing) x 3, 1, 1] per component): the drawn share of G."""
+    comp = np.array([1.0, *[np.sqrt(timing)] * 3, 1.0, 1.0])
+    return np.concatenate([[1.0, 1.0], np.tile(comp, n_components)])
+
+
+def residual_factor(
+    J: np.ndarray, factor: np.ndarray, G: np.ndarray, rank: int = RESIDUAL_RANK
+) -> tuple[np.ndarray, np.ndarray]:
+    """(U (200, q), V^T (q, r)) with R = F - J S G ~ U V^T: the spread g's draw misses."""
+    K = (J.shape[1] - 2) // 6
+    R = factor - J @ (timing_scale(K)[:, None] * G)
+    if R.shape[1] == 0:
+        return R, np.zeros((0, 0))
+    U, s, Vt = np.linalg.svd(R, full_matrices=False)
+    q = min(rank, len(s))
+    return U[:, :q] * s[:q], Vt[:q]
+
+
+def leaf_fits(means: np.ndarray) -> list[Fit]:
+    """Lognormal fits of every leaf mean (L, 200): warm-started from the nearest fitted leaf.
+
+    Leaves of different trees share most members, so their means are close: a refit from a
+    neighbour's parameters (one bounded solve) replaces the full extraction when it reaches
+    WARM_ACCEPT_DB; otherwise the leaf is extracted from scratch.
+    """
+    fits: list[Fit | None] = [None] * len(means)
+    done: list[int] = []
+    for i in np.argsort(-np.linalg.norm(means - means.mean(0), axis=1))[::-1]:
+        xy = stroke_points(means[i])
+        fit = None
+        if done:
+            j = done[int(np.argmin(np.linalg.norm(means[done] - means[i], axis=1)))]
+            if fits[j].ok:
+                fit = refit(xy, fits[j])
+                if fit.snr_db < WARM_ACCEPT_DB:
+                    fit = None
+        fits[i] = fit if fit is not None else extract(xy)
+        done.append(int(i))
+    return fits  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class LeafKinematics:
+    """One leaf's parameters f (6K + 2), factor G (6K + 2, r), offset (200,) and residual."""
+
+    f: np.ndarray | None
+    G: np.ndarray | None
+    k: int
+    ok: bool
+    snr_db: float
+    offset: np.ndarray | None = None
+    residual: tuple[np.ndarray, np.ndarray] | None = None
+
+
+def fit_leaf(fit: Fit, factor: np.ndarray, mean: np.ndarray | None = None) -> LeafKinematics:
+    """Parameters, push-forward and position-space residual of one leaf's fit (mean (200,),
+    covariance factor (200, r)); offset and residual only with the mean."""
+    if not fit.ok or fit.n_components == 0:
+        return LeafKinematics(None, None, 0, False, fit.snr_db)
+    f = np.concatenate([fit.start, fit.params.reshape(-1)])
+    J = position_jacobian(fit.params, PHASE_GRID)
+    G = _push_forward(J, factor)
+    if mean is None:
+        return LeafKinematics(f, G, fit.n_components, True, fit.snr_db)
+    g_k = positions(fit.params, fit.start, PHASE_GRID)  # (100, 2)
+    offset = mean - g_k.T.reshape(-1)
+    res = residual_factor(J, factor, G)
+    return LeafKinematics(f, G, fit.n_components, True, fit.snr_db, offset, res)
+
+
+def fit_kinematics(means: np.ndarray, factors: np.ndarray) -> StrokeKinematics:
+    """Extract, push forward and take the residual of every anchor (or leaf): means (L, 200),
+    spread factors (L, 200, r) with Sigma_k = F_k F_k^T (zero columns are padding).
+
+    Each factor keeps its MAX_FACTOR_RANK leading columns, which bounds the snapshot size.
+    """
+    factors = factors[:, :, :MAX_FACTOR_RANK]
+    fits = [
+        fit_leaf(fit, F, mu) for fit, F, mu in zip(leaf_fits(means), factors, means, strict=True)
+    ]
+    k_max = max([lk.k for lk in fits] + [1])
+    r_max = max(factors.shape[2], 1)
+    q_max = max([lk.residual[0].shape[1] for lk in fits if lk.ok] + [1])
+    L, P = len(means), 6 * k_max + 2
+    mean, fac = np.zeros((L, P)), np.zeros((L, P, r_max))
+    offset, res = np.zeros((L, 2 * N_GRID)), np.zeros((L, 2 * N_GRID, q_max))
+    res_map = np.zeros((L, q_max, r_max))
+    for i, lk in enumerate(fits):
+        if lk.ok:
+            n, r = len(lk.f), lk.G.shape[1]
+            mean[i, :n], fac[i, :n, :r], offset[i] = lk.f, lk.G, lk.offset
+            U, Vt = lk.residual
+            res[i, :, : U.shape[1]], res_map[i, : Vt.shape[0], : Vt.shape[1]] = U, Vt
+    ks = np.array([lk.k for lk in fits])
+    ok = np.array([lk.ok for lk in fits], dtype=bool)
+    snr = np.array([lk.snr_db for lk in fits], dtype=float)
+    res_pts = res.reshape(L, 2, N_GRID, q_max).transpose(0, 2, 1, 3)  # (L, 100, 2, q)
+    offset_pts = np.ascontiguousarray(stroke_points(offset))
+    res_pts = np.ascontiguousarray(res_pts)
+    return StrokeKinematics(mean, fac, ks, ok, snr, offset_pts, res_pts, res_map)

@@ -1,0 +1,110 @@
+"""Controller messages: write request and result, pen state, joint state, ink.
+
+Positions on the sheet are paper millimetres: x to the right, y up the page, origin at the
+sheet's lower-left corner. Times are seconds of simulated time from the start of the write.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from quill.messages.base import Message
+from quill.messages.trajectory import MAX_POINTS_PER_STROKE, StrokeMsg, Trajectory
+
+StiffnessMode = Literal["learned", "fixed"]
+MAX_SERIES = 20_000
+
+
+class Placement(BaseModel):
+    """Where the letter goes: its origin (lower left) at (x_mm, y_mm) on the sheet.
+
+    Scale: `height_mm` (the letter's bounding-box height on paper) when given, else
+    `scale` (paper mm per trajectory mm).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+    x_mm: float = Field(default=20.0, ge=0.0, le=1000.0)
+    y_mm: float = Field(default=20.0, ge=0.0, le=1000.0)
+    scale: float = Field(default=1.0, gt=0.0, le=50.0)
+    height_mm: float | None = Field(default=None, gt=0.0, le=300.0)
+
+
+class WriteRequest(Message):
+    """Write `trajectory` on the sheet with learned or fixed in-plane stiffness."""
+
+    SCHEMA = "quill.controller.WriteRequest"
+    request_id: str = Field(default="", max_length=128)
+    trajectory: Trajectory
+    placement: Placement = Field(default_factory=Placement)
+    stiffness: StiffnessMode = "learned"
+    target_force_n: float = Field(default=2.0, gt=0.0, le=10.0)
+    time_scale: float = Field(default=1.0, ge=0.2, le=10.0)  # > 1 writes more slowly
+
+
+class WriteResult(Message):
+    """What happened: ink, commanded path, force, tracking figures, fault (None if fine)."""
+
+    SCHEMA = "quill.controller.WriteResult"
+    request_id: str = ""
+    char: str = ""
+    ok: bool
+    fault: str | None = None
+    fault_detail: str = ""
+    stiffness: StiffnessMode = "learned"
+    target_force_n: float = 2.0
+    ink: list[StrokeMsg] = Field(default_factory=list)  # paper mm, t from the write's start
+    commanded: list[StrokeMsg] = Field(default_factory=list)  # pen-down reference, paper mm
+    force_t: list[float] = Field(default_factory=list, max_length=MAX_SERIES)  # s, 100 Hz
+    force_n: list[float] = Field(default_factory=list, max_length=MAX_SERIES)  # N
+    ink_rms_mm: float | None = None
+    ink_max_mm: float | None = None
+    force_in_band_share: float | None = None  # pen-down time with |f − f*| <= 25 % f*
+    ink_between_strokes_mm: float = 0.0
+    torque_violations: int = 0  # applied torque beyond the URDF effort limit (always 0)
+    torque_saturated_steps: int = 0  # steps whose command had to be clipped
+    joint_limit_violations: int = 0  # steps with a joint outside its position/velocity limit
+    time_scale: float = 1.0  # stroke clocks were slowed this much (asked, or forced by limits)
+    duration_s: float = 0.0  # simulated
+    wall_s: float = 0.0
+    rtf: float = 0.0  # simulated / wall time
+    step_us: float = 0.0  # wall time per 1 ms step
+    warnings: list[str] = Field(default_factory=list)
+
+
+class PenState(Message):
+    """The pen tip: position on the sheet, height above it, normal force, ink on/off."""
+
+    SCHEMA = "quill.controller.PenState"
+    request_id: str = ""
+    t: float
+    x_mm: float
+    y_mm: float
+    z_mm: float  # height above the sheet (negative: pressing into it)
+    force_n: float
+    inking: bool
+    planned_down: bool
+
+
+class JointState(Message):
+    """Right-arm joints: names, position rad, velocity rad/s, applied torque N·m."""
+
+    SCHEMA = "quill.controller.JointState"
+    request_id: str = ""
+    t: float
+    names: list[str] = Field(max_length=16)
+    position: list[float] = Field(max_length=16)
+    velocity: list[float] = Field(max_length=16)
+    effort: list[float] = Field(max_length=16)
+
+
+class InkChunk(Message):
+    """Ink laid since the previous chunk, for stroke `stroke` (index among ink traces)."""
+
+    SCHEMA = "quill.controller.Ink"
+    request_id: str = ""
+    stroke: int = Field(ge=0)
+    t: list[float] = Field(max_length=MAX_POINTS_PER_STROKE)
+    x: list[float] = Field(max_length=MAX_POINTS_PER_STROKE)
+    y: list[float] = Field(max_length=MAX_POINTS_PER_STROKE)

@@ -1,0 +1,58 @@
+"""New demonstrations on `quill/demo/<char>` (put or query), their acks and rejections."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, field_validator
+
+from quill.messages.base import Message
+from quill.messages.synth import check_char
+from quill.messages.trajectory import StrokeMsg
+
+MAX_DEMO_STROKES = 16
+MAX_DEMO_BYTES = 1024 * 1024  # a demonstration payload larger than this is refused unread
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9 ._@:+-]{0,63}$"
+SOURCE_PATTERN = r"^[a-z][a-z0-9_-]{0,31}$"
+
+
+class Demonstration(Message):
+    """One written example of `char` (mm, y up, `t` in s) with who wrote it and from where."""
+
+    SCHEMA = "quill.Demonstration"
+    char: str = Field(min_length=1, max_length=1)
+    strokes: list[StrokeMsg] = Field(min_length=1, max_length=MAX_DEMO_STROKES)
+    writer: str = Field(default="unknown", pattern=NAME_PATTERN)
+    source: str = Field(default="tablet", pattern=SOURCE_PATTERN)
+    session: str | None = Field(default=None, pattern=NAME_PATTERN)
+    note: str | None = Field(default=None, max_length=512)
+    time_ns: int = Field(default=0, ge=0)  # sender's wall clock, for provenance
+
+    @field_validator("char")
+    @classmethod
+    def _char(cls, value: str) -> str:
+        return check_char(value)
+
+
+class DemoAck(Message):
+    """A demonstration was stored (`accepted`) or was already stored (`duplicate`)."""
+
+    SCHEMA = "quill.DemoAck"
+    demo_id: str = Field(max_length=64)
+    char: str = Field(max_length=1)
+    status: Literal["accepted", "duplicate"]
+    n_demos: int  # accepted demonstrations of this character, this one included
+    current_version: int  # the version served now
+    retrain_queued: bool  # a retrain will publish current_version + 1 (or later)
+
+
+class DemoRejected(Message):
+    """A demonstration changed nothing: `code` and a `message` saying what to fix."""
+
+    SCHEMA = "quill.DemoRejected"
+    key: str = Field(max_length=1024)
+    char: str = Field(default="", max_length=1)
+    code: str = Field(max_length=64)
+    message: str = Field(max_length=4096)
+    writer: str = Field(default="", max_length=64)
+    source: str = Field(default="", max_length=32)

@@ -1,0 +1,45 @@
+"""Error replies and the event every request-reply publishes on `quill/events/<service>/<what>`."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import Field
+
+from quill.messages.base import Message
+
+
+class ErrorReply(Message):
+    """A request failed: a stable `code` and a `message` a person can act on."""
+
+    SCHEMA = "quill.ErrorReply"
+    code: str = Field(min_length=1, max_length=64)
+    message: str = Field(max_length=4096)
+
+
+class Event(Message):
+    """One handled request: who served it, on which key, what came in and what went out.
+
+    `request`/`reply` hold the decoded JSON messages (None when the request did not decode or
+    the body was omitted because it exceeded the event size cap; `omitted` says so).
+    """
+
+    SCHEMA = "quill.Event"
+    service: str
+    what: str
+    key: str
+    ok: bool
+    request: dict[str, Any] | None = None
+    reply: dict[str, Any] | None = None
+    error: ErrorReply | None = None
+    duration_ms: float = 0.0
+    time_ns: int = 0
+    omitted: list[str] = Field(default_factory=list)
+
+
+class Liveliness(Message):
+    """A service's liveliness token appeared (`alive`) or vanished; recorded by the recorder."""
+
+    SCHEMA = "quill.Liveliness"
+    service: str
+    alive: bool

@@ -1,0 +1,144 @@
+"""Model snapshots on `quill/model/<char>`, model listings, and the learner/synthesizer events.
+
+`ModelSnapshot` wraps a `quill.snapshot` document (char, version, hash and the JSON document
+itself); a receiver calls `load()`, which verifies the content hash before anything is built.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import TYPE_CHECKING, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from quill.messages.base import MAX_SNAPSHOT_MESSAGE_BYTES, Message
+from quill.messages.synth import check_char
+from quill.snapshot import SnapshotError, canonical
+
+if TYPE_CHECKING:  # model_store pulls in scikit-learn; the recorder imports this module
+    from quill.model_store import LoadedModel
+
+# Listing keys (request `ModelsQuery`, reply `ModelsReply`); candidates for quill.keys.
+from quill.keys import LEARNER_MODELS as LEARNER_MODELS_KEY  # noqa: F401 (re-export)
+from quill.keys import SYNTH_MODELS as SYNTH_MODELS_KEY  # noqa: F401 (re-export)
+
+MAX_MODELS = 4096
+HASH_PATTERN = r"^[0-9a-f]{64}$"
+
+
+class ModelSnapshot(Message):
+    """One character's model as published by the learner (document: quill.snapshot format)."""
+
+    SCHEMA = "quill.ModelSnapshot"
+    MAX_BYTES = MAX_SNAPSHOT_MESSAGE_BYTES
+    char: str = Field(min_length=1, max_length=1)
+    version: int = Field(ge=1)
+    hash: str = Field(pattern=HASH_PATTERN)
+    n_train: int = Field(ge=0)
+    created: float
+    snapshot: dict[str, Any]
+
+    @field_validator("char")
+    @classmethod
+    def _char(cls, value: str) -> str:
+        return check_char(value)
+
+    @classmethod
+    def of(cls, payload: bytes) -> ModelSnapshot:
+        """Wrap encoded snapshot bytes (as written by quill.model_store) for the wire."""
+        doc = json.loads(payload)
+        return cls(
+            char=doc["char"],
+            version=doc["version"],
+            hash=doc["hash"],
+            n_train=doc["n_train"],
+            created=doc["created"],
+            snapshot=doc,
+        )
+
+    def snapshot_bytes(self) -> bytes:
+        return canonical(self.snapshot)
+
+    def load(self) -> LoadedModel:
+        """Verify the hash and rebuild the model; the header must agree with the document."""
+        from quill.model_store import from_bytes
+
+        loaded = from_bytes(self.snapshot_bytes())
+        snap = loaded.snapshot
+        if (snap.char, snap.version, snap.hash) != (self.char, self.version, self.hash):
+            raise SnapshotError(
+                f"snapshot header says {self.char!r} v{self.version} {self.hash[:12]}, the "
+                f"document is {snap.char!r} v{snap.version} {snap.hash[:12]}"
+            )
+        return loaded
+
+
+class ModelInfo(BaseModel):
+    """What one held model is: character, version, content hash, training size."""
+
+    model_config = ConfigDict(extra="forbid")
+    char: str = Field(max_length=1)
+    version: int
+    hash: str = Field(max_length=64)
+    n_train: int
+    created: float = 0.0
+    kinematics: bool = False
+    n_demos: int = 0
+
+    @classmethod
+    def of(cls, loaded: LoadedModel, n_demos: int = 0) -> ModelInfo:
+        snap = loaded.snapshot
+        return cls(
+            char=snap.char,
+            version=snap.version,
+            hash=snap.hash,
+            n_train=snap.n_train,
+            created=snap.created,
+            kinematics=bool(loaded.model.kinematics_),
+            n_demos=n_demos,
+        )
+
+
+class ModelsQuery(Message):
+    """Ask a service which models it holds (empty payload works too)."""
+
+    SCHEMA = "quill.ModelsQuery"
+
+
+class ModelsReply(Message):
+    """The models a service holds; `pending` are characters being retrained (learner)."""
+
+    SCHEMA = "quill.ModelsReply"
+    service: str = Field(max_length=64)
+    models: list[ModelInfo] = Field(default_factory=list, max_length=MAX_MODELS)
+    pending: list[str] = Field(default_factory=list, max_length=MAX_MODELS)
+
+    def by_char(self) -> dict[str, ModelInfo]:
+        return {m.char: m for m in self.models}
+
+
+class SnapshotStatus(Message):
+    """What the synthesizer did with a snapshot it received (event `snapshot_<outcome>`)."""
+
+    SCHEMA = "quill.SnapshotStatus"
+    char: str = ""
+    version: int = 0
+    hash: str = ""
+    outcome: Literal["loaded", "duplicate", "stale", "rejected"]
+    code: str = ""
+    message: str = Field(default="", max_length=4096)
+    held_version: int = 0  # the version served for `char` after this offer (0: none)
+
+
+class RetrainReport(Message):
+    """The learner finished (or failed) retraining one character (event `retrained`)."""
+
+    SCHEMA = "quill.RetrainReport"
+    char: str
+    ok: bool
+    version: int = 0
+    hash: str = ""
+    n_train: int = 0
+    n_demos: int = 0
+    seconds: float = 0.0
+    message: str = Field(default="", max_length=4096)

@@ -1,0 +1,110 @@
+"""Synthesis requests and replies: `quill/synth` (JSON) and `quill/synth/<char>?...` (selector).
+
+Limits of a `SynthRequest` (reply codes in quill.messages.base):
+- `count` 1..MAX_COUNT letters (`too_large` above);
+- `speed` MIN_SPEED..MAX_SPEED times the natural pace (`out_of_range`): a letter at speed s
+  lasts 1/s of its natural time, so 0.1 makes a letter of about 10-30 s, never more than
+  quill.messages.trajectory.MAX_LETTER_S (the synthesizer refuses it `too_long` otherwise);
+- `height_mm` MIN_HEIGHT_MM..MAX_HEIGHT_MM, the letter's bounding-box height (`out_of_range`);
+- at most MAX_DEFORMITIES deformities, seeds 0..MAX_SEED.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from quill.deformities import Deformity
+from quill.keys import char_segment
+from quill.messages.base import Message, limit_error
+from quill.messages.trajectory import Trajectory
+
+MAX_COUNT = 64  # letters per request: bounds the work and the reply size
+MAX_DEFORMITIES = 16
+MAX_SEED = 2**63 - 1
+MIN_HEIGHT_MM = 1.0
+MAX_HEIGHT_MM = 300.0
+MIN_SPEED = 0.1
+MAX_SPEED = 10.0
+
+
+def check_char(value: str) -> str:
+    """One printable, non-space symbol (what a key segment can name)."""
+    char_segment(value)  # raises KeyExprError (a ValueError) with a clear message
+    return value
+
+
+class DeformSpec(BaseModel):
+    """One named deformity: `kind` (quill.deformities.KINDS), `amount`, optional `target`."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+    kind: str = Field(min_length=1, max_length=32)
+    amount: float
+    target: int | None = Field(default=None, ge=0, le=64)
+
+    @model_validator(mode="after")
+    def _check(self) -> DeformSpec:
+        self.to_deformity()  # kind known, amount finite and in range
+        return self
+
+    def to_deformity(self) -> Deformity:
+        return Deformity(self.kind, float(self.amount), self.target)
+
+    @classmethod
+    def of(cls, d: Deformity) -> DeformSpec:
+        return cls(kind=d.kind, amount=float(d.amount), target=d.target)
+
+
+class SynthRequest(Message):
+    """Ask for `count` letters `char`, optionally deformed, sized and seeded (reproducible)."""
+
+    SCHEMA = "quill.SynthRequest"
+    model_config = ConfigDict(strict=True)
+    char: str = Field(min_length=1, max_length=1)
+    count: int = Field(default=1, ge=1, le=MAX_COUNT)
+    seed: int | None = Field(default=None, ge=0, le=MAX_SEED)
+    deform: list[DeformSpec] = Field(default_factory=list, max_length=MAX_DEFORMITIES)
+    height_mm: float | None = Field(
+        default=None, description=f"letter height, {MIN_HEIGHT_MM:g}..{MAX_HEIGHT_MM:g} mm"
+    )
+    speed: float = Field(
+        default=1.0, description=f"times the natural pace, {MIN_SPEED:g}..{MAX_SPEED:g}"
+    )
+
+    @field_validator("char")
+    @classmethod
+    def _char(cls, value: str) -> str:
+        return check_char(value)
+
+    @field_validator("height_mm", "speed")
+    @classmethod
+    def _bounded(cls, value: float | None, info) -> float | None:
+        if value is None:
+            return None
+        if not math.isfinite(value):
+            raise ValueError("must be a finite number")
+        lo, hi, unit = (
+            (MIN_SPEED, MAX_SPEED, "x")
+            if info.field_name == "speed"
+            else (MIN_HEIGHT_MM, MAX_HEIGHT_MM, " mm")
+        )
+        if not lo <= value <= hi:
+            raise limit_error(
+                "out_of_range",
+                f"{info.field_name}={value:g} is outside {lo:g}..{hi:g}{unit}",
+            )
+        return value
+
+
+class SynthReply(Message):
+    """The letters, and which model (version, content hash) drew them."""
+
+    SCHEMA = "quill.SynthReply"
+    char: str
+    model_version: int
+    model_hash: str
+    seed: int | None = None
+    deform: list[DeformSpec] = Field(default_factory=list, max_length=MAX_DEFORMITIES)
+    trajectories: list[Trajectory] = Field(max_length=MAX_COUNT)
+    compute_ms: float = 0.0

@@ -1,0 +1,386 @@
+"""Synthesis: stroke count, anchor, features, closed-form trajectory, placed in mm (Algorithm 2).
+
+A letter of S strokes starts from one anchor of the joint model (quill.anchors: a small,
+single-style neighbourhood inside a leaf of the ensemble) and one standard normal draw eps that
+all its strokes share, so stroke j's placement, size and shape keep the style of stroke 1.
+With a kinematic model (sigma-lognormal per anchor stroke) each stroke is drawn in feature
+space, f = f_a + sqrt(noise) G_a eps, deformed by name (quill.deformities) and evaluated in
+closed form on the phase grid; without one it is drawn in position space from a leaf of the
+joint model. Real time: t = z T / 0.99, so a natural stroke lasts its drawn duration T.
+Batched over letters with the same stroke count.
+
+Kinematic strokes also get, in position space, what the lognormal draw misses: the anchor's
+offset and residual spread (quill.kinematic_model). The residual carries the timing spread
+too (TIMING_NOISE = 0), which keeps speed profiles as smooth as human ones. noise (NOISE by
+default) is the neatness knob, the share of the neighbourhood's covariance drawn, like the bias
+of Graves-style synthesis: 0 redraws the anchor, 1 its whole neighbourhood's spread. Each
+letter then gets a writer style, a linear map A = I + E, E ~ N(0, STYLE_NOISE^2) per entry, in
+the normalized frame (slant, width, shear). NOISE and STYLE_NOISE were chosen with the
+evaluation's judges and memorization measure (`quill eval`; the table is in the README).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from quill import lognormal as lgn
+from quill.character_model import CharacterModel
+from quill.deformities import (
+    COMPONENT_KINDS,
+    Deformity,
+    apply_component,
+    apply_letter,
+    apply_placement,
+    extra_time,
+    linear_map,
+    normalize,
+)
+from quill.kinematic_model import StrokeKinematics, timing_scale
+from quill.messages.trajectory import Trajectory
+from quill.placement import place
+from quill.preprocessing import stroke_points
+
+N_GRID = 100
+PHASE_END = 0.99
+SIGMA_RANGE = (0.02, 1.5)
+D_MIN = 1e-4
+LOG_SIGMA = True  # read sigma's spread in log space (see sample_features); False: linear
+TIMING_NOISE = 0.0  # default timing_noise: the t0, mu, sigma variance as a share of noise
+STYLE_NOISE = 0.2  # default style_noise: SD of each entry of a letter's style map A - I
+NOISE = 0.4  # default noise: the share of an anchor's neighbourhood covariance drawn (neatness)
+TRIG_DTYPE = np.float32  # closed-form sines in single precision: error < 1e-6 D, ~10x faster
+
+
+@dataclass(frozen=True)
+class Draw:
+    """One synthesized letter in normalized units, before placement."""
+
+    strokes: list[np.ndarray]  # (N, 2) each
+    durations: np.ndarray  # (S,) seconds of each stroke's grid span
+    covs: list[np.ndarray]  # (N, 2, 2) per stroke
+    params: list[np.ndarray | None]  # (K, 6) phase-domain components per stroke, or None
+    scale_mm: float | None = None  # mm per normalized unit (None: the model's median)
+
+
+@dataclass
+class StrokeBatch:
+    """Stroke j of B letters while they are drawn: lognormal components (B, K, 6) and start
+    (B, 2) (None in position space), the position-space residual (B, 100, 2), the points
+    (B, 100, 2) once evaluated, the grid's end in phase units, durations (B,), covs (B, 100, 2,
+    2)."""
+
+    params: np.ndarray | None
+    start: np.ndarray | None
+    residual: np.ndarray | None
+    pts: np.ndarray | None
+    grid_end: float
+    durations: np.ndarray
+    covs: np.ndarray
+
+
+def sample_features(
+    kin: StrokeKinematics,
+    leaves: np.ndarray,
+    rng: np.random.Generator,
+    noise: float,
+    timing_noise: float | None = None,
+    eps: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(params (B, K, 6), start (B, 2)) with f = f_k + sqrt(noise) G_k eps; D > 0, sigma bounded.
+
+    k indexes the kinematic units of the stroke (anchors, quill.anchors). The timing
+    parameters (t0, mu, sigma) of every component move by sqrt(noise timing_noise) times their
+    part of G_k eps (the same eps), the rest (start, D, angles) by sqrt(noise): timing_noise = 1
+    is the plain draw of Algorithm 2 (None: TIMING_NOISE, 0: the timing spread comes through
+    the position-space residual, see _residual). Timing spread drawn through g makes speed
+    profiles jerkier than human ones (the evaluation's judge spots it). eps (B, r): the
+    standard normal draw, drawn here when None. With LOG_SIGMA the sigma deviation d is applied
+    as sigma_k exp(d / sigma_k), equal to first order but never pushing a narrow component
+    toward sigma -> 0 (whose speed peak is a spike); LOG_SIGMA = False adds d.
+    """
+    t_noise = TIMING_NOISE if timing_noise is None else timing_noise
+    n_comp = kin.n_components[leaves]
+    k = int(n_comp.max())  # components beyond every drawn unit's count are padding: dropped
+    P = 2 + 6 * k
+    if eps is None:
+        eps = rng.standard_normal((len(leaves), kin.factor.shape[2]))
+    f = np.matmul(kin.factor[leaves, :P], eps[..., None])[..., 0]
+    f *= _row_scale(P, noise, t_noise)
+    f += kin.mean[leaves, :P]
+    params = f[:, 2:].reshape(len(leaves), k, 6)
+    D = params[..., 0]
+    np.maximum(D, D_MIN, out=D)
+    if n_comp.min() < k:
+        D *= np.arange(k) < n_comp[:, None]  # padded rows of shorter units stay at D = 0
+    sigma = params[..., 3]
+    if LOG_SIGMA:  # s exp(sigma / s - 1), s the unit's own sigma
+        s = np.maximum(kin.sigma[leaves, :k], SIGMA_RANGE[0])
+        sigma /= s
+        sigma -= 1.0
+        np.exp(sigma, out=sigma)
+        sigma *= s
+    np.minimum(np.maximum(sigma, SIGMA_RANGE[0], out=sigma), SIGMA_RANGE[1], out=sigma)
+    return params, f[:, :2]
+
+
+@lru_cache(maxsize=64)
+def _row_scale(P: int, noise: float, t_noise: float) -> np.ndarray:
+    """sqrt(noise) for f = [x0, y0, p_1..], times sqrt(t_noise) on every (t0, mu, sigma)."""
+    return np.sqrt(noise) * timing_scale((P - 2) // 6, t_noise)
+
+
+def _choose(cdf: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """n indices drawn with the probabilities whose cumulative sum is `cdf`."""
+    return np.minimum(np.searchsorted(cdf, rng.random(n) * cdf[-1], side="right"), len(cdf) - 1)
+
+
+@lru_cache(maxsize=16)
+def _grid(end: float) -> np.ndarray:
+    return np.linspace(0.0, end, N_GRID)
+
+
+def draw(
+    model: CharacterModel,
+    n: int,
+    random_state=None,
+    deform: Iterable[Deformity] = (),
+    noise: float | None = None,
+    timing_noise: float | None = None,
+    style_noise: float | None = None,
+) -> list[Draw]:
+    """n letters in normalized units; deformities apply where the letter has kinematics.
+
+    noise scales the feature-space spread (None: NOISE), timing_noise that of (t0, mu,
+    sigma) (None: TIMING_NOISE), see sample_features; style_noise the letter's style map
+    (None: STYLE_NOISE, 0: none), see _style."""
+    rng = np.random.default_rng(random_state)
+    noise = NOISE if noise is None else noise
+    specs = list(deform)
+    counts = _stroke_counts(model, n, rng)
+    out: list[Draw | None] = [None] * n
+    for S in sorted(set(counts.tolist())):
+        idx = np.flatnonzero(counts == S) if len(counts) > 1 else [0]
+        got = _draw_kinematic(model, S, len(idx), rng, specs, noise, timing_noise)
+        strokes, scales = (
+            got if got is not None else (_draw_positions(model, S, len(idx), rng), None)
+        )
+        M = _letter_deform(strokes, specs)
+        _style(strokes, rng, STYLE_NOISE if style_noise is None else style_noise, M)
+        durations = np.array([b.durations for b in strokes]).T
+        for a, i in enumerate(idx):
+            out[i] = Draw(
+                [b.pts[a] for b in strokes],
+                durations[a],
+                [b.covs[a] for b in strokes],
+                [None if b.params is None else b.params[a] for b in strokes],
+                None if scales is None else float(scales[a]),
+            )
+    return out  # type: ignore[return-value]
+
+
+def _stroke_counts(model: CharacterModel, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n,) stroke counts S ~ P(S) (no draw when the character has one count)."""
+    if len(model.stroke_counts_) == 1:
+        return np.repeat(model.stroke_counts_, n)
+    return model.stroke_counts_[_choose(np.cumsum(model.stroke_count_probs_), n, rng)]
+
+
+def _style(
+    strokes: list[StrokeBatch], rng: np.random.Generator, sd: float, M: np.ndarray | None = None
+) -> None:
+    """Points p -> A p and covariances C -> A C A^T, A = I + E, E ~ N(0, sd^2) per letter.
+
+    A letter slanted or resized by M (in parameter space, before this) gets M A M^-1, so it is
+    the styled natural letter, slanted or resized (M A p, up to a shift)."""
+    if not sd:
+        return
+    A = sd * rng.standard_normal((len(strokes[0].pts), 2, 2))
+    A[:, 0, 0] += 1.0
+    A[:, 1, 1] += 1.0
+    if M is not None:
+        A = M @ A @ np.linalg.inv(M)
+    At = A.transpose(0, 2, 1)
+    AA = (A[:, :, None, :, None] * A[:, None, :, None, :]).reshape(len(A), 4, 4)  # A (x) A
+    AAt = AA.transpose(0, 2, 1)
+    for b in strokes:
+        b.pts = np.matmul(b.pts, At)
+        C = np.reshape(b.covs, (len(A), -1, 4))  # vec(A C A^T) = (A (x) A) vec(C)
+        b.covs = np.matmul(C, AAt).reshape(len(A), -1, 2, 2)
+
+
+def _residual(kin: StrokeKinematics, leaves: np.ndarray, eps: np.ndarray, noise: float):
+    """(B, 100, 2) offset_k + sqrt(noise) R_k eps of the drawn units, or None (old snapshots)."""
+    if kin.offset is None:
+        return None
+    L, N, _, q = kin.residual.shape
+    res = kin.residual.reshape(L, 2 * N, q)
+    flat = np.empty((len(leaves), 2 * N))
+    for k in np.unique(leaves).tolist():  # per drawn unit: no (B, 200, q) gather
+        sel = leaves == k
+        flat[sel] = (eps[sel] @ kin.residual_map[k].T) @ res[k].T
+    out = flat.reshape(len(leaves), N, 2)
+    out *= np.sqrt(noise)
+    out += kin.offset[leaves]
+    return out
+
+
+def _path_progress(params: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(B, N) share of the components' length drawn by t: sum_j D_j Lambda_j(t) / sum_j D_j."""
+    D = params[..., 0]
+    return np.einsum("bk,bkn->bn", D, lgn.progress(params, t)) / D.sum(-1, keepdims=True)
+
+
+def _follow_progress(residual, natural, deformed, grid: np.ndarray) -> np.ndarray:
+    """The residual at the same share of the path: r'(t) = r(P^-1(P'(t))), P = _path_progress."""
+    return _interp_rows(
+        _path_progress(deformed, grid), _path_progress(natural, _grid(PHASE_END)), residual
+    )
+
+
+def _interp_rows(x_new: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Row-wise linear interpolation: y_b(x_new_b) for non-decreasing x_b in [0, 1]; y (B, N, d)."""
+    B, N = x.shape
+    off = 2.0 * np.arange(B)[:, None]  # rows in disjoint ranges: one sorted search for all
+    xs = (x + off).ravel()
+    lo = np.repeat(np.arange(B) * N, x_new.shape[1])
+    i = np.clip(np.searchsorted(xs, (x_new + off).ravel(), side="right") - 1, lo, lo + N - 2)
+    gap = xs[i + 1] - xs[i]
+    w = np.clip(((x_new + off).ravel() - xs[i]) / np.where(gap > 0, gap, 1.0), 0.0, 1.0)
+    ys = y.reshape(B * N, -1)
+    out = ys[i] * (1.0 - w)[:, None] + ys[i + 1] * w[:, None]
+    return out.reshape(y.shape[0], x_new.shape[1], -1)
+
+
+def _draw_positions(
+    model: CharacterModel, S: int, n: int, rng: np.random.Generator
+) -> list[StrokeBatch]:
+    """Position-space letters: a leaf of the joint model and a draw from its Gaussian."""
+    est = model.models_[S]
+    X, leaves = est.sample(n, rng)
+    pts = stroke_points(X.reshape(n, S, -1))
+    T = model.durations(S, leaves, rng)
+    covs = _leaf_covs(est, S, leaves)
+    return [
+        StrokeBatch(None, None, None, pts[:, j], PHASE_END, T[:, j], covs[:, j]) for j in range(S)
+    ]
+
+
+def _draw_kinematic(
+    model: CharacterModel, S: int, n: int, rng, specs, noise, timing_noise
+) -> tuple[list[StrokeBatch], np.ndarray] | None:
+    """Letters from anchors: one anchor and one eps per letter, shared by all its strokes, and
+    the anchors' mm scales (n,); None when the stroke count has no kinematic anchors."""
+    anchors = model.anchors_.get(S)
+    kins = [model.kinematics_.get((S, j)) for j in range(S)]
+    if anchors is None or any(k is None for k in kins):
+        return None
+    usable = np.flatnonzero(np.logical_and.reduce([k.ok for k in kins]))
+    if not len(usable):
+        return None
+    units = usable[rng.integers(len(usable), size=n)]
+    eps = rng.standard_normal((n, kins[0].factor.shape[2]))
+    T = np.maximum(0.05, rng.normal(anchors.duration_mean[units], 0.1 * anchors.duration_sd[units]))
+    lam = getattr(model.models_[S], "reg_covar", 1e-2)
+    out = []
+    for j, kin in enumerate(kins):
+        params, start = sample_features(kin, units, rng, noise, timing_noise, eps)
+        natural = params
+        for d in specs:
+            if d.kind in COMPONENT_KINDS:
+                params = apply_component(params, d)  # a copy: `natural` stays
+        grid_end = PHASE_END + extra_time(specs, kin.k_max)
+        residual = _residual(kin, units, eps, noise)
+        if residual is not None and grid_end != PHASE_END:  # retimed: follow the path
+            residual = _follow_progress(residual, natural, params, _grid(grid_end))
+        covs = anchors.point_covariances(j)[units] + lam * np.eye(2)
+        out.append(
+            StrokeBatch(
+                params, start, residual, None, grid_end, T[:, j] * grid_end / PHASE_END, covs
+            )
+        )
+    return out, anchors.scale[units]
+
+
+def _leaf_covs(est, S: int, leaves: np.ndarray) -> np.ndarray:
+    """(B, S, 100, 2, 2) marginal x-y covariance of the drawn leaves (+ lam I); models
+    without leaves give lam I."""
+    lam = getattr(est, "reg_covar", 1e-2)
+    out = np.broadcast_to(lam * np.eye(2), (len(leaves), S, N_GRID, 2, 2)).copy()
+    if not hasattr(est, "leaves_"):
+        return out
+    for k in np.unique(leaves).tolist():
+        F = est.leaves_[k].factor.reshape(S, 2, N_GRID, -1)  # per stroke: x-block, y-block
+        out[leaves == k] += np.einsum("sanr,sbnr->snab", F, F)
+    return out
+
+
+def _letter_deform(strokes: list[StrokeBatch], specs: list[Deformity]) -> np.ndarray | None:
+    """Letter-level kinds (slant, placement, size), then evaluate the closed form.
+
+    Returns M, the product of the slant and size maps applied (None: none applied); residuals
+    are displacements, so they are mapped by each of them too."""
+    kinematic = all(b.params is not None for b in strokes)
+    M = None
+    if kinematic:
+        params = [b.params for b in strokes]
+        starts = [b.start for b in strokes]
+        for d in specs:
+            if d.kind in ("slant", "size"):
+                apply_letter(params, starts, d)
+                L = linear_map(d)
+                M = L if M is None else L @ M
+                for b in strokes:
+                    if b.residual is not None:
+                        b.residual = b.residual @ L.T
+    for b in strokes:
+        if b.params is not None:
+            b.pts = lgn.positions(b.params, b.start, _grid(b.grid_end), TRIG_DTYPE)
+            if b.residual is not None:  # on the grid's 100 points, however long it runs
+                b.pts += b.residual
+
+    if kinematic:
+        for d in specs:
+            if d.kind == "placement":
+                apply_placement([b.pts for b in strokes], d)
+    return M
+
+
+def synthesize(
+    model: CharacterModel,
+    count: int = 1,
+    seed: int | None = None,
+    deform: Mapping[str, float] | Iterable[Deformity | str] | None = None,
+    height_mm: float | None = None,
+    speed: float = 1.0,
+    noise: float | None = None,
+    timing_noise: float | None = None,
+    style_noise: float | None = None,
+) -> list[Trajectory]:
+    """`count` letters in mm, seeded and reproducible, with optional named deformities.
+
+    noise / timing_noise: feature-space spread, see sample_features (None: NOISE and
+    TIMING_NOISE = 0); style_noise: the letter's style map, see _style (None: STYLE_NOISE)."""
+    specs = normalize(deform)
+    if specs and not model.kinematics_:
+        raise ValueError(
+            "deformities need the kinematic (sigma-lognormal) model: retrain with kinematics "
+            "(`quill train` does so unless --no-kinematics)"
+        )
+    if speed <= 0:
+        raise ValueError("speed must be > 0")
+    return [
+        place(
+            model.char_,
+            d.strokes,
+            d.durations,
+            d.scale_mm or model.scale_mm_,
+            height_mm,
+            speed,
+            d.covs,
+        )
+        for d in draw(model, count, seed, specs, noise, timing_noise, style_noise)
+    ]
