@@ -203,10 +203,13 @@ def test_unipen_loader_refuses_cleanly(tmp_path, data):
 def test_snapshot_decode_refuses_cleanly(snapshot_bytes, tmp_path, data):
     from quill.messages.base import MessageError
     from quill.messages.model import ModelSnapshot
+    from quill.wire import load_snapshot
 
     payload = data.draw(mutated(snapshot_bytes))
     _refused_cleanly(lambda: model_store.from_bytes(payload), (SnapshotError,))
-    _refused_cleanly(lambda: ModelSnapshot.from_json(payload).load(), (MessageError, SnapshotError))
+    _refused_cleanly(
+        lambda: load_snapshot(ModelSnapshot.from_json(payload)), (MessageError, SnapshotError)
+    )
     path = _write(tmp_path / "m" / model_store.snapshot_name("a"), payload)
     _refused_cleanly(lambda: model_store.load_file(path), (SnapshotError, OSError))
 

@@ -35,6 +35,7 @@ from quill.messages.model import (
 from quill.messages.synth import DeformSpec, SynthReply, SynthRequest
 from quill.messages.trajectory import StrokeMsg, Trajectory
 from quill.transport import RequestError, alive_services, open_session, request, wait_until
+from quill.wire import deform_spec_of, deformity_of
 
 DEFAULT_TIMEOUT_S = 10.0
 UNTIMED_RATE_HZ = 100.0  # strokes given without t get this sampling rate
@@ -54,8 +55,8 @@ def _deform_specs(deform: DeformArg) -> list[DeformSpec]:
         items = list(deform)
         if all(isinstance(d, DeformSpec) for d in items):
             return items  # type: ignore[return-value]
-        deform = [d.to_deformity() if isinstance(d, DeformSpec) else d for d in items]
-    return [DeformSpec.of(d) for d in normalize(deform)]
+        deform = [deformity_of(d) if isinstance(d, DeformSpec) else d for d in items]
+    return [deform_spec_of(d) for d in normalize(deform)]
 
 
 def _stroke_fields(item: Any) -> StrokeMsg | dict:

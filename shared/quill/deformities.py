@@ -32,8 +32,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-KINDS = ("proportion", "alignment", "curvature", "continuity", "slant", "placement", "size")
-TWO_SIDED = {"proportion", "curvature", "size"}
+from quill.messages.synth import DEFORMITY_KINDS as KINDS
+from quill.messages.synth import check_deformity
+
 SLANT_MAX = np.deg2rad(30.0)
 ALIGN_MAX = np.deg2rad(45.0)
 CONTINUITY_DELAY = 0.12  # phase units per component rank at amount 1
@@ -48,15 +49,7 @@ class Deformity:
     target: int | None = None
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise ValueError(f"unknown deformity {self.kind!r}; choose from {', '.join(KINDS)}")
-        lo = -1.0 if self.kind in TWO_SIDED else 0.0
-        if not (lo <= self.amount <= 1.0) or not np.isfinite(self.amount):
-            raise ValueError(
-                f"deformity {self.kind} amount must be in [{lo:g}, 1], got {self.amount}"
-            )
-        if self.target is not None and self.target < 0:
-            raise ValueError(f"deformity {self.kind} target must be >= 0")
+        check_deformity(self.kind, self.amount, self.target)
 
 
 def parse(text: str) -> Deformity:

@@ -36,7 +36,6 @@ from quill.messages.demo import MAX_DEMO_BYTES, DemoAck, Demonstration, DemoReje
 from quill.messages.events import ErrorReply
 from quill.messages.model import (
     LEARNER_MODELS_KEY,
-    ModelInfo,
     ModelSnapshot,
     ModelsQuery,
     ModelsReply,
@@ -46,6 +45,7 @@ from quill.model_store import LoadedModel, from_bytes, save, snapshot_name
 from quill.samples import Sample
 from quill.snapshot import SnapshotError, write_atomic
 from quill.transport import ServiceRunner, WorkQueue, publish_event, serve
+from quill.wire import model_info
 
 from quill_services.learner.demonstrations import DemoError, DemoStore, check
 from quill_services.learner.options import LearnerOptions
@@ -455,7 +455,7 @@ class Learner:
     def _models(self, _request: ModelsQuery, _key: str) -> ModelsReply:
         with self._lock:
             held = dict(self.models)
-        infos = [ModelInfo.of(lm, self.store.count(c)) for c, lm in sorted(held.items())]
+        infos = [model_info(lm, self.store.count(c)) for c, lm in sorted(held.items())]
         return ModelsReply(service=SERVICE, models=infos, pending=self.retrainer.pending())
 
     def _event(self, what: str, message: Message) -> None:

@@ -15,6 +15,7 @@ from quill.messages.model import ModelInfo, ModelSnapshot, SnapshotStatus
 from quill.model_store import LoadedModel
 from quill.snapshot import SnapshotError
 from quill.synthesis import synthesize
+from quill.wire import load_snapshot, model_info
 
 MAX_CHARS = 4096
 
@@ -37,13 +38,13 @@ class ModelCache:
         return sorted(self._models)
 
     def infos(self) -> list[ModelInfo]:
-        return [ModelInfo.of(lm) for _, lm in sorted(self._models.items())]
+        return [model_info(lm) for _, lm in sorted(self._models.items())]
 
     def offer(self, key: str, payload: bytes) -> SnapshotStatus:
         """Verify and maybe hold the snapshot in `payload` received on `key`."""
         try:
             message = self._decode(key, payload)
-            loaded = message.load()  # SnapshotError unless the content hash matches
+            loaded = load_snapshot(message)  # SnapshotError unless the content hash matches
             char, snap = message.char, loaded.snapshot
             held = self._models.get(char)
             if held is not None and held.snapshot.hash == snap.hash:

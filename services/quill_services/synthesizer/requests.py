@@ -21,6 +21,7 @@ from quill import keys
 from quill.deformities import parse as parse_deformity
 from quill.messages.base import MessageError, error_code
 from quill.messages.synth import MAX_COUNT, DeformSpec, SynthRequest
+from quill.wire import deform_spec_of
 
 MAX_REQUEST_BYTES = 64 * 1024
 MAX_PARAMETERS_CHARS = 2048
@@ -84,7 +85,7 @@ def _deformities(text: str) -> list[DeformSpec]:
     out = []
     for item in filter(None, (part.strip() for part in text.split(","))):
         try:
-            out.append(DeformSpec.of(parse_deformity(item)))
+            out.append(deform_spec_of(parse_deformity(item)))
         except ValueError as exc:
             raise MessageError("invalid", f"deform={item!r}: {exc}") from None
     return out

@@ -37,6 +37,7 @@ from quill.transport import (
     publish_event,
     serve,
 )
+from quill.wire import deformity_of
 
 from quill_services.synthesizer import requests
 from quill_services.synthesizer.model_cache import ModelCache
@@ -178,7 +179,7 @@ class Synthesizer:
             have = "".join(self.cache.chars())
             raise MessageError("unknown_char", f"no model of {request.char!r} (has: {have})")
         seed = request.seed if request.seed is not None else secrets.randbelow(MAX_SEED)
-        deform = [d.to_deformity() for d in request.deform]
+        deform = [deformity_of(d) for d in request.deform]
         started = time.perf_counter()
         try:
             trajectories = synthesize(

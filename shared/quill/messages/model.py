@@ -1,26 +1,22 @@
 """Model snapshots on `quill/model/<char>`, model listings, and the learner/synthesizer events.
 
 `ModelSnapshot` wraps a `quill.snapshot` document (char, version, hash and the JSON document
-itself); a receiver calls `load()`, which verifies the content hash before anything is built.
+itself); a receiver rebuilds it with `quill.wire.load_snapshot`, which verifies the content hash
+before anything is built.
 """
 
 from __future__ import annotations
 
 import json
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
-
-from quill.messages.base import MAX_SNAPSHOT_MESSAGE_BYTES, Message
-from quill.messages.synth import check_char
-from quill.snapshot import SnapshotError, canonical
-
-if TYPE_CHECKING:  # model_store pulls in scikit-learn; the recorder imports this module
-    from quill.model_store import LoadedModel
 
 # Listing keys (request `ModelsQuery`, reply `ModelsReply`); candidates for quill.keys.
 from quill.keys import LEARNER_MODELS as LEARNER_MODELS_KEY  # noqa: F401 (re-export)
 from quill.keys import SYNTH_MODELS as SYNTH_MODELS_KEY  # noqa: F401 (re-export)
+from quill.messages.base import MAX_SNAPSHOT_MESSAGE_BYTES, Message
+from quill.messages.synth import check_char
 
 MAX_MODELS = 4096
 HASH_PATTERN = r"^[0-9a-f]{64}$"
@@ -56,22 +52,6 @@ class ModelSnapshot(Message):
             snapshot=doc,
         )
 
-    def snapshot_bytes(self) -> bytes:
-        return canonical(self.snapshot)
-
-    def load(self) -> LoadedModel:
-        """Verify the hash and rebuild the model; the header must agree with the document."""
-        from quill.model_store import from_bytes
-
-        loaded = from_bytes(self.snapshot_bytes())
-        snap = loaded.snapshot
-        if (snap.char, snap.version, snap.hash) != (self.char, self.version, self.hash):
-            raise SnapshotError(
-                f"snapshot header says {self.char!r} v{self.version} {self.hash[:12]}, the "
-                f"document is {snap.char!r} v{snap.version} {snap.hash[:12]}"
-            )
-        return loaded
-
 
 class ModelInfo(BaseModel):
     """What one held model is: character, version, content hash, training size."""
@@ -84,19 +64,6 @@ class ModelInfo(BaseModel):
     created: float = 0.0
     kinematics: bool = False
     n_demos: int = 0
-
-    @classmethod
-    def of(cls, loaded: LoadedModel, n_demos: int = 0) -> ModelInfo:
-        snap = loaded.snapshot
-        return cls(
-            char=snap.char,
-            version=snap.version,
-            hash=snap.hash,
-            n_train=snap.n_train,
-            created=snap.created,
-            kinematics=bool(loaded.model.kinematics_),
-            n_demos=n_demos,
-        )
 
 
 class ModelsQuery(Message):

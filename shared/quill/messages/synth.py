@@ -6,7 +6,9 @@ Limits of a `SynthRequest` (reply codes in quill.messages.base):
   lasts 1/s of its natural time, so 0.1 makes a letter of about 10-30 s, never more than
   quill.messages.trajectory.MAX_LETTER_S (the synthesizer refuses it `too_long` otherwise);
 - `height_mm` MIN_HEIGHT_MM..MAX_HEIGHT_MM, the letter's bounding-box height (`out_of_range`);
-- at most MAX_DEFORMITIES deformities, seeds 0..MAX_SEED.
+- at most MAX_DEFORMITIES deformities, seeds 0..MAX_SEED; a deformity's kind is one of
+  DEFORMITY_KINDS, its amount in [0, 1] ([-1, 1] for TWO_SIDED_KINDS) (`check_deformity`;
+  quill.deformities builds on these, quill.wire converts a `DeformSpec` to its `Deformity`).
 """
 
 from __future__ import annotations
@@ -15,7 +17,6 @@ import math
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from quill.deformities import Deformity
 from quill.keys import char_segment
 from quill.messages.base import Message, limit_error
 from quill.messages.trajectory import Trajectory
@@ -28,6 +29,18 @@ MAX_HEIGHT_MM = 300.0
 MIN_SPEED = 0.1
 MAX_SPEED = 10.0
 
+# The deformity kinds, in the order they compose (see quill.deformities for what each does).
+DEFORMITY_KINDS = (
+    "proportion",
+    "alignment",
+    "curvature",
+    "continuity",
+    "slant",
+    "placement",
+    "size",
+)
+TWO_SIDED_KINDS = frozenset({"proportion", "curvature", "size"})  # amounts in [-1, 1]
+
 
 def check_char(value: str) -> str:
     """One printable, non-space symbol (what a key segment can name)."""
@@ -35,8 +48,19 @@ def check_char(value: str) -> str:
     return value
 
 
+def check_deformity(kind: str, amount: float, target: int | None) -> None:
+    """Raise ValueError unless `kind` is known, `amount` finite and in range, `target` >= 0."""
+    if kind not in DEFORMITY_KINDS:
+        raise ValueError(f"unknown deformity {kind!r}; choose from {', '.join(DEFORMITY_KINDS)}")
+    lo = -1.0 if kind in TWO_SIDED_KINDS else 0.0
+    if not (lo <= amount <= 1.0) or not math.isfinite(amount):
+        raise ValueError(f"deformity {kind} amount must be in [{lo:g}, 1], got {amount}")
+    if target is not None and target < 0:
+        raise ValueError(f"deformity {kind} target must be >= 0")
+
+
 class DeformSpec(BaseModel):
-    """One named deformity: `kind` (quill.deformities.KINDS), `amount`, optional `target`."""
+    """One named deformity: `kind` (DEFORMITY_KINDS), `amount`, optional `target`."""
 
     model_config = ConfigDict(extra="forbid", strict=True)
     kind: str = Field(min_length=1, max_length=32)
@@ -45,15 +69,8 @@ class DeformSpec(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> DeformSpec:
-        self.to_deformity()  # kind known, amount finite and in range
+        check_deformity(self.kind, float(self.amount), self.target)
         return self
-
-    def to_deformity(self) -> Deformity:
-        return Deformity(self.kind, float(self.amount), self.target)
-
-    @classmethod
-    def of(cls, d: Deformity) -> DeformSpec:
-        return cls(kind=d.kind, amount=float(d.amount), target=d.target)
 
 
 class SynthRequest(Message):

@@ -13,7 +13,6 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from quill.messages.base import Message, limit_error
-from quill.samples import Stroke
 
 MAX_POINTS_PER_STROKE = 20_000
 MAX_STROKES = 64
@@ -52,15 +51,6 @@ class StrokeMsg(BaseModel):
         if np.any(np.diff(self.t) < 0):
             raise ValueError("stroke time stamps must not decrease")
         return self
-
-    def to_stroke(self) -> Stroke:
-        p = None if self.pressure is None else np.asarray(self.pressure, float)
-        return Stroke(
-            x=np.asarray(self.x, float),
-            y=np.asarray(self.y, float),
-            t=np.asarray(self.t, float),
-            pressure=p,
-        )
 
     @classmethod
     def from_arrays(

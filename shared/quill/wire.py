@@ -1,0 +1,64 @@
+"""Conversions between wire messages (`quill.messages`) and model objects.
+
+The messages are the bottom layer: they know shapes, bounds and codes, nothing of the model
+library. Whatever turns a message into a model object (a `Deformity`, a rebuilt model) or a
+model object into a message lives here, so the arrow points one way only: this module imports
+both, the messages import neither this module nor the model code.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from quill.deformities import Deformity
+from quill.messages.model import ModelInfo, ModelSnapshot
+from quill.messages.synth import DeformSpec
+from quill.snapshot import SnapshotError, canonical
+
+if TYPE_CHECKING:
+    from quill.model_store import LoadedModel
+
+__all__ = ["deform_spec_of", "deformity_of", "load_snapshot", "model_info"]
+
+
+def deformity_of(spec: DeformSpec) -> Deformity:
+    """The model's `Deformity` named by a wire `DeformSpec` (already validated)."""
+    return Deformity(spec.kind, float(spec.amount), spec.target)
+
+
+def deform_spec_of(deformity: Deformity) -> DeformSpec:
+    """The wire `DeformSpec` of a model `Deformity`."""
+    return DeformSpec(kind=deformity.kind, amount=float(deformity.amount), target=deformity.target)
+
+
+def load_snapshot(message: ModelSnapshot) -> LoadedModel:
+    """Verify the content hash and rebuild the model; the header must agree with the document.
+
+    Raises SnapshotError (hash, document or header wrong).
+    """
+    # model_store pulls in scikit-learn (seconds); the client imports this module for the
+    # deformity conversions above and must not pay for it.
+    from quill.model_store import from_bytes
+
+    loaded = from_bytes(canonical(message.snapshot))
+    snap = loaded.snapshot
+    if (snap.char, snap.version, snap.hash) != (message.char, message.version, message.hash):
+        raise SnapshotError(
+            f"snapshot header says {message.char!r} v{message.version} {message.hash[:12]}, the "
+            f"document is {snap.char!r} v{snap.version} {snap.hash[:12]}"
+        )
+    return loaded
+
+
+def model_info(loaded: LoadedModel, n_demos: int = 0) -> ModelInfo:
+    """What a held model is, for a `ModelsReply` (`n_demos`: its accepted demonstrations)."""
+    snap = loaded.snapshot
+    return ModelInfo(
+        char=snap.char,
+        version=snap.version,
+        hash=snap.hash,
+        n_train=snap.n_train,
+        created=snap.created,
+        kinematics=bool(loaded.model.kinematics_),
+        n_demos=n_demos,
+    )
