@@ -30,7 +30,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-from quill.bench.common import row
+from quill.benchmark import row
 from quill.datasets import default_data_paths
 from quill.messages.controller import Placement
 from quill.messages.trajectory import Trajectory

@@ -10,7 +10,7 @@ from collections.abc import Iterator
 import numpy as np
 from rich.progress import track
 
-from quill.bench.common import best_time, load_by_source, row
+from quill.benchmark import best_time, load_by_source, row
 from quill.character_model import CharacterModel
 from quill.preprocessing import prepare_all, writer_split
 from quill.training import by_char, train_prepared

@@ -22,7 +22,7 @@ from rich.console import Console
 from rich.progress import Progress
 from scipy.ndimage import gaussian_filter1d
 
-from quill.bench.common import load_by_source, row
+from quill.benchmark import load_by_source, row
 from quill.extraction import MIN_POINTS, Fit, extract
 from quill.preprocessing import prepare_all, stroke_points
 from quill.samples import Sample

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from quill.bench.common import row
+from quill.benchmark import row
 from quill.ports import free_port_range
 
 CHARS, CHARS_QUICK = "abc", "ab"

@@ -9,7 +9,7 @@ from collections.abc import Iterator
 import numpy as np
 from scipy import stats
 
-from quill.bench.common import best_time, load_by_source, row
+from quill.benchmark import best_time, load_by_source, row
 from quill.character_model import CharacterModel
 from quill.deformities import KINDS, Deformity
 from quill.deformity_measures import SWEEP_SIGN, measure

@@ -1,4 +1,5 @@
-"""Helpers shared by the benchmarks: data loading by source, timing, rows."""
+"""Helpers shared by the benchmarks (the app layer's `quill bench` and the services' own bench
+modules): data loading by source, timing, result rows."""
 
 from __future__ import annotations
 
