@@ -1,8 +1,8 @@
 """Kinematic realism: sigma-lognormal re-fit and motor-control regularities of strokes.
 
 Per stroke (100 time-uniform points of a prepared instance, duration T):
-- `snr_db`, `n_components`, `fit_ok`: `quill.extraction.extract` on the phase grid (optional:
-  skipped when that module is absent);
+- `snr_db`, `n_components`, `fit_ok`: `quill.extraction.extract` on the phase grid (NaN when
+  no extractor is given);
 - `duration` T in s, `speed_peaks` (prominent maxima of |v|), `log_jerk` (dimensionless);
 - `beta`: the two-thirds power law v = g kappa^(-beta), fitted as the least-squares slope of
   log v on log kappa (kappa = |v x a| / |v|^3) over interior points; people give beta ~ 1/3.
@@ -17,6 +17,7 @@ import numpy as np
 from scipy import stats
 
 from quill.evaluation.features import dimensionless_jerk, speed_peaks, stroke_velocity
+from quill.extraction import extract
 from quill.preprocessing import Prepared, stroke_points
 
 METRICS = ("snr_db", "n_components", "fit_ok", "duration", "speed_peaks", "log_jerk", "beta")
@@ -27,12 +28,8 @@ MIN_LOG_KAPPA_RANGE = 1.0  # a slope needs curvature varying at least e-fold alo
 Extractor = Callable[[np.ndarray], tuple[float, int, bool]]
 
 
-def default_extractor() -> Extractor | None:
-    """(snr_db, K, ok) of `quill.extraction.extract` on the phase grid, or None if absent."""
-    try:
-        from quill.extraction import extract
-    except ImportError:
-        return None
+def default_extractor() -> Extractor:
+    """(snr_db, K, ok) of `quill.extraction.extract` on the phase grid."""
 
     def fit(pts: np.ndarray) -> tuple[float, int, bool]:
         f = extract(pts)
