@@ -12,17 +12,21 @@
   plateau of height push_n / k_h: a rigid pen would feel push_n, a compliant one gives way and
   feels less. The onset is drawn among the writing samples of one kind of part
   (variance_parts.py; compliant by default) where the pen moves at ≥ `push_min_speed`.
+
+`realize` draws one `Disturbance` for a plan (seeded); `DisturbanceModel` is what the simulation
+loop calls each step for the force it puts on the tip.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
 from scipy.signal import butter, sosfilt
 
 from quill_services.controller import variance_parts
+from quill_services.controller.contact import ContactParams
 from quill_services.controller.writing_plan import WritingPlan
 
 PushPart = Literal["compliant", "stiff", "any"]
@@ -82,6 +86,44 @@ class Disturbance:
         m = min(n, len(self.drag))
         d[:m] = self.drag[:m]
         return d[:, 0].tolist(), d[:, 1].tolist()
+
+
+class DisturbanceModel:
+    """The in-plane force a `Disturbance` puts on the pen tip, step by step, for `n_steps` steps.
+
+    `force(i, fn, p, pd)` at step i, for normal force fn N and tip / reference positions p, pd
+    (paper m): paper drag fn ν_i while the pen touches the sheet (fn > 0), plus, during the push,
+    the finger's k_h (s_i − e_n)⁺ n̂ with e_n = (p − pd)·n̂. Steps past the plan have no drag.
+    """
+
+    def __init__(self, disturbance: Disturbance, n_steps: int) -> None:
+        self.disturbance = disturbance
+        self._drag_x, self._drag_y = disturbance.drag_rows(n_steps)
+        self._i0 = disturbance.push_i0
+        self._i1 = disturbance.push_i0 + len(disturbance.push_travel)
+        self._travel = disturbance.push_travel.tolist()
+        self._nx, self._ny = disturbance.push_dir
+        self._k = disturbance.push_k
+
+    def contact(self, params: ContactParams) -> ContactParams:
+        """The contact law with the sheet's true friction μ (unchanged if not mismatched)."""
+        friction = self.disturbance.friction
+        return params if friction is None else replace(params, friction=friction)
+
+    def force(
+        self, i: int, fn: float, p: list[float], pd: list[float]
+    ) -> tuple[float, float, float]:
+        """(f_x, f_y) of drag and push together, and the finger's force alone, N, at step i."""
+        fx = fy = f_push = 0.0
+        if fn > 0.0:  # paper drag acts while the pen touches the sheet
+            fx, fy = fn * self._drag_x[i], fn * self._drag_y[i]
+        if self._i0 <= i < self._i1:  # finger: k_h (s − e_n)⁺ along n
+            nx, ny = self._nx, self._ny
+            e_n = (p[0] - pd[0]) * nx + (p[1] - pd[1]) * ny
+            f = self._k * (self._travel[i - self._i0] - e_n)
+            if f > 0.0:
+                fx, fy, f_push = fx + f * nx, fy + f * ny, f
+        return fx, fy, f_push
 
 
 def realize(plan: WritingPlan, params: DisturbanceParams) -> Disturbance | None:
