@@ -22,7 +22,7 @@ def _stopped_safely(writer: Writer, out, code: str) -> None:
     assert not out.ok and out.fault_detail
     log = out.sim.log
     assert np.all(np.abs(log.tau) <= writer.robot.limits.tau_max + 1e-12)
-    assert out.metrics["torque_violations"] == 0
+    assert out.metrics.torque_violations == 0
     assert log.tip[-1, 2] > 0.015, "the pen must end lifted (~20 mm above the sheet)"
     assert log.force[-50:].max() == 0.0
     assert log.t[-1] < out.plan.t[-1]  # the plan was not carried on

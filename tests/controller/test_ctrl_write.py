@@ -21,8 +21,8 @@ def plus_out(writer, plus_traj):
 def _applied_within_limits(writer, out) -> None:
     tau = out.sim.log.tau
     assert np.all(np.abs(tau) <= writer.robot.limits.tau_max + 1e-12)
-    assert out.metrics["torque_violations"] == 0
-    assert out.metrics["joint_limit_violations"] == 0
+    assert out.metrics.torque_violations == 0
+    assert out.metrics.joint_limit_violations == 0
     lim = writer.robot.limits
     assert np.all((out.sim.log.q >= lim.q_min) & (out.sim.log.q <= lim.q_max))
 
@@ -30,8 +30,8 @@ def _applied_within_limits(writer, out) -> None:
 def test_straight_line_is_written_accurately(writer, line_out):
     m = line_out.metrics
     assert line_out.ok, line_out.fault_detail
-    assert m["ink_rms_mm"] < 0.2 and m["ink_max_mm"] < 0.5
-    assert m["ink_coverage_share"] > 0.99
+    assert m.ink_rms_mm < 0.2 and m.ink_max_mm < 0.5
+    assert m.ink_coverage_share > 0.99
     ink = np.concatenate(line_out.ink_strokes_mm)
     assert ink[:, 0].min() == pytest.approx(60.0, abs=0.5)  # the whole 40 mm are inked
     assert ink[:, 0].max() == pytest.approx(100.0, abs=0.5)
@@ -42,7 +42,7 @@ def test_straight_line_is_written_accurately(writer, line_out):
 def test_circle_is_written_accurately(writer, circle_traj):
     out = writer.write(circle_traj, Placement(x_mm=90, y_mm=50), "learned")
     assert out.ok, out.fault_detail
-    assert out.metrics["ink_rms_mm"] < 0.2 and out.metrics["ink_coverage_share"] > 0.99
+    assert out.metrics.ink_rms_mm < 0.2 and out.metrics.ink_coverage_share > 0.99
     ink = np.concatenate(out.ink_strokes_mm)
     r = np.hypot(ink[:, 0] - 105.0, ink[:, 1] - 65.0)
     assert np.abs(r - 15.0).max() < 0.5
@@ -52,9 +52,9 @@ def test_circle_is_written_accurately(writer, circle_traj):
 def test_no_ink_while_the_pen_is_up(writer, plus_out):
     assert plus_out.ok, plus_out.fault_detail
     m = plus_out.metrics
-    assert m["ink_between_strokes_mm"] < 0.05
+    assert m.ink_between_strokes_mm < 0.05
     assert len(plus_out.ink_strokes_mm) == 2  # one trace per stroke, nothing in between
-    assert m["ink_max_mm"] < 0.5  # no ink away from the commanded strokes
+    assert m.ink_max_mm < 0.5  # no ink away from the commanded strokes
     # while travelling between the strokes the pen is ~20 mm above the sheet
     log, plan = plus_out.sim.log, plus_out.plan
     travel = (plan.stroke[: len(log.t)] < 0) & (np.abs(plan.vel[: len(log.t), 2]) < 1e-9)
@@ -74,7 +74,7 @@ def test_force_is_regulated_on_the_sheet(writer, line_traj, target):
     steady = on.copy()
     steady[: start + 100] = False  # 100 ms after the force loop takes over
     assert abs(log.force[steady].mean() - target) < 0.1 * target
-    assert out.metrics["force_in_band_share"] > 0.95
+    assert out.metrics.force_in_band_share > 0.95
 
 
 def test_learned_stiffness_follows_the_covariance(plus_out):
@@ -94,7 +94,7 @@ def test_fast_letter_is_slowed_down_not_failed(writer):
     out = writer.write(traj, Placement(x_mm=60, y_mm=40), "fixed")
     assert out.ok and out.plan.time_scale > 2.0
     assert any("slowed down" in w for w in out.warnings)
-    assert out.metrics["torque_saturated_steps"] == 0
+    assert out.metrics.torque_saturated_steps == 0
 
 
 def test_result_message_round_trip(line_out):
@@ -105,5 +105,5 @@ def test_result_message_round_trip(line_out):
     assert back.ok and back.fault is None and back.char == "-"
     assert back.ink and back.commanded and len(back.force_t) == len(back.force_n) > 100
     assert back.torque_violations == 0 and back.ink_rms_mm == pytest.approx(
-        line_out.metrics["ink_rms_mm"]
+        line_out.metrics.ink_rms_mm
     )

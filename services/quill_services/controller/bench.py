@@ -76,14 +76,14 @@ def _pooled(outs: list[WriteOutcome]) -> dict[str, float]:
             continue
         m = o.metrics
         n = len(o.sim.ink.points_mm())
-        if m["ink_rms_mm"] is not None:
+        if m.ink_rms_mm is not None:
             ink_n += n
-            ink_sq += n * m["ink_rms_mm"] ** 2
+            ink_sq += n * m.ink_rms_mm**2
         k = int(o.sim.log.force_on.sum())
-        if m["force_in_band_share"] is not None:
+        if m.force_in_band_share is not None:
             band_n += k
-            band_in += k * m["force_in_band_share"]
-        wall, cpu, sim_t = wall + o.sim.wall_s, cpu + o.sim.cpu_s, sim_t + m["duration_s"]
+            band_in += k * m.force_in_band_share
+        wall, cpu, sim_t = wall + o.sim.wall_s, cpu + o.sim.cpu_s, sim_t + m.duration_s
         steps += o.sim.steps
     ran = [o for o in outs if o.sim is not None]
     parts = [robustness.part_ink_errors(o.plan, o.sim) for o in ran]
@@ -93,12 +93,12 @@ def _pooled(outs: list[WriteOutcome]) -> dict[str, float]:
         "step_us": wall / max(steps, 1) * 1e6,
         "step_us_cpu": cpu / max(steps, 1) * 1e6,
         "ink_rms_mm": float(np.sqrt(ink_sq / ink_n)) if ink_n else float("nan"),
-        "ink_max_mm": max((o.metrics["ink_max_mm"] or 0.0) for o in ran) if ran else float("nan"),
+        "ink_max_mm": max((o.metrics.ink_max_mm or 0.0) for o in ran) if ran else float("nan"),
         "force_in_band_share": band_in / band_n if band_n else float("nan"),
-        "ink_between_strokes_mm": sum(o.metrics["ink_between_strokes_mm"] for o in ran),
-        "torque_violations": sum(o.metrics["torque_violations"] for o in ran),
-        "torque_saturated_steps": sum(o.metrics["torque_saturated_steps"] for o in ran),
-        "ink_coverage_share": float(np.mean([o.metrics["ink_coverage_share"] for o in ran]))
+        "ink_between_strokes_mm": sum(o.metrics.ink_between_strokes_mm for o in ran),
+        "torque_violations": sum(o.metrics.torque_violations for o in ran),
+        "torque_saturated_steps": sum(o.metrics.torque_saturated_steps for o in ran),
+        "ink_coverage_share": float(np.mean([o.metrics.ink_coverage_share for o in ran]))
         if ran
         else float("nan"),
         "ink_rms_mm_stiff_parts": _rms([p["stiff"] for p in parts]),

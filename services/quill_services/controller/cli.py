@@ -122,7 +122,7 @@ def _write_and_report(req, stem: str, out_dir: Path) -> int:
     pictures = save_plots(out, out_dir, stem) if out.sim is not None else []
     m = out.metrics
     summary = {
-        k: m.get(k)
+        k: getattr(m, k)
         for k in (
             "ink_rms_mm",
             "ink_max_mm",

@@ -8,8 +8,33 @@ scores 0 here even though its RMS is undefined).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.spatial import cKDTree
+
+
+@dataclass(frozen=True)
+class WriteMetrics:
+    """The figures of one write; the defaults are those of a write that never moved.
+
+    None: not measurable (no ink for the ink figures, no regulated step for the force ones).
+    """
+
+    ink_rms_mm: float | None = None  # ink to commanded path, RMS over ink points
+    ink_max_mm: float | None = None
+    ink_coverage_share: float | None = None  # commanded points with ink within 1 mm
+    force_in_band_share: float | None = None  # regulated steps with |f − f*| <= 25 % f*
+    force_mean_down_n: float | None = None  # mean normal force while regulated
+    ink_between_strokes_mm: float = 0.0  # ink laid where the plan has the pen up
+    torque_violations: int = 0  # steps with an applied torque beyond the URDF limit
+    torque_saturated_steps: int = 0  # steps whose command had to be clipped
+    joint_limit_violations: int = 0  # steps with a joint outside its limits
+    duration_s: float = 0.0  # simulated
+    wall_s: float = 0.0
+    rtf: float = 0.0  # simulated / wall time
+    step_us: float = 0.0  # wall time per 1 ms step
+    step_us_cpu: float = 0.0  # CPU time per step
 
 
 def ink_errors_mm(ink_mm: np.ndarray, commanded_mm: np.ndarray) -> tuple[float, float] | None:

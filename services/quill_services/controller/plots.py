@@ -38,11 +38,11 @@ def ink_figure(out: WriteOutcome) -> Figure:
     for i, s in enumerate(out.ink_strokes_mm):
         ax.plot(s[:, 0], s[:, 1], color="black", lw=1.0, label="ink" if i == 0 else None)
     m = out.metrics
-    if m.get("ink_rms_mm") is not None:
+    if m.ink_rms_mm is not None:
         ax.text(
             0.02,
             0.02,
-            f"ink RMS {m['ink_rms_mm']:.3f} mm, max {m['ink_max_mm']:.3f} mm",
+            f"ink RMS {m.ink_rms_mm:.3f} mm, max {m.ink_max_mm:.3f} mm",
             transform=ax.transAxes,
             fontsize=8,
         )

@@ -25,7 +25,12 @@ from quill_services.controller.faults import Fault, FaultLimits
 from quill_services.controller.ik import solve_ik
 from quill_services.controller.impedance import ImpedanceController, ImpedanceGains
 from quill_services.controller.ink import InkRecorder
-from quill_services.controller.metrics import coverage_share, force_in_band_share, ink_errors_mm
+from quill_services.controller.metrics import (
+    WriteMetrics,
+    coverage_share,
+    force_in_band_share,
+    ink_errors_mm,
+)
 from quill_services.controller.pen_plane import PenPlane, PlaneCheck, check_plane, default_plane
 from quill_services.controller.robot_model import RobotModel, load_baxter_right_arm
 from quill_services.controller.simulation import Observer, SimOutcome, simulate
@@ -44,7 +49,7 @@ class WriteOutcome:
     sim: SimOutcome | None
     fault: str | None
     fault_detail: str
-    metrics: dict[str, float | int | None] = field(default_factory=dict)
+    metrics: WriteMetrics = field(default_factory=WriteMetrics)
     warnings: list[str] = field(default_factory=list)
     char: str = ""
     disturbance: Disturbance | None = None  # what was applied (None: an undisturbed write)
@@ -93,17 +98,17 @@ class WriteOutcome:
             commanded=commanded,
             force_t=ft,
             force_n=fn,
-            ink_rms_mm=m.get("ink_rms_mm"),
-            ink_max_mm=m.get("ink_max_mm"),
-            force_in_band_share=m.get("force_in_band_share"),
-            ink_between_strokes_mm=m.get("ink_between_strokes_mm") or 0.0,
-            torque_violations=int(m.get("torque_violations") or 0),
-            torque_saturated_steps=int(m.get("torque_saturated_steps") or 0),
-            joint_limit_violations=int(m.get("joint_limit_violations") or 0),
-            duration_s=m.get("duration_s") or 0.0,
-            wall_s=m.get("wall_s") or 0.0,
-            rtf=m.get("rtf") or 0.0,
-            step_us=m.get("step_us") or 0.0,
+            ink_rms_mm=m.ink_rms_mm,
+            ink_max_mm=m.ink_max_mm,
+            force_in_band_share=m.force_in_band_share,
+            ink_between_strokes_mm=m.ink_between_strokes_mm,
+            torque_violations=m.torque_violations,
+            torque_saturated_steps=m.torque_saturated_steps,
+            joint_limit_violations=m.joint_limit_violations,
+            duration_s=m.duration_s,
+            wall_s=m.wall_s,
+            rtf=m.rtf,
+            step_us=m.step_us,
             warnings=self.warnings,
             time_scale=self.plan.time_scale if self.plan is not None else 1.0,
         )
@@ -319,7 +324,7 @@ class Writer:
         return ""
 
 
-def measure(plan: WritingPlan, sim: SimOutcome) -> dict[str, float | int | None]:
+def measure(plan: WritingPlan, sim: SimOutcome) -> WriteMetrics:
     """The figures of a write (metrics.py), plus counts and timing."""
     commanded = plan.commanded_strokes_mm()
     cmd = np.concatenate(commanded) if commanded else np.zeros((0, 2))
@@ -327,24 +332,22 @@ def measure(plan: WritingPlan, sim: SimOutcome) -> dict[str, float | int | None]
     errs = ink_errors_mm(ink, cmd)
     duration = sim.steps * plan.dt
     log = sim.log
-    return {
-        "ink_rms_mm": None if errs is None else errs[0],
-        "ink_max_mm": None if errs is None else errs[1],
-        "ink_coverage_share": coverage_share(ink, cmd),
-        "force_in_band_share": force_in_band_share(log.force, log.force_on, plan.target_force_n),
-        "force_mean_down_n": float(np.mean(log.force[log.force_on]))
-        if log.force_on.any()
-        else None,
-        "ink_between_strokes_mm": sim.ink.between_strokes_mm,
-        "torque_violations": sim.torque_violations,
-        "torque_saturated_steps": sim.torque_saturated_steps,
-        "joint_limit_violations": sim.joint_limit_violations,
-        "duration_s": duration,
-        "wall_s": sim.wall_s,
-        "rtf": duration / sim.wall_s if sim.wall_s > 0 else 0.0,
-        "step_us": sim.wall_s / max(sim.steps, 1) * 1e6,
-        "step_us_cpu": sim.cpu_s / max(sim.steps, 1) * 1e6,
-    }
+    return WriteMetrics(
+        ink_rms_mm=None if errs is None else errs[0],
+        ink_max_mm=None if errs is None else errs[1],
+        ink_coverage_share=coverage_share(ink, cmd),
+        force_in_band_share=force_in_band_share(log.force, log.force_on, plan.target_force_n),
+        force_mean_down_n=float(np.mean(log.force[log.force_on])) if log.force_on.any() else None,
+        ink_between_strokes_mm=sim.ink.between_strokes_mm,
+        torque_violations=sim.torque_violations,
+        torque_saturated_steps=sim.torque_saturated_steps,
+        joint_limit_violations=sim.joint_limit_violations,
+        duration_s=duration,
+        wall_s=sim.wall_s,
+        rtf=duration / sim.wall_s if sim.wall_s > 0 else 0.0,
+        step_us=sim.wall_s / max(sim.steps, 1) * 1e6,
+        step_us_cpu=sim.cpu_s / max(sim.steps, 1) * 1e6,
+    )
 
 
 _DEFAULT: Writer | None = None
