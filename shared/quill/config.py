@@ -2,7 +2,8 @@
 
 `load_settings()` returns a validated `Settings`. The config file is YAML or JSON with the same
 field names as `Settings` (nested `recorder:` section, optional raw `zenoh:` overrides given as
-`{"path/in/zenoh/config": value}`). `ENV_VARS` lists every environment variable quill reads.
+`{"path/in/zenoh/config": value}`). `ENV_VARS` lists every environment variable quill reads;
+code outside this module reads one only through `env_value` (or the `Settings` built here).
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ ENV_VARS: dict[str, str] = {
     "QUILL_DATA": "dataset files or folders, separated by the OS path separator (':')",
     "QUILL_RECORD_INCLUDE": "comma-separated key expressions the recorder records (quill/**)",
     "QUILL_RECORD_EXCLUDE": "comma-separated key expressions the recorder skips",
+    "QUILL_CACHE": "folder of the parsed-dataset cache (default ~/.cache/quill)",
+    "QUILL_TRACEBACK": "set (non-empty) to print the full traceback of an unexpected CLI error",
 }
 
 # Settings whose name (any segment of a `zenoh:` override path too) matches one of these are
@@ -89,6 +92,8 @@ class Settings(BaseModel):
     model_dir: Path = Path("models")
     recordings_dir: Path = Path("recordings")
     data: list[Path] = Field(default_factory=list)
+    cache_dir: Path | None = None  # None: ~/.cache/quill (quill.datasets.cache)
+    traceback: bool = False
     recorder: RecorderSettings = Field(default_factory=RecorderSettings)
     zenoh: dict[str, Any] = Field(default_factory=dict)
 
@@ -150,6 +155,7 @@ def _from_env(env: Mapping[str, str]) -> dict[str, Any]:
         "QUILL_LOG": "log",
         "QUILL_MODEL_DIR": "model_dir",
         "QUILL_RECORDINGS_DIR": "recordings_dir",
+        "QUILL_CACHE": "cache_dir",
     }
     out: dict[str, Any] = {field: env[name] for name, field in scalar.items() if env.get(name)}
     for name, field in (("QUILL_CONNECT", "connect"), ("QUILL_LISTEN", "listen")):
@@ -158,6 +164,8 @@ def _from_env(env: Mapping[str, str]) -> dict[str, Any]:
     for name, field in (("QUILL_TLS_MTLS", "tls_mtls"), ("QUILL_TIMESTAMPING", "timestamping")):
         if name in env:
             out[field] = _bool(name, env[name])
+    if env.get("QUILL_TRACEBACK"):
+        out["traceback"] = True
     if env.get("QUILL_DATA"):
         out["data"] = _split(env["QUILL_DATA"], os.pathsep)
     recorder = {}
@@ -183,6 +191,17 @@ def _read_file(path: Path) -> dict[str, Any]:
     if not isinstance(loaded, dict):
         raise ConfigError(f"QUILL_CONFIG={path}: the top level must be a mapping of settings")
     return loaded
+
+
+def env_value(name: str, env: Mapping[str, str] | None = None) -> str | None:
+    """The raw value of the quill variable `name` (one of ENV_VARS); None if unset or empty.
+
+    For the few reads that need no validated `Settings` (a default path, a debugging switch);
+    an undeclared name is a programming error (KeyError), so ENV_VARS stays complete.
+    """
+    if name not in ENV_VARS:
+        raise KeyError(f"{name} is not in quill.config.ENV_VARS; declare it there first")
+    return (os.environ if env is None else env).get(name) or None
 
 
 def load_settings(env: Mapping[str, str] | None = None, **overrides: Any) -> Settings:

@@ -179,15 +179,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     w.add_argument("--out", default="controller-out", help="folder for the result and pictures")
     w.set_defaults(func=_write_file)
 
-    import os
-
+    from quill.config import env_value
     from quill.deformities import parse
 
     wc = sub.add_parser("write", help="synthesize a letter (optionally deformed) and write it")
     wc.add_argument("char")
     wc.add_argument(
         "--model",
-        default=os.environ.get("QUILL_MODEL_DIR", "models"),
+        default=env_value("QUILL_MODEL_DIR") or "models",
         help="model folder written by `quill train` (default QUILL_MODEL_DIR or models)",
     )
     wc.add_argument("--deform", action="append", default=[], type=parse, metavar="KIND=AMOUNT")

@@ -6,6 +6,7 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
+from quill.config import env_value
 from quill.datasets.uji import is_uji_v1, is_uji_v2, load_uji_v1, load_uji_v2
 from quill.samples import DataFormatError, LoadResult, Skip
 
@@ -30,7 +31,7 @@ class NoDataError(RuntimeError):
 
 def default_data_paths() -> list[Path]:
     """Paths from QUILL_DATA (os.pathsep-separated), else `<project>/../shared/data` if present."""
-    env = os.environ.get("QUILL_DATA")
+    env = env_value("QUILL_DATA")
     if env:
         return [Path(p) for p in env.split(os.pathsep) if p]
     guess = PROJECT_ROOT.parent / "shared" / "data"

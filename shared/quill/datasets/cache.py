@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from quill.config import env_value
 from quill.samples import LoadResult, Sample, Skip, Stroke
 
 FORMAT = "quill-loadresult"
@@ -36,7 +37,7 @@ class CacheError(ValueError):
 
 def cache_dir() -> Path:
     """`$QUILL_CACHE`, else `~/.cache/quill`."""
-    env = os.environ.get("QUILL_CACHE")
+    env = env_value("QUILL_CACHE")
     return Path(env) if env else Path.home() / ".cache" / "quill"
 
 
