@@ -49,11 +49,6 @@ class PenPlane:
         R, o = self.world_T_paper.rotation, self.world_T_paper.translation
         return np.asarray(p_paper_m, float) @ R.T + o
 
-    def world_to_paper(self, p_world: np.ndarray) -> np.ndarray:
-        """paper_p = world_R_paperᵀ (world_p − world_o_paper), for (..., 3) points in metres."""
-        R, o = self.world_T_paper.rotation, self.world_T_paper.translation
-        return (np.asarray(p_world, float) - o) @ R
-
     def contains_mm(self, x_mm: np.ndarray, y_mm: np.ndarray, margin_mm: float = 0.0) -> bool:
         """True if every (x, y) lies on the sheet, at least `margin_mm` from its edges."""
         x, y = np.asarray(x_mm), np.asarray(y_mm)

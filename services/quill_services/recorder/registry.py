@@ -15,13 +15,10 @@ log = logging.getLogger("quill.recorder")
 
 
 def _import_all_messages() -> None:
+    """Import every quill.messages module (they import only pydantic and quill's layer 0, so a
+    failure here is a broken install and is not hidden)."""
     for module in pkgutil.iter_modules(quill.messages.__path__):
-        try:
-            importlib.import_module(f"quill.messages.{module.name}")
-        except Exception as exc:  # one broken module must not stop the recording
-            log.warning(
-                "cannot import quill.messages.%s (%s); its schemas are unknown", module.name, exc
-            )
+        importlib.import_module(f"quill.messages.{module.name}")
 
 
 def _subclasses(cls: type[Message]) -> list[type[Message]]:

@@ -46,7 +46,7 @@ META_STATS = "quill.stats"
 
 def quill_version() -> str:
     try:
-        return importlib_metadata.version("quill")
+        return importlib_metadata.version("quill-handwriting")
     except importlib_metadata.PackageNotFoundError:
         return "unknown"
 
