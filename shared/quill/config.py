@@ -17,6 +17,8 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from quill.errors import QuillError
+
 ENV_VARS: dict[str, str] = {
     "QUILL_CONFIG": "path of a YAML/JSON config file (same field names as Settings)",
     "QUILL_MODE": "zenoh mode: peer (embedded, default) | client | router",
@@ -51,8 +53,10 @@ _BOOL_TRUE = {"1", "true", "yes", "on"}
 _BOOL_FALSE = {"0", "false", "no", "off", ""}
 
 
-class ConfigError(ValueError):
+class ConfigError(QuillError, ValueError):
     """The configuration file or an environment variable is invalid; says which and why."""
+
+    code = "bad_config"
 
 
 class RecorderSettings(BaseModel):

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import re
 
+from quill.errors import QuillError
+
 ROOT = "quill"
 ALL = f"{ROOT}/**"
 SYNTH = f"{ROOT}/synth"
@@ -23,8 +25,10 @@ _NAME = re.compile(r"^[a-z][a-z0-9_-]{0,63}$")
 _MAX_KEY = 1024
 
 
-class KeyExprError(ValueError):
+class KeyExprError(QuillError, ValueError):
     """A key, character or service name cannot be used; says what is allowed."""
+
+    code = "bad_key"
 
 
 def char_segment(char: str) -> str:

@@ -8,9 +8,13 @@ from pathlib import Path
 
 import numpy as np
 
+from quill.errors import QuillError
 
-class DataFormatError(ValueError):
+
+class DataFormatError(QuillError, ValueError):
     """A source file is malformed; names the file and the 1-based line."""
+
+    code = "bad_data"
 
     def __init__(self, path: str | Path, line: int | None, what: str) -> None:
         self.path, self.line, self.what = str(path), line, what

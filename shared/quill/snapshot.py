@@ -20,14 +20,18 @@ from typing import Any
 
 import numpy as np
 
+from quill.errors import QuillError
+
 FORMAT = "quill.snapshot"
 FORMAT_VERSION = 1
 MAX_SNAPSHOT_BYTES = 64 * 1024 * 1024
 _DTYPES = {"<f8", "<f4", "<i8", "<i4", "|b1"}
 
 
-class SnapshotError(ValueError):
+class SnapshotError(QuillError, ValueError):
     """A snapshot is malformed, tampered with, truncated, or of an unknown version."""
+
+    code = "bad_snapshot"
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
+from quill.errors import QuillError
 
 from quill_services.controller.ik import solve_ik
 from quill_services.controller.robot_model import RobotModel
@@ -25,7 +26,7 @@ Q_SEED = np.array([0.48, -0.75, 0.0, 1.62, 0.0, 0.70, 0.16])
 DEFAULT_CENTRE = (0.55, -0.30, 0.05)  # m, base frame
 
 
-class PlaneUnreachable(ValueError):
+class PlaneUnreachable(QuillError, ValueError):
     """The arm cannot write on this sheet; `code` is stable, the message says where and why."""
 
     code = "plane_unreachable"

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
+from quill.errors import QuillError
 
 from quill_services.controller.limits import JointLimits
 
@@ -40,8 +41,10 @@ DEFAULT_PEN_LENGTH_M = 0.12
 DEFAULT_ARMATURE = (0.05, 0.05, 0.05, 0.05, 0.01, 0.01, 0.01)  # kg·m², reflected rotor inertia
 
 
-class RobotModelError(RuntimeError):
+class RobotModelError(QuillError, RuntimeError):
     """The robot description cannot be found or does not have the expected structure."""
+
+    code = "robot_model"
 
 
 def baxter_urdf_path() -> Path:

@@ -29,6 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from quill.errors import QuillError
 from quill.messages.controller import Placement, StiffnessMode
 from quill.messages.trajectory import (
     MAX_LETTER_S,
@@ -47,12 +48,13 @@ from quill_services.controller.stiffness import (
 )
 
 
-class PlanError(ValueError):
+class PlanError(QuillError, ValueError):
     """The trajectory cannot be turned into a plan; `code` is stable."""
 
+    code = "bad_plan"
+
     def __init__(self, code: str, message: str) -> None:
-        self.code = code
-        super().__init__(message)
+        super().__init__(message, code=code)
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,7 @@ from mcap.records import (
     Schema,
 )
 from mcap.stream_reader import breakup_chunk
+from quill.errors import QuillError
 
 from quill_services.recorder.mcap_writer import MAGIC, McapWriter
 from quill_services.recorder.session import META_SNAPSHOTS, SnapshotTracker
@@ -48,8 +49,10 @@ _PARSERS = {
 }
 
 
-class RepairError(ValueError):
+class RepairError(QuillError, ValueError):
     """The file cannot be salvaged at all (not MCAP) or the output exists."""
+
+    code = "repair_failed"
 
 
 @dataclass

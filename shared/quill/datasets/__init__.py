@@ -7,6 +7,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from quill.datasets.uji import is_uji_v1, is_uji_v2, load_uji_v1, load_uji_v2
+from quill.errors import QuillError
 from quill.samples import DataFormatError, LoadResult, Skip
 
 
@@ -24,8 +25,10 @@ DATA_HINT = (
 )
 
 
-class NoDataError(RuntimeError):
+class NoDataError(QuillError, RuntimeError):
     """No data path was given and none is configured."""
+
+    code = "no_data"
 
 
 def default_data_paths() -> list[Path]:

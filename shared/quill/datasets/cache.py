@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from quill.errors import QuillError
 from quill.samples import LoadResult, Sample, Skip, Stroke
 
 FORMAT = "quill-loadresult"
@@ -30,8 +31,10 @@ FORMAT_VERSION = 1
 _ARRAYS = ("x", "y", "t", "pressure", "timed", "pressed", "stroke_end", "sample_end", "meta")
 
 
-class CacheError(ValueError):
+class CacheError(QuillError, ValueError):
     """A cache entry that is missing parts, inconsistent or fails its checksum."""
+
+    code = "bad_cache"
 
 
 def cache_dir() -> Path:

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from quill.datasets.cache import cached
+from quill.errors import QuillError
 from quill.samples import DataFormatError, LoadResult, Sample, Skip, Stroke
 
 LOADER_NAME = "unipen"
@@ -75,8 +76,10 @@ _HEADER_KEYS = {"POINTS_PER_SECOND", "COORD", "WRITER_ID"}
 _RESOLUTION = re.compile(r"^([XY])_POINTS_PER_(INCH|MM)$")
 
 
-class BadRange(ValueError):
+class BadRange(QuillError, ValueError):
     """A `.SEGMENT` range that is malformed or points outside the pen data."""
+
+    code = "bad_range"
 
 
 # ---------------------------------------------------------------- pen files
@@ -243,11 +246,13 @@ def _keyword_chunks(data: bytes) -> tuple[list[bytes], list[int]]:
     return chunks[1:], offsets[:-1].tolist()
 
 
-class _BadLine(ValueError):
+class _BadLine(QuillError, ValueError):
     """A line of pen data that is not a row of numbers like its block's first row."""
 
+    code = "bad_data"
+
     def __init__(self, block: int, offset: int) -> None:
-        super().__init__(block, offset)
+        super().__init__(f"bad pen data line in block {block} at byte {offset}")
         self.block, self.offset = block, offset  # which chunk, byte offset in it
 
 
@@ -422,8 +427,10 @@ def _mm_per_unit(h: Mapping[str, str], axis: str) -> float | None:
     return None
 
 
-class _SkipSample(Exception):
+class _SkipSample(QuillError):
     """Raised while building one sample; becomes a Skip with this reason and detail."""
+
+    code = "skipped"
 
     def __init__(self, reason: str, detail: str) -> None:
         super().__init__(detail)

@@ -7,6 +7,8 @@ from typing import Any, ClassVar, Self
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import PydanticCustomError
 
+from quill.errors import QuillError
+
 MAX_PAYLOAD_BYTES = 8 * 1024 * 1024  # hard cap for a JSON message we decode (see MAX_BYTES)
 MAX_SNAPSHOT_MESSAGE_BYTES = 48 * 1024 * 1024  # model snapshots of thousands of demos: ~10 MB
 
@@ -51,12 +53,13 @@ def error_code(exc: ValidationError) -> str:
     return "invalid"
 
 
-class MessageError(ValueError):
+class MessageError(QuillError, ValueError):
     """A payload is not a valid message; `code` is stable, `str()` says what to fix."""
 
+    code = "invalid"
+
     def __init__(self, code: str, message: str) -> None:
-        self.code = code
-        super().__init__(message)
+        super().__init__(message, code=code)
 
 
 class Message(BaseModel):
@@ -99,11 +102,9 @@ class Message(BaseModel):
         try:
             return cls.model_validate_json(payload)
         except ValidationError as exc:
-            text = f"{cls.SCHEMA}: {errors_text(exc)}"
-            raise MessageError(error_code(exc), " ".join(text.split())[:4096]) from None
+            raise MessageError(error_code(exc), f"{cls.SCHEMA}: {errors_text(exc)}") from None
         except ValueError as exc:  # e.g. a JSON number too large for any type
-            text = f"{cls.SCHEMA}: {exc}"
-            raise MessageError("bad_json", " ".join(text.split())[:4096]) from None
+            raise MessageError("bad_json", f"{cls.SCHEMA}: {exc}") from None
 
     @classmethod
     def json_schema(cls) -> dict[str, Any]:
