@@ -21,7 +21,6 @@ COMMAND_MODULES = (
     "quill_services.controller.cli",
     "quill_services.recorder.cli",
     "quill.commands.services",
-    "quill.transport",
 )
 
 BENCHES = {
