@@ -226,21 +226,23 @@ def test_retrainer_coalesces_and_reruns_a_char_asked_during_its_run():
     assert r.request("a") is False
 
 
-def test_synth_event_json_is_a_valid_event_with_both_bodies():
+def test_event_json_is_a_valid_event_with_both_bodies():
     from quill.messages.events import ErrorReply, Event
     from quill.messages.synth import SynthRequest
-    from quill_services.synthesizer.service import event_json
+    from quill.transport import event_json
 
     req = SynthRequest(char="a", seed=1)
     ok = Event.from_json(
-        event_json("synthesizer", "quill/synth", req.to_json(), b'{"x":1}', None, 2)
+        event_json("synthesizer", "synth", "quill/synth", req.to_json(), b'{"x":1}', None, 2)
     )
     assert ok.ok and ok.request == req.to_dict() and ok.reply == {"x": 1} and ok.omitted == []
     err = ErrorReply(code="invalid", message="no")
-    bad = Event.from_json(event_json("synthesizer", "quill/synth/a?x=1", None, None, err, 0.5))
+    bad = Event.from_json(event_json("synthesizer", "synth", "quill/synth/a?x=1", None, None, err))
     assert not bad.ok and bad.error == err and bad.request is None and bad.key.endswith("x=1")
-    huge = Event.from_json(event_json("s", "k", b"{}", b'"' + b"x" * (1 << 21) + b'"', None, 1))
-    assert huge.omitted == ["reply"] and huge.reply is None and huge.request == {}
+    huge = event_json("s", "synth", "k", b"{}", b'"' + b"x" * (1 << 21) + b'"', None, 1)
+    huge_event = Event.from_json(huge)
+    assert huge_event.omitted == ["reply"] and huge_event.reply is None
+    assert huge_event.request == {}
 
 
 def test_synthesizer_says_no_model_then_unknown_char(snapshot_bytes):

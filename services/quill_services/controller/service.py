@@ -1,7 +1,8 @@
 """The controller service: writes letters with the simulated Baxter arm, over Zenoh.
 
 - `quill/controller/write`: queryable (WriteRequest → WriteResult; bad input → ErrorReply) and
-  subscriber (a put of a WriteRequest is written too; its result is only published).
+  subscriber (a put of a WriteRequest is written too; its result is only published), both
+  through the request/reply helper of quill.transport.rpc (an `Event` per write).
 - `quill/controller/state` (JointState), `quill/controller/pen` (PenState) every 10 ms of
   simulated time (100 Hz), `quill/controller/ink` (InkChunk) when new ink was laid,
   `quill/controller/result` (WriteResult) after every write.
@@ -9,7 +10,8 @@ One arm: writes run one at a time on a worker thread; up to WRITE_QUEUE more wai
 and a write beyond that is answered `busy`. Letters and plans over the limits of
 quill.messages.trajectory / writing_plan.PlanParams (`too_long`, `too_large`) are refused
 before anything is sampled, so no request can hold the arm for long. On
-SIGINT/SIGTERM a write in progress lifts the pen and ends with fault `aborted`.
+SIGINT/SIGTERM a write in progress lifts the pen and ends with fault `aborted`. It is ready
+when its liveliness token `quill/alive/controller` is visible.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from quill import keys
 from quill.config import Settings, load_settings
 from quill.messages.base import MessageError
 from quill.messages.controller import InkChunk, JointState, PenState, WriteRequest, WriteResult
-from quill.transport import ServiceRunner, WorkQueue, serve
+from quill.transport import Endpoint, Outcome, ServiceRunner, WorkQueue
 
 from quill_services.controller.faults import REFUSALS
 from quill_services.controller.simulation import StepView
@@ -141,46 +143,40 @@ class ControllerService:
     def on_query(self, request: WriteRequest, _key: str) -> WriteResult:
         return self.write(request)
 
-    def on_put(self, work: WorkQueue):
-        """Subscriber callback for puts on quill/controller/write (result published only)."""
-
-        def callback(sample: zenoh.Sample) -> None:
-            try:
-                request = WriteRequest.from_json(sample.payload.to_bytes())
-            except MessageError as exc:
-                log.warning("ignored a bad WriteRequest put: %s: %s", exc.code, exc)
-                return
-
-            def job() -> None:
-                try:
-                    self.write(request)
-                except MessageError as exc:
-                    log.warning("write %s refused: %s", request.request_id, exc)
-
-            if not work.submit(job):
-                log.warning("busy: dropped the WriteRequest put %s", request.request_id)
-
-        return callback
+    def log_outcome(self, outcome: Outcome) -> None:
+        """Log refusals too: a put has no reply to carry them."""
+        if outcome.error is not None:
+            error = outcome.error
+            log.warning("write on %s refused: %s: %s", outcome.call.key, error.code, error.message)
 
 
 def run(settings: Settings | None = None, *, realtime: bool = False) -> int:
     """Serve until SIGINT/SIGTERM (module docstring)."""
     settings = settings or load_settings()
     writer = Writer()  # loads the model and checks the sheet before going on the network
-    with ServiceRunner(SERVICE, settings) as runner:
+    with ServiceRunner(SERVICE, settings, ready=False) as runner:
         session = runner.session
         svc = ControllerService(session, writer, runner.stopping, realtime)
         work = WorkQueue("controller-write", maxsize=WRITE_QUEUE, workers=1)
         key = keys.controller("write")
-        queryable = serve(session, SERVICE, "write", key, WriteRequest, svc.on_query, work)
-        subscriber = session.declare_subscriber(key, svc.on_put(work))
+        writes = Endpoint(
+            session,
+            SERVICE,
+            "write",
+            svc.on_query,
+            request_type=WriteRequest,
+            work=work,
+            on_outcome=svc.log_outcome,
+        )
+        entities = writes.declare(key, puts=True)
 
         def close() -> None:
-            queryable.undeclare()
-            subscriber.undeclare()
+            for entity in entities:
+                entity.undeclare()
             work.close(timeout=10.0)
 
         runner.add_closer(close)
+        runner.ready()
         print(
             f"controller: writing on {key} (sheet {writer.plane.width_mm:.0f} x "
             f"{writer.plane.height_mm:.0f} mm)",

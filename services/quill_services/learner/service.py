@@ -15,6 +15,11 @@ demonstration, then published as version + 1 (the snapshot file holds the versio
 changes nothing and is reported on `quill/events/learner/demo_rejected`. `quill/learner/models`
 lists what the learner holds. A restart resumes from disk: same versions, no retraining, except
 for demonstrations stored but not yet in a model (learner-state.json says which are in).
+
+Readiness: the liveliness token `quill/alive/learner` appears once the stored snapshots are
+published and the keys above answer; once the characters it lacked are trained too, the
+learner publishes its `ModelsReply` on `quill/events/learner/ready`. Demonstrations go through
+the request/reply helper of quill.transport.rpc (`Endpoint`), puts and queries alike.
 """
 
 from __future__ import annotations
@@ -24,14 +29,14 @@ import logging
 import sys
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import zenoh
 import zenoh.ext as zext
 from quill import keys
 from quill.config import Settings, load_settings
-from quill.messages.base import Message, MessageError
+from quill.errors import one_line
+from quill.messages.base import Message
 from quill.messages.demo import MAX_DEMO_BYTES, DemoAck, Demonstration, DemoRejected
 from quill.messages.events import ErrorReply
 from quill.messages.model import (
@@ -45,7 +50,7 @@ from quill.messages.model import (
 from quill.model_store import LoadedModel, from_bytes, save, snapshot_name
 from quill.samples import Sample
 from quill.snapshot import SnapshotError, write_atomic
-from quill.transport import ServiceRunner, WorkQueue, publish_event, serve
+from quill.transport import Call, Endpoint, Outcome, ServiceRunner, WorkQueue, serve
 
 from quill_services.learner.demonstrations import DemoError, DemoStore, check
 from quill_services.learner.options import LearnerOptions
@@ -60,7 +65,7 @@ DEMO_QUEUE = 32
 
 
 def say(text: str) -> None:
-    """A status line on stdout (tests and `quill up` read these)."""
+    """A status line on stdout, for a person (readiness is the liveliness token, not this)."""
     print(f"{SERVICE}: {text}", flush=True)
 
 
@@ -185,10 +190,18 @@ class Learner:
 
     def declare(self) -> None:
         """Declare the demonstration subscriber and queryable and the models queryable."""
-        key = f"{keys.ROOT}/demo/*"
+        demos = Endpoint(
+            self.session,
+            SERVICE,
+            "demo",
+            self.accept,
+            decode=self.decode_demo,
+            work=self.work,
+            on_outcome=self._demo_outcome,
+            busy_message="the learner is busy; send it again shortly",
+        )
         self._entities = [
-            self.session.declare_subscriber(key, self._on_demo_put),
-            self.session.declare_queryable(key, self._on_demo_query),
+            *demos.declare(f"{keys.ROOT}/demo/*", puts=True),
             serve(self.session, SERVICE, "models", LEARNER_MODELS_KEY, ModelsQuery, self._models),
         ]
 
@@ -311,6 +324,7 @@ class Learner:
             if lm is not None and set(self.store.ids(char)) - self.state.demos_in(char, lm):
                 self.retrainer.request(char)
         self.ready.set()
+        self._event("ready", self._models(ModelsQuery(), LEARNER_MODELS_KEY))
         say(f"ready models={len(self.models)} loaded={loaded} trained={trained}")
         if self.models:
             self.data.ensure()  # so the first retrain does not wait for the data
@@ -329,7 +343,7 @@ class Learner:
             payload = fit_snapshot(char, samples, params, current.snapshot.version + 1)
             loaded = from_bytes(payload)
         except (ValueError, RuntimeError, OSError) as exc:
-            self._event("retrained", RetrainReport(char=char, ok=False, message=str(exc)[:4096]))
+            self._event("retrained", RetrainReport(char=char, ok=False, message=one_line(exc)))
             log.error("retraining %r failed: %s", char, exc)
             return
         if self._closed:
@@ -353,11 +367,9 @@ class Learner:
 
     # -- demonstrations --
 
-    def accept(self, payload: bytes, key: str) -> tuple[Demonstration | None, DemoAck]:
-        """Validate, store and queue a retrain; raise MessageError (nothing changed) if bad.
-
-        Returns the decoded demonstration (for the event) and the ack.
-        """
+    def decode_demo(self, call: Call) -> Demonstration:
+        """The demonstration of a put or query on `quill/demo/<char>` (DemoError if bad)."""
+        key, payload = call.key, call.payload
         if len(payload) > MAX_DEMO_BYTES:
             raise DemoError("too_large", f"{len(payload)} bytes; at most {MAX_DEMO_BYTES}")
         if "*" in key:
@@ -365,10 +377,15 @@ class Learner:
         try:
             char = keys.char_of(key)
         except keys.KeyExprError as exc:
-            raise DemoError("invalid", str(exc)) from None
+            raise DemoError("invalid", exc.message) from None
         demo = Demonstration.from_json(payload or b"{}")
         if demo.char != char:
             raise DemoError("invalid", f"a demonstration of {demo.char!r} sent on {key}")
+        return demo
+
+    def accept(self, demo: Demonstration, key: str) -> DemoAck:
+        """Check, store and queue a retrain; raise DemoError (nothing changed) if refused."""
+        char = demo.char
         with self._lock:
             known = {c: lm.model.stroke_counts_.tolist() for c, lm in self.models.items()}
             current = self.models.get(char)
@@ -377,7 +394,7 @@ class Learner:
             raise DemoError("no_data", f"no original data to retrain on: {self.data.error}")
         added = self.store.add(demo, key)
         queued = self.retrainer.request(char) if added.new else char in self.retrainer.pending()
-        ack = DemoAck(
+        return DemoAck(
             demo_id=added.demo_id,
             char=char,
             status="accepted" if added.new else "duplicate",
@@ -385,27 +402,15 @@ class Learner:
             current_version=current.snapshot.version if current else 0,
             retrain_queued=queued,
         )
-        return demo, ack
 
-    def _handle_demo(self, payload: bytes, key: str, reply: Callable[[Message, bool], None]):
-        started = time.perf_counter()
-        demo, ack, error = None, None, None
-        try:
-            demo, ack = self.accept(payload, key)
-        except MessageError as exc:
-            error = ErrorReply(code=exc.code, message=str(exc)[:4096])
-        except Exception as exc:  # a bug must not take the service down
-            log.exception("demonstration on %s failed", key)
-            error = ErrorReply(code="internal", message=f"{type(exc).__name__}: {exc}"[:4096])
-        reply(ack if error is None else error, error is None)
-        if error is not None:
-            self._rejected(key, error, demo, payload)
-        else:
-            self._event("demo_accepted", ack)
-        ms = (time.perf_counter() - started) * 1e3
-        publish_event(self.session, SERVICE, "demo", key, demo, ack, error, ms)
-
-    def _rejected(self, key: str, error: ErrorReply, demo: Demonstration | None, raw: bytes):
+    def _demo_outcome(self, outcome: Outcome) -> None:
+        """After a demonstration's reply: `demo_accepted` or `demo_rejected` (with the reason)."""
+        if outcome.ok and isinstance(outcome.reply, DemoAck):
+            self._event("demo_accepted", outcome.reply)
+            return
+        error = outcome.error or ErrorReply(code="internal", message="no reply")
+        demo = outcome.request if isinstance(outcome.request, Demonstration) else None
+        key = outcome.call.key
         writer, source, char = "", "", ""
         if demo is not None:
             writer, source, char = demo.writer, demo.source, demo.char
@@ -423,32 +428,8 @@ class Learner:
             source=source,
         )
         self._event("demo_rejected", rejected)
-        log.info("rejected a demonstration on %s (%d bytes): %s", key, len(raw), error.message)
-
-    def _on_demo_put(self, sample: zenoh.Sample) -> None:
-        key, payload = str(sample.key_expr), sample.payload.to_bytes()
-        job = lambda: self._handle_demo(payload, key, lambda _m, _ok: None)  # noqa: E731
-        if not self.work.submit(job):
-            busy = ErrorReply(code="busy", message="the learner is busy; send it again shortly")
-            self._rejected(key, busy, None, payload)
-
-    def _on_demo_query(self, query: zenoh.Query) -> None:
-        key = str(query.key_expr)
-        payload = query.payload.to_bytes() if query.payload is not None else b""
-
-        def reply(message: Message, ok: bool) -> None:
-            try:
-                if ok:
-                    query.reply(query.key_expr, message.to_json())
-                else:
-                    query.reply_err(message.to_json())
-            finally:
-                query.drop()
-
-        if not self.work.submit(lambda: self._handle_demo(payload, key, reply)):
-            busy = ErrorReply(code="busy", message="the learner is busy; send it again shortly")
-            reply(busy, False)
-            self._rejected(key, busy, None, payload)
+        size = len(outcome.call.payload)
+        log.info("rejected a demonstration on %s (%d bytes): %s", key, size, error.message)
 
     # -- listing and events --
 
@@ -468,11 +449,12 @@ class Learner:
 def run(options: LearnerOptions | None = None, settings: Settings | None = None) -> int:
     """Serve until SIGINT/SIGTERM (module docstring)."""
     settings = settings or load_settings()
-    with ServiceRunner(SERVICE, settings) as runner:
+    with ServiceRunner(SERVICE, settings, ready=False) as runner:
         learner = Learner(runner.session, settings, options or LearnerOptions())
         runner.add_closer(learner.close)
         learner.load()
         learner.declare()
+        runner.ready()  # serving what it loaded; training what is missing goes on meanwhile
         threading.Thread(
             target=learner.start, args=(runner.stopping,), name="learner-start", daemon=True
         ).start()

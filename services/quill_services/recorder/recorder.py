@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from quill.config import Settings, redact
+from quill.errors import one_line
 from quill.messages.base import MessageError
 from quill.messages.events import ErrorReply
 from quill.messages.recorder import HEALTH_OK, HEALTH_WRITE_ERROR, RecorderStatus
@@ -234,7 +235,7 @@ class Recorder:
             self.files.append(str(self._file.path))
             self._file = None
         try:
-            self._on_error(ErrorReply(code=_error_code(exc), message=self.last_error[:4096]))
+            self._on_error(ErrorReply(code=_error_code(exc), message=one_line(self.last_error)))
         except Exception:
             log.exception("could not report the recorder error")
 
@@ -300,5 +301,5 @@ class Recorder:
             raw=current.raw if current else 0,
             files=list(self.files[-100:]),
             health=self.health,
-            last_error=self.last_error[:4096],
+            last_error=one_line(self.last_error),
         )

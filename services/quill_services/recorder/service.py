@@ -86,7 +86,7 @@ def _reporter(session: zenoh.Session) -> Callable[[ErrorReply], None]:
 def run(settings: Settings | None = None) -> int:
     """Run the recorder until SIGINT/SIGTERM; 0 if every write succeeded, else non-zero."""
     settings = settings or load_settings()
-    with ServiceRunner(SERVICE, settings) as runner:
+    with ServiceRunner(SERVICE, settings, ready=False) as runner:
         session = runner.session
         recorder = Recorder(settings, {"zenoh_id": str(session.zid())}, _reporter(session))
         runner.add_closer(recorder.close)
@@ -108,6 +108,7 @@ def run(settings: Settings | None = None) -> int:
             work,
         )
         runner.add_closer(lambda: _undeclare(subscribers, work))
+        runner.ready()
         status = recorder.status()
         log.info("recorder up; recording to %s", status.path or "(not recording)")
         print(

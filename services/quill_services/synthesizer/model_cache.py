@@ -10,6 +10,7 @@ from __future__ import annotations
 import threading
 
 from quill import keys
+from quill.errors import one_line
 from quill.messages.base import MessageError
 from quill.messages.model import ModelInfo, ModelSnapshot, SnapshotStatus
 from quill.model_store import LoadedModel
@@ -83,7 +84,7 @@ class ModelCache:
             hash=hash_,
             outcome=outcome,
             code=code,
-            message=message[:4096],
+            message=one_line(message),
             held_version=held.snapshot.version if held else 0,
         )
 

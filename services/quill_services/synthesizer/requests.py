@@ -19,7 +19,7 @@ from urllib.parse import unquote
 from pydantic import ValidationError
 from quill import keys
 from quill.deformities import parse as parse_deformity
-from quill.messages.base import MessageError, error_code
+from quill.messages.base import MessageError, error_code, errors_text
 from quill.messages.synth import MAX_COUNT, DeformSpec, SynthRequest
 
 MAX_REQUEST_BYTES = 64 * 1024
@@ -29,23 +29,15 @@ _ALIASES = {"height": "height_mm"}
 _SINGLE = ("count", "seed", "height_mm", "speed")
 
 
-def _errors_text(exc: ValidationError) -> str:
-    parts = []
-    for err in exc.errors()[:8]:
-        where = ".".join(str(p) for p in err["loc"]) or "request"
-        parts.append(f"{where}: {err['msg']}")
-    return "; ".join(parts)
-
-
 def _classify(exc: ValidationError) -> MessageError:
     """One line: the code (quill.messages.base.error_code) and what is wrong."""
     errors = exc.errors()
     code = error_code(exc)
     if code == "bad_json":
-        return MessageError("bad_json", f"not a JSON SynthRequest: {_errors_text(exc)}")
+        return MessageError("bad_json", f"not a JSON SynthRequest: {errors_text(exc)}")
     if any(e["loc"][:1] == ("count",) and e["type"] == "less_than_equal" for e in errors):
         return MessageError("too_large", f"count is at most {MAX_COUNT} per request")
-    return MessageError(code, f"{SynthRequest.SCHEMA}: {_errors_text(exc)}")
+    return MessageError(code, f"{SynthRequest.SCHEMA}: {errors_text(exc)}")
 
 
 def from_json(payload: bytes) -> SynthRequest:
@@ -61,7 +53,7 @@ def from_json(payload: bytes) -> SynthRequest:
     except ValidationError as exc:
         raise _classify(exc) from None
     except ValueError as exc:  # e.g. a JSON number too large for any type
-        raise MessageError("bad_json", f"not a JSON SynthRequest: {exc}"[:4096]) from None
+        raise MessageError("bad_json", f"not a JSON SynthRequest: {exc}") from None
 
 
 def _integer(name: str, text: str) -> int:

@@ -9,9 +9,11 @@ verified off the zenoh thread (model_cache.py); the outcome is an event
 Queries on `quill/synth` (JSON `SynthRequest`) and `quill/synth/<char>?count=..&deform=..`
 (requests.py) get a `SynthReply` or an `ErrorReply` (`bad_json`, `invalid`, `too_large`,
 `out_of_range`, `too_long`, `unknown_char`, `no_model`, `busy`, `internal`; limits in
-quill.messages.synth), run on a small bounded WorkQueue, and each
-publishes an `Event` on `quill/events/<name>/synth`. `quill/synthesizer/models` lists what it
-holds. It keeps serving what it holds while the learner is down.
+quill.messages.synth), run on a small bounded WorkQueue through the request/reply helper of
+quill.transport.rpc, and each publishes an `Event` on `quill/events/<name>/synth`.
+`quill/synthesizer/models` lists what it holds. It keeps serving what it holds while the
+learner is down. It is ready when its liveliness token `quill/alive/<name>` is visible (every
+key above is declared by then).
 """
 
 from __future__ import annotations
@@ -25,18 +27,12 @@ import zenoh.ext as zext
 from quill import keys
 from quill.config import Settings, load_settings
 from quill.messages.base import Message, MessageError
-from quill.messages.events import ErrorReply, Event
 from quill.messages.model import SYNTH_MODELS_KEY, ModelsQuery, ModelsReply, SnapshotStatus
 from quill.messages.synth import MAX_SEED, SynthReply, SynthRequest
 from quill.messages.trajectory import MAX_LETTER_S
 from quill.synthesis import synthesize
-from quill.transport import (
-    MAX_EVENT_BODY_BYTES,
-    ServiceRunner,
-    WorkQueue,
-    publish_event,
-    serve,
-)
+from quill.transport import Endpoint, ServiceRunner, WorkQueue, serve
+from quill.transport.events import publish
 
 from quill_services.synthesizer import requests
 from quill_services.synthesizer.model_cache import ModelCache
@@ -44,41 +40,6 @@ from quill_services.synthesizer.options import SynthOptions
 
 log = logging.getLogger("quill.synthesizer")
 SNAPSHOT_QUEUE = 256
-MAX_EVENT_KEY = 2048
-
-
-def event_json(
-    service: str,
-    key: str,
-    request: bytes | None,
-    reply: bytes | None,
-    error: ErrorReply | None,
-    duration_ms: float,
-) -> bytes:
-    """The `Event` of one synthesis query, splicing in the JSON already encoded for the reply
-    (what transport.publish_event builds, without re-encoding a large reply)."""
-    omitted: list[str] = []
-
-    def body(name: str, raw: bytes | None) -> bytes:
-        if raw is not None and len(raw) > MAX_EVENT_BODY_BYTES:
-            omitted.append(name)
-            return b"null"
-        return b"null" if raw is None else raw
-
-    request_part, reply_part = body("request", request), body("reply", reply)
-    head = Event(
-        service=service,
-        what="synth",
-        key=key,
-        ok=error is None,
-        error=error,
-        duration_ms=duration_ms,
-        time_ns=time.time_ns(),
-        omitted=omitted,
-    ).model_dump_json(by_alias=True, exclude={"request", "reply"})
-    return b"".join(
-        [head.encode()[:-1], b',"request":', request_part, b',"reply":', reply_part, b"}"]
-    )
 
 
 class Synthesizer:
@@ -90,6 +51,14 @@ class Synthesizer:
         self.cache = ModelCache()
         self.work = WorkQueue(f"{self.name}-synth", maxsize=options.queue, workers=options.workers)
         self.intake = WorkQueue(f"{self.name}-snapshots", maxsize=SNAPSHOT_QUEUE, workers=1)
+        self.queries = Endpoint(
+            session,
+            self.name,
+            "synth",
+            self._synth,
+            decode=lambda call: requests.parse(call.key, call.parameters, call.payload),
+            work=self.work,
+        )
         self._entities: list = []
 
     def declare(self) -> None:
@@ -101,8 +70,7 @@ class Synthesizer:
                 history=zext.HistoryConfig(detect_late_publishers=True, max_samples=1),
                 recovery=zext.RecoveryConfig(periodic_queries=None, heartbeat=True),
             ),
-            self.session.declare_queryable(keys.SYNTH, self._on_query),
-            self.session.declare_queryable(f"{keys.SYNTH}/*", self._on_query),
+            *self.queries.declare(keys.SYNTH, f"{keys.SYNTH}/*"),
             serve(self.session, self.name, "models", SYNTH_MODELS_KEY, ModelsQuery, self._models),
         ]
 
@@ -130,42 +98,8 @@ class Synthesizer:
 
     # -- queries --
 
-    def _on_query(self, query: zenoh.Query) -> None:
-        if not self.work.submit(lambda: self.answer(query)):
-            busy = ErrorReply(code="busy", message=f"{self.name} is busy; retry in a moment")
-            try:
-                query.reply_err(busy.to_json())
-            finally:
-                query.drop()
-            publish_event(self.session, self.name, "synth", str(query.key_expr), None, None, busy)
-
-    def answer(self, query: zenoh.Query) -> None:
-        """Parse, synthesize, reply (ok or error), then publish the event."""
-        started = time.perf_counter()
-        key, selector = str(query.key_expr), str(query.selector)[:MAX_EVENT_KEY]
-        request: SynthRequest | None = None
-        error: ErrorReply | None = None
-        reply_json: bytes | None = None
-        try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            request = requests.parse(key, str(query.parameters), payload)
-            reply_json = self.handle(request).to_json()
-        except MessageError as exc:
-            error = ErrorReply(code=exc.code, message=str(exc)[:4096])
-        except Exception as exc:  # a bug must not take the service down
-            log.exception("synthesis on %s failed", key)
-            error = ErrorReply(code="internal", message=f"{type(exc).__name__}: {exc}"[:4096])
-        try:
-            if reply_json is not None:
-                query.reply(query.key_expr, reply_json)
-            else:
-                query.reply_err((error or ErrorReply(code="internal", message="")).to_json())
-        finally:
-            query.drop()
-        ms = (time.perf_counter() - started) * 1e3
-        request_json = None if request is None else request.to_json()
-        event = event_json(self.name, selector, request_json, reply_json, error, ms)
-        self._put(keys.event(self.name, "synth"), event)
+    def _synth(self, request: SynthRequest, _key: str) -> SynthReply:
+        return self.handle(request)
 
     def handle(self, request: SynthRequest) -> SynthReply:
         """Draw the letters of `request` with the held model of its character."""
@@ -211,23 +145,18 @@ class Synthesizer:
         return ModelsReply(service=self.name, models=self.cache.infos())
 
     def _event(self, what: str, message: Message) -> None:
-        self._put(keys.event(self.name, what), message.to_json())
-
-    def _put(self, key: str, payload: bytes) -> None:
-        try:
-            self.session.put(key, payload)
-        except zenoh.ZError as exc:  # the session is closing; the reply already went out
-            log.debug("event %s not published: %s", key, exc)
+        publish(self.session, keys.event(self.name, what), message.to_json())
 
 
 def run(options: SynthOptions | None = None, settings: Settings | None = None) -> int:
     """Serve until SIGINT/SIGTERM (module docstring)."""
     options = options or SynthOptions()
     settings = settings or load_settings()
-    with ServiceRunner(options.name, settings) as runner:
+    with ServiceRunner(options.name, settings, ready=False) as runner:
         synth = Synthesizer(runner.session, options)
         runner.add_closer(synth.close)
         synth.declare()
+        runner.ready()
         print(f"{options.name}: answering {keys.SYNTH} and {keys.SYNTH}/<char>", flush=True)
         runner.wait()
     return 0
