@@ -2,6 +2,8 @@
 
 stdout lines go through `Proc.parse` into a queue (tests wait on it with a timeout); stdout and
 stderr lines are also kept in `out` and `err` for error messages. Subclasses add the waits.
+A service child is ready when its liveliness token is visible: `Proc.wait_alive(service)`
+(never a line it prints).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 JSON_TIMEOUT = 30.0  # s, default wait of JsonProc.expect
+ALIVE_TIMEOUT = 120.0  # s, default wait of Proc.wait_alive (a cold start imports scikit-learn)
 
 
 def quill_env(**extra: str) -> dict[str, str]:
@@ -34,6 +37,7 @@ class Proc:
 
     def __init__(self, args: list[str], env: dict[str, str], stdin: bool = False) -> None:
         self.args = args
+        self.env = env
         self.proc = subprocess.Popen(
             [sys.executable, *args],
             cwd=ROOT,
@@ -64,6 +68,26 @@ class Proc:
             (self.out if is_out else self.err).append(line)
             if is_out and (item := self.parse(line)) is not None:
                 self.lines.put(item)
+
+    def wait_alive(
+        self, service: str, timeout: float = ALIVE_TIMEOUT, env: dict[str, str] | None = None
+    ) -> None:
+        """Wait until `service`'s liveliness token is visible, from a session of `env` (default
+        the child's own settings); fail at once if the child exits first."""
+        from quill.config import load_settings
+        from quill.transport import open_session, wait_alive
+
+        session = open_session(load_settings(self.env if env is None else env))
+        try:
+            exited = lambda: self.proc.poll() is not None  # noqa: E731
+            ok = wait_alive(session, service, timeout, cancel=exited)
+        finally:
+            session.close()
+        if not ok:
+            raise AssertionError(
+                f"{self.args}: {service} not alive within {timeout} s (exit {self.proc.poll()}); "
+                f"stdout: {self.out[-8:]}; stderr: {self.err[-15:]}"
+            )
 
     def send(self, command: str) -> None:
         """One line to the child's stdin (started with stdin=True)."""

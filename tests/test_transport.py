@@ -269,8 +269,8 @@ def test_router_topology_two_clients(spawn):
     port = free_port_range(1)
     endpoint = f"tcp/127.0.0.1:{port}"
     router = spawn("router", "router", QUILL_LISTEN=endpoint)
-    router.expect(ev="text", timeout=TIMEOUT)
     env = {"QUILL_MODE": "client", "QUILL_CONNECT": endpoint}
+    router.wait_alive("router", TIMEOUT, env=env)
     c1, c2 = spawn("peer", "client-one", **env), spawn("peer", "client-two", **env)
     for kid in (c1, c2):
         kid.expect(ev="ready")
@@ -344,7 +344,6 @@ def test_router_with_tls_and_password(spawn, tmp_path):
         QUILL_USER="quill",
         QUILL_PASSWORD="s3cret",
     )
-    router.expect(ev="text")
     env = {
         "QUILL_MODE": "client",
         "QUILL_CONNECT": endpoint,
@@ -352,6 +351,8 @@ def test_router_with_tls_and_password(spawn, tmp_path):
         "QUILL_USER": "quill",
         "QUILL_CONNECT_TIMEOUT": "1.5",
     }
+    wait_env = {**env, "QUILL_PASSWORD": "s3cret", "QUILL_CONNECT_TIMEOUT": str(TIMEOUT)}
+    router.wait_alive("router", TIMEOUT, env=wait_env)
     good = spawn("peer", "good", QUILL_PASSWORD="s3cret", **env)
     good.expect(ev="ready")
     good.wait_info(lambda r: "router" in r["alive"])

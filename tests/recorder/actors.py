@@ -63,7 +63,7 @@ def publish(script_path: str) -> int:
 def subscribe(keyexpr: str) -> int:
     from quill.transport import ServiceRunner
 
-    with ServiceRunner("test-subscriber") as runner:
+    with ServiceRunner("test-subscriber", ready=False) as runner:  # ready once subscribed
         runner.session.declare_subscriber(
             keyexpr,
             lambda s: emit(
@@ -73,8 +73,7 @@ def subscribe(keyexpr: str) -> int:
                 t_ns=time.monotonic_ns(),
             ),
         )
-        emit(ev="ready")
-        runner.wait()
+        runner.wait()  # declares the liveliness token: the test waits on it
     return 0
 
 

@@ -14,7 +14,7 @@ ACTORS = Path(__file__).with_name("actors.py")
 
 def start_recorder(spawn, env: dict[str, str]) -> Proc:
     rec = spawn(["-m", "quill_services.recorder"], env)
-    rec.expect(ev="text", text="recorder: recording to")
+    rec.wait_alive("recorder")
     return rec
 
 

@@ -181,7 +181,7 @@ def test_replay_keeps_order_and_timing(spawn, quill_env, tmp_path):
             w.add_message(skip, t + 1, t + 1, b"{}")
         w.finish()
     sub = actor(spawn, quill_env, "subscribe", "replay/**")
-    sub.expect(ev="ready")
+    sub.wait_alive("test-subscriber")
     speed = 2.0
     out = _quill(
         "replay",
@@ -211,9 +211,9 @@ def test_unwritable_folder_gives_error_and_nonzero_exit(spawn, quill_env, tmp_pa
     blocker.write_text("x")
     env = {**quill_env, "QUILL_RECORDINGS_DIR": str(blocker / "rec")}
     rec = spawn(["-m", "quill_services.recorder"], env)
-    rec.expect(ev="text", text="recorder: recording to (nothing")
+    rec.wait_alive("recorder")  # up, though it records nothing
     errors = actor(spawn, env, "subscribe", "quill/events/recorder/error")
-    errors.expect(ev="ready")
+    errors.wait_alive("test-subscriber")
     again = _quill("recorder", "--control", "start", env=env)
     assert again.returncode != 0 and "write_error" in again.stderr
     assert str(blocker) in again.stderr  # says which folder and what to do

@@ -1,4 +1,4 @@
-"""Service test harness: child processes waited on by regex, service start-up, pid checks."""
+"""Service test harness: child processes, service start-up (awaited by liveliness), pid checks."""
 
 from __future__ import annotations
 
@@ -40,13 +40,13 @@ class Proc(BaseProc):
 
 def start_learner(spawn, env: dict[str, str], *args: str) -> Proc:
     proc = spawn(["-m", "quill_services.learner", *args], env)
-    proc.expect(r"learner: ready ")
+    proc.wait_alive("learner", TIMEOUT)
     return proc
 
 
 def start_synthesizer(spawn, env: dict[str, str], *args: str) -> Proc:
     proc = spawn(["-m", "quill_services.synthesizer", *args], env)
-    proc.expect(r"answering quill/synth")
+    proc.wait_alive("synthesizer", TIMEOUT)
     return proc
 
 

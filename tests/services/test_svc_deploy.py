@@ -63,18 +63,18 @@ def test_router_topology_end_to_end(spawn, tmp_path, model_dir, uji_v1_dir):
     from quill.config import load_settings
 
     endpoint = f"tcp/127.0.0.1:{free_port_range(1)}"
-    router = spawn(["-m", "quill.transport", "router", "--listen", endpoint], quill_env())
-    router.expect(r"quill router .* listening on")
+    router = spawn(["-m", "quill.transport.router"], quill_env(QUILL_LISTEN=endpoint))
     env = quill_env(
         QUILL_MODE="client",
         QUILL_CONNECT=endpoint,
         QUILL_MODEL_DIR=str(model_dir),
         QUILL_DATA=str(uji_v1_dir),
     )
+    router.wait_alive("router", env=env)
     learner = spawn(["-m", "quill.cli", "learner"], env)
     synth = spawn(["-m", "quill.cli", "synthesizer"], env)
-    learner.expect(r"learner: ready models=2")
-    synth.expect(r"answering quill/synth")
+    learner.wait_alive("learner")
+    synth.wait_alive("synthesizer")
     with QuillClient(load_settings(env), timeout=15.0) as quill:
         assert quill.session.info.routers_zid()  # connected through the router
         assert quill.alive() >= {"router", "learner", "synthesizer"}

@@ -154,7 +154,7 @@ def test_hostile_requests_each_get_an_error_reply(spawn, env, client, model_dir)
     events = Events(client.session)
     synth = spawn(["-m", "quill_services.synthesizer"], env)  # both at once: whichever is first,
     learner = start_learner(spawn, env)  # the synthesizer gets every snapshot
-    synth.expect(r"answering quill/synth")
+    synth.wait_alive("synthesizer")
     held = client.wait_for_models("ab", timeout=30)
     rng = random.Random(7)
     session = client.session

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from quill import keys
 from quill.messages.demo import Demonstration
+from quill.messages.model import ModelsReply
 from quill.messages.trajectory import StrokeMsg
 from quill.transport import RequestError, wait_until
 from svc_harness import start_learner, start_synthesizer
@@ -124,10 +125,18 @@ def test_late_join_demo_sigkill_and_resume(spawn, env, client):
     assert failed == [] and ok[0] > at_kill + 50
     assert synth.alive()
 
-    # A restarted learner resumes from disk: same versions, nothing retrained.
+    # A restarted learner resumes from disk: same versions, nothing retrained. It is up when
+    # its liveliness token is; done starting when it publishes its `ready` event (ModelsReply).
+    ready_key = keys.event("learner", "ready")
+    earlier = len(events.of(ready_key))
     learner2 = spawn(["-m", "quill_services.learner"], env)
-    line = learner2.expect(r"learner: ready models=(\d+) loaded=(\d+) trained=(\d+)")
-    assert line.groups() == ("2", "2", "0")
+    learner2.wait_alive("learner")
+    assert wait_until(lambda: len(events.of(ready_key)) > earlier, 90, interval=0.1)
+    ready = ModelsReply.model_validate(events.of(ready_key)[-1])
+    assert [(m.char, m.version, m.hash) for m in ready.models] == [
+        (m.char, m.version, m.hash) for m in before.models
+    ]
+    assert ready.pending == []
     after = client.learner_models()
     assert [(m.char, m.version, m.hash) for m in after.models] == [
         (m.char, m.version, m.hash) for m in before.models

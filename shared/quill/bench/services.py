@@ -35,7 +35,7 @@ TRAIN_PARAMS = {"kinematics": True, "n_estimators": 4, "random_state": 0}
 
 
 class Child:
-    """A service process; stdout lines are kept so readiness can be awaited."""
+    """A service process (stdout kept for a person); readiness is its liveliness token."""
 
     def __init__(self, args: list[str], env: dict[str, str], log: Path) -> None:
         self.log = log
@@ -55,12 +55,22 @@ class Child:
         for line in self.proc.stdout:
             self.lines.append(line.rstrip("\n"))
 
-    def wait_line(self, text: str, timeout: float = 180.0) -> None:
-        from quill.transport import wait_until
+    def wait_alive(self, service: str, settings, timeout: float = 180.0) -> None:
+        """Wait until `service`'s liveliness token is seen from a session of `settings`."""
+        from quill.transport import open_session, wait_alive
 
-        if not wait_until(lambda: any(text in ln for ln in self.lines), timeout, 0.05):
+        session = open_session(settings)
+        try:
+            exited = lambda: self.proc.poll() is not None  # noqa: E731
+            ok = wait_alive(session, service, timeout, cancel=exited)
+        finally:
+            session.close()
+        if not ok:
             tail = self.log.read_text()[-2000:] if self.log.exists() else ""
-            raise RuntimeError(f"{self.proc.args}: no {text!r} in {timeout:g} s; stderr: {tail}")
+            raise RuntimeError(
+                f"{self.proc.args}: {service} not alive in {timeout:g} s "
+                f"(exit {self.proc.poll()}); stderr: {tail}"
+            )
 
     def stop(self, sig: int = signal.SIGTERM) -> None:
         if self.proc.poll() is None:
@@ -260,10 +270,13 @@ def _late_join(
 
 
 def _start_pair(env: dict, tmp: Path, tag: str) -> tuple[Child, Child]:
+    from quill.config import load_settings
+
     learner = Child(["-m", "quill_services.learner"], env, tmp / f"learner-{tag}.log")
     synth = Child(["-m", "quill_services.synthesizer"], env, tmp / f"synth-{tag}.log")
-    learner.wait_line("learner: ready")
-    synth.wait_line("answering quill/synth")
+    settings = load_settings(env)
+    learner.wait_alive("learner", settings)
+    synth.wait_alive("synthesizer", settings)
     return learner, synth
 
 
@@ -337,16 +350,16 @@ def run(args: argparse.Namespace) -> Iterator[dict]:
         # Router mode: a Python zenoh router, every process a client of it.
         endpoint = f"tcp/127.0.0.1:{free_port_range(1)}"
         router = Child(
-            ["-m", "quill.transport", "router", "--listen", endpoint], _env(), tmp / "router.log"
+            ["-m", "quill.transport.router"], _env(QUILL_LISTEN=endpoint), tmp / "router.log"
         )
         children.append(router)
-        router.wait_line("listening on")
         cenv = _env(
             QUILL_MODE="client",
             QUILL_CONNECT=endpoint,
             QUILL_MODEL_DIR=str(model_dir),
             QUILL_DATA=os.pathsep.join(map(str, data)),
         )
+        router.wait_alive("router", load_settings(cenv))
         pair = _start_pair(cenv, tmp, "router")
         children += list(pair)
         with QuillClient(load_settings(cenv), timeout=15.0) as quill:
