@@ -8,6 +8,7 @@ from pathlib import Path
 
 from quill.config import env_value
 from quill.datasets.uji import is_uji_v1, is_uji_v2, load_uji_v1, load_uji_v2
+from quill.errors import QuillError
 from quill.samples import DataFormatError, LoadResult, Skip
 
 
@@ -25,8 +26,10 @@ DATA_HINT = (
 )
 
 
-class NoDataError(RuntimeError):
+class NoDataError(QuillError, RuntimeError):
     """No data path was given and none is configured."""
+
+    code = "no_data"
 
 
 def default_data_paths() -> list[Path]:
