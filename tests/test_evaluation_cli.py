@@ -73,9 +73,11 @@ def test_eval_deformity_sweep_or_note(report):
 
 def test_bench_rows_from_the_report(report):
     from quill.bench.eval import rows
+    from quill.evaluation.results import Report
 
     out, _ = report
-    got = {r["metric"]: r for r in rows(json.loads((out / "report.json").read_text()), "uji-v1")}
+    doc = Report.model_validate_json((out / "report.json").read_text())
+    got = {r["metric"]: r for r in rows(doc, "uji-v1")}
     for key in ("judge5_accuracy", "c2st_auc", "legibility_ratio", "memorization_share"):
         assert key in got
     assert json.dumps(list(got.values()))  # JSON lines

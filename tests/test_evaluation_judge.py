@@ -203,7 +203,7 @@ def test_every_panel_judge_finds_a_shifted_class_and_never_scores_extra_rows(kin
 
 
 def test_writer_splits_hold_out_four_distinct_writers():
-    from quill.evaluation.runner import writer_folds
+    from quill.evaluation.folds import writer_folds
 
     writers = [f"w{i}" for i in range(9)]
     splits = writer_folds(writers, 3, 4, random_state=0)

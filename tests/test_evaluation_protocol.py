@@ -2,12 +2,7 @@
 
 import numpy as np
 import pytest
-from quill.evaluation.runner import (
-    EvalConfig,
-    nearest_writers,
-    recognizer_training,
-    reserve_writers,
-)
+from quill.evaluation.folds import nearest_writers, recognizer_training, reserve_writers
 from quill.preprocessing import Normalization, Prepared
 from quill.samples import Sample, Stroke
 
@@ -19,17 +14,17 @@ def _sample(char: str, writer: str, source: str = "unipen") -> Sample:
 
 def test_many_writers_reserve_a_third_for_the_recognizer_only():
     samples = [_sample("a", f"w{i:02d}") for i in range(30)]
-    reserved = reserve_writers(samples, EvalConfig())
+    reserved = reserve_writers(samples, seed=0)
     assert len(reserved) == 10 and reserved <= {s.writer for s in samples}
-    assert reserve_writers(samples, EvalConfig()) == reserved  # seeded
-    assert reserve_writers(samples[:9], EvalConfig()) == set()  # UJI v1: 9 writers, none
+    assert reserve_writers(samples, seed=0) == reserved  # seeded
+    assert reserve_writers(samples[:9], seed=0) == set()  # UJI v1: 9 writers, none
 
 
 def test_recognizer_needs_writers_nobody_else_sees():
     with pytest.raises(ValueError, match="recognizer-data"):
-        recognizer_training([], [], EvalConfig())
+        recognizer_training([], [])
     items, note = recognizer_training(
-        [_sample("a", "u1"), _sample("b", "u2"), _sample("7", "u3")], [], EvalConfig()
+        [_sample("a", "u1"), _sample("b", "u2"), _sample("7", "u3")], [], per_char=600, seed=0
     )
     assert sorted(p.char for p in items) == ["a", "b"]  # letters only
     assert "unipen (3 writers)" in note

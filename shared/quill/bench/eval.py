@@ -10,9 +10,13 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 from quill.bench.common import load_by_source
 from quill.bench.common import row as _row
+
+if TYPE_CHECKING:
+    from quill.evaluation.results import Report
 
 
 def row(metric: str, value, unit: str = "", **extra) -> dict:
@@ -55,11 +59,11 @@ def run(args: argparse.Namespace) -> Iterator[dict]:
     if uji:
         cfg = make(max_per_char=40) if source == "uji-v2" else make()
         ev = evaluate(uji, cfg, progress=not args.json, recognizer_samples=unipen)
-        yield from rows(ev.result, source)
+        yield from rows(ev.report, source)
     if unipen:
         cfg = make(max_per_char=UNIPEN_MAX_PER_CHAR)
         ev = evaluate(unipen, cfg, progress=not args.json, recognizer_samples=uji)
-        yield from rows(ev.result, "unipen", suffix="_unipen")
+        yield from rows(ev.report, "unipen", suffix="_unipen")
     if unipen and not quick:
         yield walkthrough_row([*uji, *unipen])
 
@@ -69,15 +73,18 @@ def walkthrough_row(samples: list) -> dict:
     of a, g, k, R, E, t, x from models trained as `quill train` does (default parameters, all
     data) but for a reserved share of the writers, who alone train the recognizer."""
     from quill.evaluation import legibility
+    from quill.evaluation.folds import recognizer_training, reserve_writers
     from quill.evaluation.generation import synthesize_prepared
-    from quill.evaluation.runner import EvalConfig, recognizer_training, reserve_writers
+    from quill.evaluation.runner import EvalConfig
     from quill.preprocessing import prepare_all
     from quill.training import by_char, train_prepared
 
     cfg = EvalConfig()
-    reserved = reserve_writers(samples, cfg)
+    reserved = reserve_writers(samples, cfg.seed)
     keep = [s for s in samples if s.writer not in reserved and s.char in WALKTHROUGH_CHARS]
-    rec_items, note = recognizer_training([], [s for s in samples if s.writer in reserved], cfg)
+    rec_items, note = recognizer_training(
+        [], [s for s in samples if s.writer in reserved], cfg.recognizer_per_char, cfg.seed
+    )
     prepared, _ = prepare_all(keep)
     models = train_prepared(by_char(prepared), {"kinematics": True}, progress=False).models
     synth = synthesize_prepared(models, WALKTHROUGH_COUNT, 0)
@@ -92,105 +99,104 @@ def walkthrough_row(samples: list) -> dict:
     )
 
 
-def rows(r: dict, source: str = "", suffix: str = "") -> Iterator[dict]:
-    """Benchmark rows from an evaluation result (the content of report.json); metric names
+def rows(r: Report, source: str = "", suffix: str = "") -> Iterator[dict]:
+    """Benchmark rows from an evaluation report (the content of report.json); metric names
     end in `suffix` (e.g. `_unipen`)."""
     for out in _rows(r, source):
         yield {**out, "metric": out["metric"] + suffix}
 
 
-def _rows(r: dict, source: str) -> Iterator[dict]:
-    j, leg, div, kin = r["judge"], r["legibility"], r["diversity"], r["kinematics"]["compare"]
-    nat = j["natural"]
+def _rows(r: Report, source: str) -> Iterator[dict]:
+    j, leg, div, kin = r.judge, r.legibility, r.diversity, r.kinematics.compare
+    nat = j.natural
     info = {
         "source": source,
-        "chars": "".join(r["data"]["chars"]),
-        "folds": len(r["data"]["folds"]),
+        "chars": "".join(r.data.chars),
+        "folds": len(r.data.folds),
     }
     yield row(
         "judge5_accuracy",
-        nat["accuracy"],
+        nat.accuracy,
         "",
-        n=nat["trials"],
-        ci95=nat["wilson_95"],
-        ci95_over_splits=nat["fold_spread"].get("t_ci95"),
+        n=nat.trials,
+        ci95=nat.wilson_95,
+        ci95_over_splits=nat.fold_spread.t_ci95,
         chance=0.2,
         paper_people=0.226,
-        best_judge=nat["best_judge"],
-        judges={k: _r(v["accuracy"]) for k, v in nat["judges"].items()},
-        tost_equivalent=(nat["tost_binomial"] or {}).get("equivalent"),
+        best_judge=nat.best_judge,
+        judges={k: _r(v.accuracy) for k, v in nat.judges.items()},
+        tost_equivalent=nat.tost_binomial.equivalent if nat.tost_binomial else None,
         **info,
     )
     yield row(
         "c2st_auc",
-        r["headline"]["c2st_auc"],
+        r.headline["c2st_auc"],
         "",
         chance=0.5,
-        judges={k: _r(v["c2st_auc"]) for k, v in nat["judges"].items()},
+        judges={k: _r(v.c2st_auc) for k, v in nat.judges.items()},
     )
-    yield row("c2st_accuracy", nat["c2st_accuracy"], "", chance=0.5)
-    yield row("judge5_accuracy_replay", j["replay"]["accuracy"], "", n=j["replay"]["trials"])
-    yield row("judge5_accuracy_real_vs_real", j["real_vs_real"]["accuracy"], "", chance=0.2)
-    for key, v in j.items():
-        if key.startswith("known_bad_"):
-            yield row(f"judge5_accuracy_{key}", v["accuracy"], "", best_judge=v["best_judge"])
-    p = j.get("participants")
+    yield row("c2st_accuracy", nat.c2st_accuracy, "", chance=0.5)
+    yield row("judge5_accuracy_replay", j.replay.accuracy, "", n=j.replay.trials)
+    yield row("judge5_accuracy_real_vs_real", j.real_vs_real.accuracy, "", chance=0.2)
+    for name, v in j.known_bad.items():
+        yield row(f"judge5_accuracy_known_bad_{name}", v.accuracy, "", best_judge=v.best_judge)
+    p = j.participants
     if p:
-        t = p["tost_t"]
+        t = p.tost_t
         yield row(
             "participants_accuracy_mean",
-            p["mean"],
+            p.mean,
             "",
-            n=p["n"],
-            sd=_r(p["sd"]),
-            t_lower=round(t["stat_lower"], 3),
-            t_upper=round(t["stat_upper"], 3),
-            equivalent=t["equivalent"],
+            n=p.n,
+            sd=_r(p.sd),
+            t_lower=round(t.stat_lower, 3),
+            t_upper=round(t.stat_upper, 3),
+            equivalent=t.equivalent,
         )
     yield row(
         "legibility_ratio",
-        leg["ratio"],
+        leg.ratio,
         "",
-        real=_r(leg["real_accuracy_casefold"]),
-        synth=_r(leg["synth_accuracy_casefold"]),
-        n=leg["n_synth"],
+        real=_r(leg.real_accuracy_casefold),
+        synth=_r(leg.synth_accuracy_casefold),
+        n=leg.n_synth,
         casefold=True,
-        recognizer=leg["recognizer"],
+        recognizer=leg.recognizer,
     )
-    yield row("legibility_ratio_exact_case", leg["ratio_exact_case"], "")
+    yield row("legibility_ratio_exact_case", leg.ratio_exact_case, "")
     yield row(
         "legibility_worst_decile_ratio",
-        leg["worst_decile_ratio"],
+        leg.worst_decile_ratio,
         "",
-        real=_r(leg["real_worst_decile"]),
-        synth=_r(leg["synth_worst_decile"]),
+        real=_r(leg.real_worst_decile),
+        synth=_r(leg.synth_worst_decile),
     )
-    yield row("recognizer_real_accuracy", leg["real_accuracy_casefold"], "", n=leg["n_real"])
+    yield row("recognizer_real_accuracy", leg.real_accuracy_casefold, "", n=leg.n_real)
     yield row(
         "memorization_share",
-        div["memorization_share"],
+        div.memorization_share,
         "",
-        precision=_r(div["precision"]),
-        recall=_r(div["recall"]),
-        spread_ratio=_r(div["spread_ratio"]),
+        precision=_r(div.precision),
+        recall=_r(div.recall),
+        spread_ratio=_r(div.spread_ratio),
     )
-    yield row("knn_precision", div["precision"], "")
-    yield row("knn_recall", div["recall"], "")
+    yield row("knn_precision", div.precision, "")
+    yield row("knn_recall", div.recall, "")
     for metric in ("snr_db", "n_components", "beta", "duration"):
         if metric in kin:
             k = kin[metric]
             yield row(
                 f"kin_{metric}_median_synth",
-                k["synth_median"],
+                k.synth_median,
                 "",
-                real=_r(k["real_median"]),
-                ks=_r(k["ks"]),
+                real=_r(k.real_median),
+                ks=_r(k.ks),
             )
-    for key, value in r["model_fit"].items():
-        if key.startswith("ensemble_beats"):
-            yield row(f"heldout_{key}", value, "", n=r["model_fit"]["n_chars"])
-    for kind, sweep in r["deformities"]["sweep"].items():
-        rho = sweep["spearman_judge5_accuracy"]
+    fit = r.model_fit
+    for name, value in fit.ensemble_beats_share.items():
+        yield row(f"heldout_ensemble_beats_{name}_share", value, "", n=fit.n_chars)
+    for kind, sweep in r.deformities.sweep.items():
+        rho = sweep.spearman_judge5_accuracy
         if rho is not None:
-            yield row(f"deform_spotted_spearman_{kind}", rho, "", top=sweep["judge5_accuracy"][-1])
-    yield row("eval_total_s", r["timings_s"]["total"], "s", **r["timings_s"])
+            yield row(f"deform_spotted_spearman_{kind}", rho, "", top=sweep.judge5_accuracy[-1])
+    yield row("eval_total_s", r.timings_s["total"], "s", **r.timings_s)

@@ -93,16 +93,16 @@ def cmd_eval(args: argparse.Namespace) -> int:
     except (NoDataError, FileNotFoundError, DataFormatError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    h, t = ev.result["headline"], ev.result["targets"]
+    h, t = ev.report.headline, ev.report.targets
     for name, value in h.items():
         target = t.get(name)
         mark = ""
-        if target and target["met"] is not None:
-            mark = f"  (target {target['target']}: {'met' if target['met'] else 'not met'})"
+        if target and target.met is not None:
+            mark = f"  (target {target.target}: {'met' if target.met else 'not met'})"
         print(f"{name:<30} {value:8.3f}{mark}" if value is not None else f"{name:<30} n/a")
-    for note in ev.result["notes"]:
+    for note in ev.report.notes:
         print(f"note: {note}")
     out = Path(args.out)
-    secs = ev.result["timings_s"]["total"]
+    secs = ev.report.timings_s["total"]
     print(f"wrote {out / 'report.json'} and {out / 'report.html'} in {secs:.0f} s")
     return 0

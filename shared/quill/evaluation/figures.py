@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -11,7 +12,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from quill.evaluation.kinematics import METRICS  # noqa: E402
 from quill.preprocessing import Prepared, stroke_points  # noqa: E402
+
+if TYPE_CHECKING:
+    from quill.evaluation.folds import FoldData
+    from quill.evaluation.pooling import KinematicTables
+    from quill.evaluation.results import Report, Sweep
 
 INK = "#1b2a49"
 HUMAN = "#555555"
@@ -118,12 +125,12 @@ def blind_grid(
     return letter_grid(cells, 2 * k, suptitle="which are quill's? (one character a row)"), key
 
 
-def deformity_curves(sweep: Mapping[str, Mapping[str, Sequence[float]]]) -> bytes:
+def deformity_curves(sweep: Mapping[str, Sweep]) -> bytes:
     """Legibility and judge spotting rate against amount, one line per deformity kind."""
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(8, 3.2))
     for kind, rows in sweep.items():
-        a1.plot(rows["amount"], rows["legibility"], "o-", label=kind)
-        a2.plot(rows["amount"], rows["judge5_accuracy"], "o-", label=kind)
+        a1.plot(rows.amount, _nan(rows.legibility), "o-", label=kind)
+        a2.plot(rows.amount, _nan(rows.judge5_accuracy), "o-", label=kind)
     a1.set(xlabel="amount", ylabel="recognizer accuracy", title="legibility", ylim=(0, 1))
     a2.set(xlabel="amount", ylabel="5-choice accuracy", title="judge spots it", ylim=(0, 1))
     a2.axhline(0.2, color="grey", ls=":", lw=1)
@@ -192,3 +199,62 @@ def histograms(
     axes[0, 0].legend(fontsize=6)
     fig.tight_layout()
     return png(fig)
+
+
+def _nan(values: Sequence[float | None]) -> list[float]:
+    """Undefined values (None in the report) as NaN, which matplotlib leaves out."""
+    return [float("nan") if v is None else v for v in values]
+
+
+def safe_name(c: str) -> str:
+    """A character as a file-name part that case-insensitive file systems keep apart."""
+    return c if c.islower() or c.isdigit() else f"U{c}" if c.isupper() else f"x{ord(c):x}"
+
+
+def report_figures(
+    folds: Sequence[FoldData], report: Report, kin: KinematicTables, seed: int
+) -> tuple[dict[str, bytes], dict[str, list[str]], dict[str, list[str]]]:
+    """The report's figures (name -> PNG), the answer key of every character's grids and the
+    blind grid's key; drawn from the first fold with a generator seeded by `seed`."""
+    figs: dict[str, bytes] = {}
+    rng = np.random.default_rng(seed)
+    keys = {}
+    f0 = folds[0]
+    for c in report.data.chars:
+        real = [p for p in f0.test if p.char == c]
+        synth = [p for p in f0.synth if p.char == c]
+        if not real or not synth:
+            continue
+        real = [real[i] for i in rng.permutation(len(real))]
+        un, lab, key = char_grids(c, real, synth, rng)
+        figs[f"grid_{safe_name(c)}_unlabelled"], figs[f"grid_{safe_name(c)}_labelled"] = un, lab
+        keys[c] = key
+    s_r, s_s = f0.judged["natural"][report.judge.natural.best_judge].scores
+    figs["judge_scores"] = score_histogram(s_r, s_s)
+    figs["blind_grid"], blind_key = blind_grid(f0.test, f0.synth, report.data.chars, rng)
+    per = report.legibility.per_char
+    labels = sorted(per)
+    figs["legibility_per_char"] = bars(
+        {
+            "human (held-out)": [per[c].real or 0 for c in labels],
+            "quill": [per[c].synth or 0 for c in labels],
+        },
+        labels,
+        "other-corpus recognizer, case-folded accuracy per character",
+        "accuracy",
+        (0, 1),
+    )
+    abl = report.judge.ablation_auc
+    figs["judge_ablation"] = bars(
+        {"C2ST AUC": _nan(list(abl.values()))},
+        list(abl),
+        "judge on one feature group",
+        "AUC",
+        (0, 1),
+        0.5,
+    )
+    shown = [m for m in METRICS if m != "fit_ok"]
+    figs["kinematics"] = histograms(kin.real, kin.synth, shown)
+    if report.deformities.sweep:
+        figs["deformities"] = deformity_curves(report.deformities.sweep)
+    return figs, keys, blind_key

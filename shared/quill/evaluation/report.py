@@ -5,12 +5,17 @@ from __future__ import annotations
 import base64
 import html
 import json
-import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
+from quill.evaluation.config import EvalConfig
+from quill.evaluation.results import Comparison, Report
+
+if TYPE_CHECKING:
+    from quill.evaluation.runner import Evaluation
+
+__all__ = ["html_report", "write"]
 
 CSS = """
 body{font:14px/1.45 system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;
@@ -25,29 +30,15 @@ details{margin:.3em 0}code{background:#f3f3f8;padding:0 .2em}
 """
 
 
-def jsonable(obj: Any) -> Any:
-    """numpy scalars/arrays, tuples and dataclass-free containers -> JSON values (NaN -> None)."""
-    if isinstance(obj, Mapping):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple | np.ndarray):
-        return [jsonable(v) for v in (obj.tolist() if isinstance(obj, np.ndarray) else obj)]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
-def write(ev, out_dir: str | Path) -> Path:
+def write(ev: Evaluation, out_dir: str | Path) -> Path:
     """Write report.json, report.html and figures/*.png; returns the HTML path."""
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
-    doc = jsonable(ev.result)
-    (out / "report.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
+    (out / "report.json").write_text(ev.report.model_dump_json(indent=1), encoding="utf-8")
     for name, data in ev.figures.items():
         (out / "figures" / f"{name}.png").write_bytes(data)
     path = out / "report.html"
-    path.write_text(html_report(doc, ev.figures))
+    path.write_text(html_report(ev.report, ev.figures))
     return path
 
 
@@ -78,23 +69,24 @@ def _img(data: bytes | None, caption: str = "") -> str:
     return f'<figure><img src="data:image/png;base64,{b64}" alt="{alt}">{cap}</figure>'
 
 
-def _summary(doc: dict) -> str:
+def _summary(doc: Report) -> str:
     rows = []
-    for name, t in doc["targets"].items():
-        met = t["met"]
+    for name, t in doc.targets.items():
+        met = t.met
         cls = "ok" if met else "bad" if met is not None else ""
         verdict = "met" if met else "not met" if met is not None else "n/a"
         rows.append(
-            f"<tr><td>{name}</td><td>{_fmt(t['value'])}</td><td>{html.escape(t['target'])}</td>"
+            f"<tr><td>{name}</td><td>{_fmt(t.value)}</td><td>{html.escape(t.target)}</td>"
             f'<td class="{cls}">{verdict}</td></tr>'
         )
     head = "<tr><th>metric</th><th>value</th><th>target</th><th></th></tr>"
-    other = [[k, v] for k, v in doc["headline"].items() if k not in doc["targets"]]
+    other = [[k, v] for k, v in doc.headline.items() if k not in doc.targets]
     return f"<table>{head}{''.join(rows)}</table>" + _table(["reference", "value"], other)
 
 
-def _judge(doc: dict) -> str:
-    j = doc["judge"]
+def _judge(doc: Report) -> str:
+    j = doc.judge
+    comparisons = j.comparisons()
     names = {
         "natural": "quill (natural samples)",
         "real_vs_real": "calibration: real letters of the training writers (must be ~0.2)",
@@ -107,23 +99,22 @@ def _judge(doc: dict) -> str:
     }
     rows = []
     for key, label in names.items():
-        r = j.get(key)
+        r = comparisons.get(key)
         if not r:
             continue
-        label = f"{label} [best: {r['best_judge']}]"
-        tb = r["tost_binomial"] or {}
-        fs = r.get("fold_spread", {})
+        label = f"{label} [best: {r.best_judge}]"
+        tb = r.tost_binomial
         rows.append(
             [
                 label,
-                r["trials"],
-                r["accuracy"],
-                r["wilson_95"],
-                fs.get("t_ci95"),
-                tb.get("p_value"),
-                tb.get("equivalent"),
-                r["c2st_accuracy"],
-                r["c2st_auc"],
+                r.trials,
+                r.accuracy,
+                r.wilson_95,
+                r.fold_spread.t_ci95,
+                tb.p_value if tb else None,
+                tb.equivalent if tb else None,
+                r.c2st_accuracy,
+                r.c2st_auc,
             ]
         )
     out = _table(
@@ -141,19 +132,11 @@ def _judge(doc: dict) -> str:
         rows,
     )
     panel = [
-        [key, *[r["judges"].get(k, {}).get("accuracy") for k in judges_of(j)]]
-        for key, r in j.items()
-        if isinstance(r, dict) and "judges" in r
+        [key, *[_judge_accuracy(r, k) for k in judges_of(doc)]] for key, r in comparisons.items()
     ]
     out += "<p>Every judge of the panel (5-choice accuracy); the headline is the best.</p>"
-    out += _table(["set", *judges_of(j)], panel)
-    nat, null = j.get("natural", {}), j.get("real_vs_real", {})
-    if nat and null:
-        out += (
-            f"<p>Excess over this design's own null (real vs real): "
-            f"{nat['accuracy'] - null['accuracy']:+.3f} in 5-choice accuracy, "
-            f"{nat['c2st_auc'] - null['c2st_auc']:+.3f} in AUC.</p>"
-        )
+    out += _table(["set", *judges_of(doc)], panel)
+    out += _excess(j.natural, j.real_vs_real)
     out += (
         "<p>How to read this. Trials within a split share one judge and the same few writers, "
         "so the trial-level Wilson interval and binomial TOST are optimistic; the interval over "
@@ -166,40 +149,56 @@ def _judge(doc: dict) -> str:
         "Replay (the training writers' own letters as the 'synthetic' set) shows what a "
         "generator that copies its writers would score.</p>"
     )
-    p = j.get("participants")
+    p = j.participants
     if p:
-        t = p["tost_t"]
+        t = p.tost_t
         out += (
-            f"<p>Virtual participants (the paper's design): {p['n']} judges × {p['items']} "
-            f"characters, accuracy {p['mean']:.3f} ± {p['sd']:.3f}; TOST against 0.2 with "
-            f"δ = {t['delta']:.3f}: t_lower({t['df']}) = {t['stat_lower']:.2f}, "
-            f"t_upper({t['df']}) = {t['stat_upper']:.2f}, p = {t['p_value']:.3g} → "
-            f"{'equivalent to chance' if t['equivalent'] else 'not shown equivalent'}. "
+            f"<p>Virtual participants (the paper's design): {p.n} judges × {p.items} "
+            f"characters, accuracy {p.mean:.3f} ± {p.sd:.3f}; TOST against 0.2 with "
+            f"δ = {t.delta:.3f}: t_lower({t.df}) = {t.stat_lower:.2f}, "
+            f"t_upper({t.df}) = {t.stat_upper:.2f}, p = {t.p_value:.3g} → "
+            f"{'equivalent to chance' if t.equivalent else 'not shown equivalent'}. "
             "The paper's 68 people: 0.226 ± 0.086, t1 = 6.04, t2 = 11.03.</p>"
         )
-    abl = j.get("ablation_auc", {})
+    abl = j.ablation_auc
     out += "<p>What gives it away: C2ST AUC of a judge that sees one feature group only.</p>"
     out += _table(["feature group", "AUC"], [[k, v] for k, v in abl.items()])
     return out
 
 
-def judges_of(j: dict) -> list[str]:
+def judges_of(doc: Report) -> list[str]:
     """The judges of the panel, in the order the natural comparison lists them."""
-    return list(j.get("natural", {}).get("judges", {}))
+    return list(doc.judge.natural.judges)
 
 
-def _legibility(doc: dict) -> str:
-    g = doc["legibility"]
+def _judge_accuracy(r: Comparison, judge: str) -> float | None:
+    brief = r.judges.get(judge)
+    return brief.accuracy if brief else None
+
+
+def _excess(nat: Comparison, null: Comparison) -> str:
+    """The natural letters' excess over real vs real (omitted where either is undefined)."""
+    if None in (nat.accuracy, null.accuracy, nat.c2st_auc, null.c2st_auc):
+        return ""
+    return (
+        f"<p>Excess over this design's own null (real vs real): "
+        f"{nat.accuracy - null.accuracy:+.3f} in 5-choice accuracy, "
+        f"{nat.c2st_auc - null.c2st_auc:+.3f} in AUC.</p>"
+    )
+
+
+def _legibility(doc: Report) -> str:
+    g = doc.legibility
     rows = [
-        ["held-out human", g["n_real"], g["real_accuracy"], g["real_accuracy_casefold"]],
-        ["quill", g["n_synth"], g["synth_accuracy"], g["synth_accuracy_casefold"]],
-        ["ratio quill / human", "", g["ratio_exact_case"], g["ratio"]],
-        ["worst decile of characters (ratio)", "", "", g["worst_decile_ratio"]],
+        ["held-out human", g.n_real, g.real_accuracy, g.real_accuracy_casefold],
+        ["quill", g.n_synth, g.synth_accuracy, g.synth_accuracy_casefold],
+        ["ratio quill / human", "", g.ratio_exact_case, g.ratio],
+        ["worst decile of characters (ratio)", "", "", g.worst_decile_ratio],
     ]
-    per = [[c, v["real"], v["synth"], v["ratio"]] for c, v in g["per_char"].items()]
+    per = [[c, v.real, v.synth, v.ratio] for c, v in g.per_char.items()]
     return (
         _table(["set", "n", "accuracy", "accuracy (case-folded)"], rows)
-        + f"<p>Recognizer: letters a-z and A-Z, {html.escape(g['recognizer'])}; it never saw "
+        + f"<p>Recognizer: letters a-z and A-Z, {html.escape(g.recognizer)}; it never saw "
         "a writer the models or the judges saw. The headline ratio is case-folded.</p>"
         + "<details><summary>per character</summary>"
         + _table(["char", "human", "quill", "ratio"], per)
@@ -207,8 +206,8 @@ def _legibility(doc: dict) -> str:
     )
 
 
-def _diversity(doc: dict) -> str:
-    d = doc["diversity"]
+def _diversity(doc: Report) -> str:
+    d = doc.diversity
     keys = [
         "precision",
         "recall",
@@ -219,43 +218,40 @@ def _diversity(doc: dict) -> str:
         "nearest_train_median_real",
         "nearest_train_median_synth",
     ]
-    return _table(["measure", "value"], [[k, d.get(k)] for k in keys])
+    return _table(["measure", "value"], [[k, getattr(d, k)] for k in keys])
 
 
-def _kinematics(doc: dict) -> str:
-    k = doc["kinematics"]
+def _kinematics(doc: Report) -> str:
     rows = [
         [
             m,
-            v["real_median"],
-            v["synth_median"],
-            v["real_mean"],
-            v["synth_mean"],
-            v["ks"],
-            v["ks_p"],
-            f"{v['n_real']}/{v['n_synth']}",
+            v.real_median,
+            v.synth_median,
+            v.real_mean,
+            v.synth_mean,
+            v.ks,
+            v.ks_p,
+            f"{v.n_real}/{v.n_synth}",
         ]
-        for m, v in k["compare"].items()
+        for m, v in doc.kinematics.compare.items()
     ]
     head = ["metric", "human median", "quill median", "human mean", "quill mean", "KS", "KS p", "n"]
     return _table(head, rows)
 
 
-def _model_fit(doc: dict) -> str:
-    return _table(["measure", "value"], [[k, v] for k, v in doc["model_fit"].items()])
+def _model_fit(doc: Report) -> str:
+    return _table(["measure", "value"], [[k, v] for k, v in doc.model_fit.flat().items()])
 
 
-def _deformities(doc: dict, figs: Mapping[str, bytes]) -> str:
-    sweep = doc["deformities"]["sweep"]
+def _deformities(doc: Report, figs: Mapping[str, bytes]) -> str:
+    sweep = doc.deformities.sweep
     if not sweep:
         return "<p class=note>Not measured: see the notes.</p>"
     rows = []
     for kind, r in sweep.items():
-        for a, acc, leg, n in zip(
-            r["amount"], r["judge5_accuracy"], r["legibility"], r["trials"], strict=True
-        ):
+        for a, acc, leg, n in zip(r.amount, r.judge5_accuracy, r.legibility, r.trials, strict=True):
             rows.append([kind, a, n, acc, leg])
-    rho = [[k, r["spearman_judge5_accuracy"], r["spearman_legibility"]] for k, r in sweep.items()]
+    rho = [[k, r.spearman_judge5_accuracy, r.spearman_legibility] for k, r in sweep.items()]
     return (
         f"<p>Each kind at each amount ({_which(doc)}): synthesized letters judged against the "
         "same held-out writers (a judge cross-fitted for that set) and read by the same "
@@ -268,15 +264,15 @@ def _deformities(doc: dict, figs: Mapping[str, bytes]) -> str:
     )
 
 
-def _which(doc: dict) -> str:
-    n = doc["config"].get("deform_folds")
-    total = len(doc["data"]["folds"])
+def _which(doc: Report) -> str:
+    n = doc.config.deform_folds
+    total = len(doc.data.folds)
     return f"first {n} of {total} splits" if n and n < total else "all splits"
 
 
-def _blind(doc: dict, figs: Mapping[str, bytes]) -> str:
+def _blind(doc: Report, figs: Mapping[str, bytes]) -> str:
     """The blind grid, its key behind a toggle."""
-    key = doc.get("blind_grid_key", {})
+    key = doc.blind_grid_key
     answers = "".join(
         f"<li><code>{html.escape(c)}</code>: {', '.join(k)}</li>" for c, k in key.items()
     )
@@ -289,8 +285,8 @@ def _blind(doc: dict, figs: Mapping[str, bytes]) -> str:
     )
 
 
-def _grids(doc: dict, figs: Mapping[str, bytes]) -> str:
-    keys = doc.get("figures_answer_key", {})
+def _grids(doc: Report, figs: Mapping[str, bytes]) -> str:
+    keys = doc.figures_answer_key
     quiz, labelled = [], []
     for name, data in figs.items():
         if name.startswith("grid_") and name.endswith("_unlabelled"):
@@ -308,42 +304,42 @@ def _grids(doc: dict, figs: Mapping[str, bytes]) -> str:
     )
 
 
-def _params(cfg: dict) -> str:
-    extra = cfg.get("train_params") or {}
+def _params(cfg: EvalConfig) -> str:
+    extra = cfg.train_params
     return f", with {html.escape(json.dumps(extra))}" if extra else ""
 
 
-def _protocol(doc: dict) -> str:
-    cfg, data = doc["config"], doc["data"]
+def _protocol(doc: Report) -> str:
+    cfg, data = doc.config, doc.data
     folds = "".join(
-        f"<li>fold {i + 1}: train {', '.join(f['train'])}; test {', '.join(f['test'])}</li>"
-        for i, f in enumerate(data["folds"])
+        f"<li>fold {i + 1}: train {', '.join(f.train)}; test {', '.join(f.test)}</li>"
+        for i, f in enumerate(data.folds)
     )
     return (
-        f"<p>{data['n_instances']} instances of {len(data['vocabulary'])} symbols from "
-        f"{len(data['writers'])} writers; evaluated characters: "
-        f"<code>{html.escape(''.join(data['chars']))}</code>"
-        f"{' (drawn with the seed)' if not cfg['chars'] else ''}. Models: "
-        f"{'sigma-lognormal kinematic' if cfg['kinematics'] else 'position-space'} "
+        f"<p>{data.n_instances} instances of {len(data.vocabulary)} symbols from "
+        f"{len(data.writers)} writers; evaluated characters: "
+        f"<code>{html.escape(''.join(data.chars))}</code>"
+        f"{' (drawn with the seed)' if not cfg.chars else ''}. Models: "
+        f"{'sigma-lognormal kinematic' if cfg.kinematics else 'position-space'} "
         f"CharacterModel as `quill train` makes it{_params(cfg)}. Writer splits (the models "
         f"never see the test writers):</p><ul>{folds}</ul>"
-        f"<p>Per fold and character: {cfg['n_synth']} synthesized letters, each one 5-choice "
+        f"<p>Per fold and character: {cfg.n_synth} synthesized letters, each one 5-choice "
         "trial against 4 held-out human letters of the same character. Judges: "
-        f"{html.escape(', '.join(cfg['judges']))} (the headline is the best of them) on "
+        f"{html.escape(', '.join(cfg.judges))} (the headline is the best of them) on "
         "size and aspect in mm, resampled trajectory, speed, turning at several time scales, "
         "pauses, stroke relations and timing features, cross-fitted over the test writers "
         "(leave one writer out, at most 5 folds) so no letter is scored by a judge that saw it "
         "or its writer; the 4 decoys of a trial come from 4 distinct writers. Human letters "
         "are rendered (prepared, placed as a trajectory, prepared again) exactly like the "
         "synthesized trajectories. Seed "
-        f"{cfg['seed']}.</p>"
+        f"{cfg.seed}.</p>"
     )
 
 
-def html_report(doc: dict, figs: Mapping[str, bytes]) -> str:
+def html_report(doc: Report, figs: Mapping[str, bytes]) -> str:
     """The whole report as one HTML page."""
-    notes = "".join(f"<li class=note>{html.escape(n)}</li>" for n in doc.get("notes", []))
-    timings = _table(["stage", "s"], [[k, v] for k, v in doc.get("timings_s", {}).items()])
+    notes = "".join(f"<li class=note>{html.escape(n)}</li>" for n in doc.notes)
+    timings = _table(["stage", "s"], [[k, v] for k, v in doc.timings_s.items()])
     sections = [
         ("Summary", _summary(doc)),
         ("Protocol", _protocol(doc)),

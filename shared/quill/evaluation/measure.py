@@ -1,0 +1,202 @@
+"""Measure one writer fold: its models' letters against its test writers, whom they never saw.
+
+Every judged set is a trajectory prepared once (`generation` module): synthesized letters, and
+human letters rendered from the model's input space. Each function fills its part of the
+fold's `FoldData`; `pooling` pools them over folds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from quill.evaluation import diversity, judge, known_bad, legibility, model_fit
+from quill.evaluation.features import feature_groups, feature_matrix, shape_matrix
+from quill.evaluation.folds import FoldData, cap_per_char, nearest_writers
+from quill.evaluation.generation import SynthesizeFn, synthesize_prepared
+from quill.preprocessing import Prepared
+from quill.training import by_char
+
+if TYPE_CHECKING:
+    from quill.character_model import CharacterModel
+    from quill.evaluation.config import EvalConfig
+
+__all__ = [
+    "CALIBRATION",
+    "fold_deform",
+    "fold_diversity",
+    "fold_judges",
+    "fold_legibility",
+    "fold_model_fit",
+    "panel",
+]
+
+CALIBRATION = ("smoothed", "blend", "displaced", "narrow", "constant_speed")
+
+
+def panel(
+    real: Sequence[Prepared],
+    synth: Sequence[Prepared],
+    cfg: EvalConfig,
+    seed: int,
+    judges: Sequence[str] | None = None,
+    **kwargs,
+) -> dict[str, judge.JudgeResult]:
+    """Every judge of the panel (or `judges`) on real against synth, cross-fitted."""
+    return judge.judge_panel(
+        real, synth, seed, cfg.judge_folds, judges=tuple(judges or cfg.judges), **kwargs
+    )
+
+
+def fold_judges(
+    fd: FoldData,
+    test: Sequence[Prepared],
+    synth: Sequence[Prepared],
+    replay: Sequence[Prepared],
+    train_p: Sequence[Prepared],
+    cfg: EvalConfig,
+    seed: int,
+) -> None:
+    """The natural test and its references: real vs real, replay, known-bad generators.
+
+    The training writers' own letters are extra real rows of every judge (never scored): a
+    judge that knows only the few test writers as 'real' finds any new writer a little less
+    real. Synthesized letters are grouped by the training writer they resemble most (and
+    known-bad ones by their source writer), so that writer's real rows leave a judge's
+    training together with them: its style cannot vouch for letters made from it."""
+    X = (feature_matrix(test), feature_matrix(synth))
+    X_extra = feature_matrix(replay)
+    resembles = nearest_writers(synth, replay)
+    fd.judged["natural"] = panel(
+        test,
+        synth,
+        cfg,
+        seed,
+        X=X,
+        synth_groups=resembles,
+        extra_real=replay,
+        X_extra=X_extra,
+    )
+    best, _ = judge.best_judge(fd.judged["natural"])
+    writers = sorted({p.writer for p in replay})
+    side = set(writers[: max(1, len(writers) // 2 + 1)])
+    fake = [p for p in replay if p.writer in side]
+    fd.judged["real_vs_real"] = panel(
+        test,
+        fake,
+        cfg,
+        seed,
+        synth_groups=[p.writer for p in fake],
+        extra_real=[p for p in replay if p.writer not in side],
+    )
+    fd.judged["replay"] = panel(test, replay, cfg, seed, judges=(best,))
+    if cfg.calibrate and fd.index == 0:
+        rng = np.random.default_rng(seed)
+        for name in CALIBRATION:
+            made = known_bad.GENERATORS[name](train_p, rng)
+            fd.judged[f"known_bad_{name}"] = panel(
+                test,
+                made,
+                cfg,
+                seed,
+                synth_groups=known_bad.source_writers(made),
+                extra_real=replay,
+                X_extra=X_extra,
+            )
+    for name, cols in feature_groups().items():
+        res = panel(
+            test,
+            synth,
+            cfg,
+            seed,
+            judges=(best,),
+            X=X,
+            columns=cols,
+            synth_groups=resembles,
+            extra_real=replay,
+            X_extra=X_extra,
+        )
+        fd.ablation_auc[name] = res[best].c2st[1]
+
+
+def fold_legibility(
+    fd: FoldData, test: Sequence[Prepared], synth: Sequence[Prepared], recognizer
+) -> None:
+    """The other-corpus recognizer's readings of the held-out and the synthesized letters."""
+    fd.readings["real"] = legibility.read(recognizer, test)
+    fd.readings["synth"] = legibility.read(recognizer, synth)
+
+
+def fold_diversity(
+    fd: FoldData,
+    test: Sequence[Prepared],
+    synth: Sequence[Prepared],
+    train_chars: Sequence[Prepared],
+) -> None:
+    """Per-character k-NN precision/recall and spread; nearest-training distances."""
+    d_real, d_synth = [], []
+    for c in sorted({p.char for p in synth}):
+        R = shape_matrix([p for p in test if p.char == c])
+        G = shape_matrix([p for p in synth if p.char == c])
+        T = shape_matrix([p for p in train_chars if p.char == c])
+        if len(R) < 2 or len(G) < 2 or len(T) == 0:
+            continue
+        prec, rec = diversity.precision_recall(R, G)
+        fd.diversity[c] = {
+            "precision": prec,
+            "recall": rec,
+            "spread_real": diversity.mean_pairwise(R),
+            "spread_synth": diversity.mean_pairwise(G),
+        }
+        d_real.append(diversity.nearest(R, T))
+        d_synth.append(diversity.nearest(G, T))
+    fd.memo = {
+        "d_real": np.concatenate(d_real) if d_real else np.array([]),
+        "d_synth": np.concatenate(d_synth) if d_synth else np.array([]),
+    }
+
+
+def fold_model_fit(
+    fd: FoldData,
+    models: Mapping[str, CharacterModel],
+    train_p: Sequence[Prepared],
+    test_p: Sequence[Prepared],
+    seed: int,
+) -> None:
+    """Held-out cost of every character's ensemble against the baselines (`model_fit`)."""
+    train_c, test_c = by_char(train_p), by_char(test_p)
+    for c, model in models.items():
+        res = model_fit.compare_estimators(
+            train_c.get(c, []), test_c.get(c, []), model, random_state=seed
+        )
+        if res:
+            fd.model_fit[f"{c}@{fd.index}"] = res
+
+
+def fold_deform(
+    fd: FoldData,
+    models: Mapping[str, CharacterModel],
+    test: Sequence[Prepared],
+    recognizer,
+    cfg: EvalConfig,
+    kinds: Sequence[str],
+    synthesize: SynthesizeFn | None,
+    seed: int,
+) -> None:
+    """Each kind and amount, judged by the natural letters' best judge of this fold against at
+    most deform_judged_per_char held-out letters per character (a spotting rate needs fewer)."""
+    best, _ = judge.best_judge(fd.judged["natural"])
+    rng = np.random.default_rng(seed)
+    test = cap_per_char(test, cfg.deform_judged_per_char, rng)
+    for kind in kinds:
+        fd.deform[kind] = {}
+        for amount in cfg.deform_amounts:
+            if amount == 0:
+                continue
+            synth = synthesize_prepared(
+                models, cfg.n_deform, seed + int(1000 * amount), {kind: amount}, synthesize
+            )
+            trials = panel(test, synth, cfg, seed, judges=(best,))[best].trials
+            fd.deform[kind][amount] = (trials, legibility.read(recognizer, synth))
