@@ -104,7 +104,8 @@ def test_kinematics_of_human_strokes(split):
 
 def test_position_space_model_refuses_deformities(uji_v1):
     from quill.character_model import CharacterModel
+    from quill.ensemble import EnsembleIOC
 
     prepared, _ = prepare_all([s for s in uji_v1.samples if s.char == "a"])
-    model = CharacterModel(n_estimators=5).fit(prepared)
+    model = CharacterModel(EnsembleIOC(n_estimators=5)).fit(prepared)
     assert supports_deform(model, "slant") is not None

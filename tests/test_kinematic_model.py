@@ -4,6 +4,7 @@ spread."""
 import numpy as np
 import pytest
 from quill.character_model import CharacterModel
+from quill.ensemble import EnsembleIOC
 from quill.kinematic_model import RESIDUAL_RANK, StrokeKinematics, timing_scale
 from quill.lognormal import PHASE_GRID, positions
 from quill.preprocessing import prepare_all, stroke_points
@@ -14,7 +15,7 @@ NOISE = 0.05  # small enough that the lognormal map is close to its linearizatio
 @pytest.fixture(scope="module")
 def model_B(uji_v1):
     items, _ = prepare_all([s for s in uji_v1.samples if s.char == "B"])
-    return CharacterModel(kinematics=True, n_estimators=4).fit(items)
+    return CharacterModel(EnsembleIOC(n_estimators=4), kinematics=True).fit(items)
 
 
 def _widest_anchor(model):

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from quill import model_store
 from quill.character_model import CharacterModel
+from quill.ensemble import EnsembleIOC
 from quill.preprocessing import prepare_all
 from quill.snapshot import SnapshotError, decode
 
@@ -11,13 +12,15 @@ from quill.snapshot import SnapshotError, decode
 @pytest.fixture(scope="module")
 def model_A(uji_v1):
     items, _ = prepare_all([s for s in uji_v1.samples if s.char == "A"])
-    return CharacterModel(n_estimators=10).fit(items), items
+    return CharacterModel(EnsembleIOC(n_estimators=10)).fit(items), items
 
 
 @pytest.mark.parametrize("estimator", ["ensemble", "single", "gmm"])
 def test_round_trip_rebuilds_the_same_model(uji_v1, estimator):
     items, _ = prepare_all([s for s in uji_v1.samples if s.char == "e"])
-    m = CharacterModel(estimator, n_estimators=8, max_components=2).fit(items)
+    m = CharacterModel.from_params(
+        {"estimator": estimator, "n_estimators": 8, "max_components": 2}
+    ).fit(items)
     payload = model_store.to_bytes(m, 3, {"estimator": estimator}, [p.strokes for p in items])
     back = model_store.from_bytes(payload)
     assert back.snapshot.version == 3 and back.snapshot.char == "e"

@@ -7,6 +7,7 @@ import pytest
 from quill.character_model import CharacterModel
 from quill.deformities import KINDS, Deformity, normalize, parse
 from quill.deformity_measures import SWEEP_SIGN, measure, rotation_deg
+from quill.ensemble import EnsembleIOC
 from quill.lognormal import PHASE_GRID, positions
 from quill.preprocessing import prepare_all
 from quill.synthesis import sample_features, synthesize
@@ -18,7 +19,7 @@ AMOUNTS = (0.0, 0.25, 0.5, 0.75, 1.0)
 @pytest.fixture(scope="module")
 def model_A(uji_v1):
     items, _ = prepare_all([s for s in uji_v1.samples if s.char == "A"])
-    return CharacterModel(kinematics=True, n_estimators=4).fit(items)
+    return CharacterModel(EnsembleIOC(n_estimators=4), kinematics=True).fit(items)
 
 
 def test_every_leaf_has_a_good_kinematic_fit(model_A):
@@ -155,7 +156,7 @@ def test_deformity_parsing_and_errors():
 
 def test_deformities_need_kinematics(uji_v1):
     items, _ = prepare_all([s for s in uji_v1.samples if s.char == "o"])
-    m = CharacterModel(n_estimators=3).fit(items)
+    m = CharacterModel(EnsembleIOC(n_estimators=3)).fit(items)
     with pytest.raises(ValueError, match="kinematic"):
         synthesize(m, 1, 0, {"slant": 0.5})
 

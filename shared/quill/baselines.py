@@ -1,4 +1,8 @@
-"""Baselines behind the EnsembleIOC interface: one quadratic cost, and a BIC-chosen GMM."""
+"""Baselines behind the EnsembleIOC interface: one quadratic cost, and a BIC-chosen GMM.
+
+Both are `quill.estimator.LeafDensity`; SingleGaussian keeps its members (one leaf of all of
+them), so it is also a `MemberDensity`; the GMM keeps none (position-space synthesis only).
+"""
 
 from __future__ import annotations
 
@@ -10,6 +14,8 @@ from sklearn.mixture import GaussianMixture
 from sklearn.utils.validation import check_is_fitted
 
 from quill.gaussian import LowRankGaussian
+
+__all__ = ["BICGaussianMixture", "SingleGaussian"]
 
 
 class SingleGaussian(DensityMixin, BaseEstimator):
@@ -36,6 +42,16 @@ class SingleGaussian(DensityMixin, BaseEstimator):
     @property
     def leaf_weights_(self) -> np.ndarray:
         return np.ones(1)
+
+    @property
+    def leaf_members_(self) -> list[np.ndarray]:
+        """The one leaf holds every training letter."""
+        return [np.arange(len(self.X_))]
+
+    @property
+    def leaf_of_(self) -> None:
+        """No partitions: one leaf of everything (quill.estimator.MemberDensity)."""
+        return None
 
     def score_samples(self, X: np.ndarray) -> np.ndarray:
         check_is_fitted(self, "gaussian_")
@@ -120,6 +136,3 @@ class BICGaussianMixture(DensityMixin, BaseEstimator):
         gm.converged_, gm.n_iter_, gm.lower_bound_ = True, 0, 0.0
         model.gmm_, model.n_components_, model.n_features_in_ = gm, len(w), mu.shape[1]
         return model
-
-
-ESTIMATORS = {"ensemble": "EnsembleIOC", "single": "SingleGaussian", "gmm": "BICGaussianMixture"}

@@ -9,17 +9,18 @@ anchors drawn in it, quill.anchors) carry all strokes of one letter together.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from functools import cached_property
 from typing import Any
 
 import numpy as np
+from sklearn.base import clone
 
 from quill.anchors import Anchors, find_anchors
 from quill.baselines import BICGaussianMixture, SingleGaussian
 from quill.blas import one_blas_thread
 from quill.ensemble import EnsembleIOC
+from quill.estimator import LeafDensity, MemberDensity
 from quill.kinematic_model import StrokeKinematics, fit_kinematics
 from quill.preprocessing import Prepared, group_by_stroke_count, stroke_points
 
@@ -31,20 +32,42 @@ RADIUS = 1.5  # neighbours no further than this many times the nearest one
 OUTLIER_SHARE = 0.1  # least likely members, which anchor nothing
 
 
-ESTIMATORS: dict[str, type] = {
+__all__ = [
+    "ESTIMATORS",
+    "LAYOUT",
+    "CharacterModel",
+    "StrokeDraw",
+    "letter_vectors",
+    "make_estimator",
+]
+
+ESTIMATORS: dict[str, type[LeafDensity]] = {
     "ensemble": EnsembleIOC,
     "single": SingleGaussian,
     "gmm": BICGaussianMixture,
 }
+"""The estimators a snapshot can name (state["estimator"])."""
 
 
-def make_estimator(kind: str, params: dict[str, Any]):
-    """An unfitted estimator of `kind` with the parameters it accepts from `params`."""
+def make_estimator(kind: str, params: Mapping[str, Any] | None = None) -> LeafDensity:
+    """An unfitted estimator of `kind` with the parameters it accepts from `params` (the
+    others are ignored, so one flat training dict serves every kind)."""
     if kind not in ESTIMATORS:
         raise ValueError(f"unknown estimator {kind!r}; use one of {', '.join(ESTIMATORS)}")
     cls = ESTIMATORS[kind]
     accepted = cls().get_params()
-    return cls(**{k: v for k, v in params.items() if k in accepted})
+    return cls(**{k: v for k, v in (params or {}).items() if k in accepted})
+
+
+def estimator_kind(estimator: LeafDensity) -> str:
+    """The ESTIMATORS name of an estimator's class (what a snapshot records)."""
+    for kind, cls in ESTIMATORS.items():
+        if type(estimator) is cls:
+            return kind
+    raise ValueError(
+        f"a snapshot can hold only the estimators {', '.join(ESTIMATORS)}; "
+        f"got {type(estimator).__name__}"
+    )
 
 
 @dataclass(frozen=True)
@@ -62,15 +85,29 @@ def letter_vectors(items: Sequence[Prepared]) -> np.ndarray:
     return np.array([p.strokes.reshape(-1) for p in items])
 
 
+_OWN_PARAMS = (
+    "min_group",
+    "random_state",
+    "kinematics",
+    "max_anchors",
+    "anchor_size",
+    "n_neighbours",
+    "radius",
+)
+
+
 class CharacterModel:
     """P(S), and per stroke count S one density over whole letters (all S strokes jointly).
 
-    Hyper-parameters other than the anchors' go to the estimators; see quill.anchors for
-    max_anchors, anchor_size and n_neighbours (used with kinematics)."""
+    estimator: the density of each stroke count, an unfitted `quill.estimator.LeafDensity`
+    (cloned per stroke count, with this model's random_state) or the name of one in
+    ESTIMATORS with its default hyper-parameters. See quill.anchors for max_anchors,
+    anchor_size, n_neighbours and radius (used with kinematics, which needs a
+    `MemberDensity`). `from_params` builds one from a flat training dict (`quill train`)."""
 
     def __init__(
         self,
-        estimator: str = "ensemble",
+        estimator: LeafDensity | str = "ensemble",
         min_group: int = 3,
         random_state: int | None = 0,
         kinematics: bool = False,
@@ -78,7 +115,6 @@ class CharacterModel:
         anchor_size: int = ANCHOR_SIZE,
         n_neighbours: int = N_NEIGHBOURS,
         radius: float = RADIUS,
-        **params: Any,
     ) -> None:
         self.estimator = estimator
         self.min_group = min_group
@@ -88,7 +124,26 @@ class CharacterModel:
         self.anchor_size = anchor_size
         self.n_neighbours = n_neighbours
         self.radius = radius
-        self.params = params
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]) -> CharacterModel:
+        """A model from one flat dict (DEFAULT_PARAMS of quill.training, snapshot headers):
+        `estimator` names the kind, this model's own parameters are taken by name and the
+        rest go to the estimator, which ignores those it does not accept."""
+        rest = {k: v for k, v in params.items() if k not in (*_OWN_PARAMS, "estimator")}
+        own = {k: params[k] for k in _OWN_PARAMS if k in params}
+        return cls(make_estimator(params.get("estimator", "ensemble"), rest), **own)
+
+    def _prototype(self) -> LeafDensity:
+        """An unfitted copy of the estimator (a name: that estimator with its defaults)."""
+        if isinstance(self.estimator, str):
+            return make_estimator(self.estimator)
+        if not isinstance(self.estimator, LeafDensity):
+            raise TypeError(
+                f"estimator must be a name ({', '.join(ESTIMATORS)}) or a LeafDensity "
+                f"(fit, score_samples, sample, get_state); got {type(self.estimator).__name__}"
+            )
+        return clone(self.estimator)
 
     def fit(self, items: Sequence[Prepared]) -> CharacterModel:
         """Group by stroke count, drop groups smaller than min_group, fit one joint model each."""
@@ -109,16 +164,18 @@ class CharacterModel:
         self.stroke_counts_ = np.array(sorted(groups))
         counts = np.array([len(groups[S]) for S in self.stroke_counts_], dtype=float)
         self.stroke_count_probs_ = counts / counts.sum()
-        self.models_: dict[int, Any] = {}
+        self.models_: dict[int, LeafDensity] = {}
         self.durations_: dict[int, np.ndarray] = {}
         self.scales_: dict[int, np.ndarray] = {}
-        params = {"random_state": self.random_state, **self.params}
+        proto = self._prototype()
         for S, g in groups.items():
-            self.models_[S] = make_estimator(self.estimator, params).fit(letter_vectors(g))
+            est = clone(proto).set_params(random_state=self.random_state)
+            self.models_[S] = est.fit(letter_vectors(g))
             self.durations_[S] = np.array([p.durations for p in g])
             self.scales_[S] = np.array([p.norm.scale for p in g])
         self.scale_mm_ = float(np.median([p.norm.scale for g in groups.values() for p in g]))
         self.n_train_ = int(counts.sum())
+        self._set_duration_stats()
         self.anchors_: dict[int, Anchors] = {}
         self.kinematics_: dict[tuple[int, int], StrokeKinematics] = {}
         if self.kinematics:
@@ -129,14 +186,14 @@ class CharacterModel:
         """Anchors of every stroke count, and the sigma-lognormal parameters and spread of
         every anchor's strokes (quill.anchors, quill.kinematic_model)."""
         for S, model in self.models_.items():
-            if not hasattr(model, "X_"):
+            if not isinstance(model, MemberDensity):
                 continue  # the GMM baseline keeps no members: position-space only
             anchors = find_anchors(
                 model.X_,
                 self.durations_[S],
                 self.scales_[S],
-                getattr(model, "leaf_members_", [np.arange(len(model.X_))]),
-                getattr(model, "leaf_of_", None),
+                model.leaf_members_,
+                model.leaf_of_,
                 log_density=model.score_samples(model.X_),
                 outlier_share=OUTLIER_SHARE,
                 max_anchors=self.max_anchors,
@@ -164,19 +221,22 @@ class CharacterModel:
 
     def duration_stats(self, S: int) -> tuple[np.ndarray, np.ndarray]:
         """Per-leaf (mean, std) (L, S) of the members' stroke durations (Algorithm 2's mu_T,
-        Sigma_T). Models without leaves get one group-level entry (the reference's fallback)."""
-        return self._duration_stats[S]
+        Sigma_T). Models without members get one group-level entry (the reference's fallback)."""
+        return self.duration_stats_[S]
 
-    @cached_property
-    def _duration_stats(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        out = {}
+    def _set_duration_stats(self) -> None:
+        """duration_stats_: derived from models_ and durations_ whenever they are set (fit,
+        from_state), so it is never stale and never snapshotted."""
+        self.duration_stats_: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         for S, d in self.durations_.items():
-            members = getattr(self.models_[S], "leaf_members_", None) or [np.arange(len(d))]
-            out[S] = (
+            model = self.models_[S]
+            members = (
+                model.leaf_members_ if isinstance(model, MemberDensity) else [np.arange(len(d))]
+            )
+            self.duration_stats_[S] = (
                 np.array([d[m].mean(axis=0) for m in members]),
                 np.array([d[m].std(axis=0) for m in members]),
             )
-        return out
 
     def durations(self, S: int, leaves: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """(n, S) T ~ N(mu_T, (0.1 sigma_T)^2) of each drawn leaf, clipped to >= 50 ms."""
@@ -202,10 +262,11 @@ class CharacterModel:
 
     def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """JSON-able description plus named arrays; from_state() rebuilds the model exactly."""
+        proto = self._prototype()
         state: dict[str, Any] = {
             "layout": LAYOUT,
             "kinematics": bool(self.kinematics_),
-            "estimator": self.estimator,
+            "estimator": estimator_kind(proto),
             "min_group": self.min_group,
             "random_state": self.random_state,
             "anchors": {
@@ -214,7 +275,7 @@ class CharacterModel:
                 "n_neighbours": self.n_neighbours,
                 "radius": self.radius,
             },
-            "params": self.params,
+            "params": {k: v for k, v in proto.get_params().items() if k != "random_state"},
             "scale_mm": self.scale_mm_,
             "n_train": self.n_train_,
             "groups": [],
@@ -247,11 +308,10 @@ class CharacterModel:
                 "models): retrain it with `quill train`"
             )
         model = cls(
-            state["estimator"],
+            make_estimator(state["estimator"], state["params"]),
             state["min_group"],
             state["random_state"],
             **state["anchors"],
-            **state["params"],
         )
         model.char_ = char
         model.stroke_counts_ = arrays["stroke_counts"].astype(int)
@@ -280,4 +340,5 @@ class CharacterModel:
         missing = [S for S in model.stroke_counts_.tolist() if S not in model.models_]
         if missing:
             raise ValueError(f"state lacks the models of stroke counts {missing}")
+        model._set_duration_stats()
         return model

@@ -15,10 +15,12 @@ from typing import Any
 import numpy as np
 from scipy.special import logsumexp
 from sklearn.base import BaseEstimator, DensityMixin
-from sklearn.utils.validation import check_is_fitted
+from sklearn.utils.validation import check_is_fitted, validate_data
 
 from quill.gaussian import LowRankGaussian
 from quill.partition import partition
+
+__all__ = ["EnsembleIOC"]
 
 
 class EnsembleIOC(DensityMixin, BaseEstimator):
@@ -27,6 +29,10 @@ class EnsembleIOC(DensityMixin, BaseEstimator):
     reg_covar is the ridge lam of each leaf's cost (and of score_samples); shrinkage a in [0, 1]
     pulls each leaf covariance toward the pooled one, (1 - a) Sigma_k + a Sigma_all (small leaves
     are rank-deficient); sample_jitter the isotropic variance added when sampling.
+
+    A scikit-learn density estimator (checked with its estimator checks): hyper-parameters are
+    stored unchanged and validated in fit, learned state ends in `_`, X is validated with
+    `validate_data` (n_features_in_ is checked when scoring).
     """
 
     def __init__(
@@ -51,9 +57,8 @@ class EnsembleIOC(DensityMixin, BaseEstimator):
 
     def fit(self, X: np.ndarray, y: Any = None) -> EnsembleIOC:
         """Grow the partitions and fit one Gaussian per distinct leaf."""
-        X = np.asarray(X, dtype=float)
-        if X.ndim != 2 or len(X) < 1:
-            raise ValueError(f"X must be (n_samples, n_features) with n >= 1, got {X.shape}")
+        self._check_params()
+        X = validate_data(self, X, dtype=np.float64)
         labels = partition(
             X,
             splitter=self.splitter,
@@ -64,6 +69,19 @@ class EnsembleIOC(DensityMixin, BaseEstimator):
         )
         self._set_leaves(X, labels)
         return self
+
+    def _check_params(self) -> None:
+        """Reject hyper-parameters no fit can use, naming the parameter."""
+        for name in ("n_estimators", "max_depth", "min_samples_leaf"):
+            v = getattr(self, name)
+            if not isinstance(v, int | np.integer) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if self.splitter not in ("random", "entropy"):
+            raise ValueError(f"splitter must be 'random' or 'entropy', got {self.splitter!r}")
+        if not self.reg_covar >= 0 or not self.sample_jitter >= 0:
+            raise ValueError("reg_covar and sample_jitter must be >= 0")
+        if not 0 <= self.shrinkage <= 1:
+            raise ValueError(f"shrinkage must be in [0, 1], got {self.shrinkage!r}")
 
     def _set_leaves(self, X: np.ndarray, labels: np.ndarray) -> None:
         n, M = labels.shape
@@ -93,12 +111,16 @@ class EnsembleIOC(DensityMixin, BaseEstimator):
     def component_logpdf(self, X: np.ndarray) -> np.ndarray:
         """(n, L) log N(X; mu_k, Sigma_k + lam I) for every distinct leaf."""
         check_is_fitted(self, "leaves_")
-        X = np.atleast_2d(np.asarray(X, dtype=float))
+        X = validate_data(self, X, dtype=np.float64, reset=False)
         return np.column_stack([g.logpdf(X, self.reg_covar) for g in self.leaves_])
 
     def score_samples(self, X: np.ndarray) -> np.ndarray:
         """log of the Eq. 4 mixture density; the cost is its negative."""
         return logsumexp(self.component_logpdf(X) + np.log(self.leaf_weights_), axis=1)
+
+    def score(self, X: np.ndarray, y: Any = None) -> float:
+        """Mean log-density of the rows of X (higher is better; GaussianMixture's convention)."""
+        return float(self.score_samples(X).mean())
 
     def cost(self, X: np.ndarray) -> np.ndarray:
         """Eq. 4 cost c(zeta) = -log sum_{m,k} w_k^m / M N(zeta; mu_k^m, Sigma_k^m + lam I)."""

@@ -55,14 +55,13 @@ def train_prepared(
 ) -> TrainResult:
     """Fit and encode a model per character; a character that cannot be fitted is reported."""
     params = {**DEFAULT_PARAMS, **(params or {})}
-    est = {k: v for k, v in params.items() if k != "estimator"}
     result = TrainResult()
     with Progress(disable=not progress, transient=True) as bar:
         task = bar.add_task("training", total=len(groups))
         for char, items in groups.items():
             bar.update(task, description=f"training {char!r} ({len(items)} samples)")
             try:
-                model = CharacterModel(params["estimator"], **est).fit(items)
+                model = CharacterModel.from_params(params).fit(items)
             except ValueError as exc:
                 result.failed[char] = str(exc)
             else:

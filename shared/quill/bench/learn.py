@@ -11,7 +11,7 @@ import numpy as np
 from rich.progress import track
 
 from quill.bench.common import best_time, load_by_source, row
-from quill.character_model import CharacterModel
+from quill.character_model import CharacterModel, make_estimator
 from quill.preprocessing import prepare_all, writer_split
 from quill.training import by_char, train_prepared
 
@@ -23,7 +23,10 @@ def _heldout(groups, train_w, test_w, estimators, progress) -> dict[str, dict[st
         tr = [p for p in items if p.writer in train_w]
         te = [p for p in items if p.writer in test_w]
         try:
-            fitted = {e: CharacterModel(e, max_components=4).fit(tr) for e in estimators}
+            fitted = {
+                e: CharacterModel(make_estimator(e, {"max_components": 4})).fit(tr)
+                for e in estimators
+            }
         except ValueError:
             continue
         known = set(fitted[estimators[0]].stroke_counts_.tolist())

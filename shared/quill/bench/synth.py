@@ -13,6 +13,7 @@ from quill.bench.common import best_time, load_by_source, row
 from quill.character_model import CharacterModel
 from quill.deformities import KINDS, Deformity
 from quill.deformity_measures import SWEEP_SIGN, measure
+from quill.ensemble import EnsembleIOC
 from quill.preprocessing import prepare_all
 from quill.synthesis import draw, synthesize
 
@@ -83,7 +84,7 @@ def run(args: argparse.Namespace) -> Iterator[dict]:
     yield row("synth_with_message_us_per_sample", t_msg * 1e6, "us", n=200)
 
     # Each deformity: measured against requested amount (multi-stroke letter for placement).
-    multi = CharacterModel(kinematics=True, n_estimators=10).fit(_demos(data, "t", 40))
+    multi = CharacterModel(EnsembleIOC(n_estimators=10), kinematics=True).fit(_demos(data, "t", 40))
     seeds = range(5 if quick else 12)
     for kind in KINDS:
         m = multi if kind == "placement" else model

@@ -10,7 +10,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from quill.character_model import CharacterModel
+from quill.character_model import CharacterModel, make_estimator
 from quill.preprocessing import Prepared
 
 BASELINES = ("single", "gmm")
@@ -36,9 +36,9 @@ def compare_estimators(
     if out["ensemble"] is None:
         return None
     for kind in baselines:
-        params = BASELINE_PARAMS.get(kind, {})
+        estimator = make_estimator(kind, BASELINE_PARAMS.get(kind))
         try:
-            model = CharacterModel(kind, random_state=random_state, **params).fit(train)
+            model = CharacterModel(estimator, random_state=random_state).fit(train)
         except ValueError:
             return None
         out[kind] = heldout_nll(model, test)
