@@ -42,7 +42,8 @@ STROKE_DIM = 2 * N_POINTS
 class Anchors:
     """A anchors of one stroke count S: centres (A, 200 S), factors (A, 200 S, r) zero-padded,
     member (A,) index of each anchor's training letter, duration mean and sd (A, S), scale
-    (A,) mm per normalized unit."""
+    (A,) mm per normalized unit, and weight (A,): how often synthesis starts from each anchor
+    relative to the others (None: all alike; set by the legibility guard, quill.guard)."""
 
     member: np.ndarray
     centre: np.ndarray
@@ -50,6 +51,7 @@ class Anchors:
     duration_mean: np.ndarray
     duration_sd: np.ndarray
     scale: np.ndarray
+    weight: np.ndarray | None = None
 
     @property
     def n_strokes(self) -> int:
@@ -77,6 +79,7 @@ class Anchors:
             "anchor_duration_mean": self.duration_mean,
             "anchor_duration_sd": self.duration_sd,
             "anchor_scale": self.scale,
+            **({} if self.weight is None else {"anchor_weight": self.weight}),
         }
 
     @classmethod
@@ -88,6 +91,7 @@ class Anchors:
             a["anchor_duration_mean"],
             a["anchor_duration_sd"],
             a["anchor_scale"],
+            a.get("anchor_weight"),
         )
         A, d = out.centre.shape
         S = d // STROKE_DIM
@@ -98,6 +102,8 @@ class Anchors:
             or out.duration_mean.shape != (A, S)
             or out.duration_sd.shape != (A, S)
             or out.scale.shape != (A,)
+            or (out.weight is not None and out.weight.shape != (A,))
+            or (out.weight is not None and not np.all(out.weight >= 0))
         ):
             raise ValueError("anchor arrays have inconsistent shapes")
         return out

@@ -159,27 +159,48 @@ def draw(
     (None: STYLE_NOISE, 0: none), see _style."""
     rng = np.random.default_rng(random_state)
     noise = NOISE if noise is None else noise
+    style_noise = STYLE_NOISE if style_noise is None else style_noise
     specs = list(deform)
     counts = _stroke_counts(model, n, rng)
     out: list[Draw | None] = [None] * n
     for S in sorted(set(counts.tolist())):
         idx = np.flatnonzero(counts == S) if len(counts) > 1 else [0]
-        got = _draw_kinematic(model, S, len(idx), rng, specs, noise, timing_noise)
-        strokes, scales = (
-            got if got is not None else (_draw_positions(model, S, len(idx), rng), None)
-        )
-        M = _letter_deform(strokes, specs)
-        _style(strokes, rng, STYLE_NOISE if style_noise is None else style_noise, M)
-        durations = np.array([b.durations for b in strokes]).T
-        for a, i in enumerate(idx):
-            out[i] = Draw(
-                [b.pts[a] for b in strokes],
-                durations[a],
-                [b.covs[a] for b in strokes],
-                [None if b.params is None else b.params[a] for b in strokes],
-                None if scales is None else float(scales[a]),
-            )
+        group = _draw_group(model, S, len(idx), rng, specs, noise, timing_noise, style_noise)
+        for i, d in zip(idx, group, strict=True):
+            out[i] = d
     return out  # type: ignore[return-value]
+
+
+def draw_from_anchors(
+    model: CharacterModel, S: int, units: np.ndarray, random_state=None
+) -> list[Draw]:
+    """Natural letters of S strokes, the k-th from anchor units[k] (the legibility guard
+    reads each anchor's letters this way); default noise and style."""
+    rng = np.random.default_rng(random_state)
+    units = np.asarray(units, dtype=int)
+    return _draw_group(model, S, len(units), rng, [], NOISE, None, STYLE_NOISE, units)
+
+
+def _draw_group(
+    model, S: int, n: int, rng, specs, noise, timing_noise, style_noise, units=None
+) -> list[Draw]:
+    """n letters of S strokes: kinematic from anchors where the model has them, else drawn
+    in position space; deformed, styled, one Draw each."""
+    got = _draw_kinematic(model, S, n, rng, specs, noise, timing_noise, units)
+    strokes, scales = got if got is not None else (_draw_positions(model, S, n, rng), None)
+    M = _letter_deform(strokes, specs)
+    _style(strokes, rng, style_noise, M)
+    durations = np.array([b.durations for b in strokes]).T
+    return [
+        Draw(
+            [b.pts[a] for b in strokes],
+            durations[a],
+            [b.covs[a] for b in strokes],
+            [None if b.params is None else b.params[a] for b in strokes],
+            None if scales is None else float(scales[a]),
+        )
+        for a in range(n)
+    ]
 
 
 def _stroke_counts(model: CharacterModel, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -269,19 +290,36 @@ def _draw_positions(
     ]
 
 
+def usable_anchors(model: CharacterModel, S: int) -> np.ndarray:
+    """Indices of the anchors of stroke count S that every stroke's kinematics can draw."""
+    kins = [model.kinematics_.get((S, j)) for j in range(S)]
+    if S not in model.anchors_ or any(k is None for k in kins):
+        return np.zeros(0, dtype=int)
+    return np.flatnonzero(np.logical_and.reduce([k.ok for k in kins]))
+
+
+def _anchor_units(anchors, usable: np.ndarray, n: int, rng) -> np.ndarray:
+    """n anchors among the usable ones, in proportion to their guard weights (uniform when
+    the guard set none, or ruled all of them out)."""
+    w = None if anchors.weight is None else anchors.weight[usable]
+    if w is None or not w.sum() > 0:
+        return usable[rng.integers(len(usable), size=n)]
+    return usable[_choose(np.cumsum(w), n, rng)]
+
+
 def _draw_kinematic(
-    model: CharacterModel, S: int, n: int, rng, specs, noise, timing_noise
+    model: CharacterModel, S: int, n: int, rng, specs, noise, timing_noise, units=None
 ) -> tuple[list[StrokeBatch], np.ndarray] | None:
     """Letters from anchors: one anchor and one eps per letter, shared by all its strokes, and
-    the anchors' mm scales (n,); None when the stroke count has no kinematic anchors."""
+    the anchors' mm scales (n,); None when the stroke count has no kinematic anchors. `units`
+    forces the anchors (the guard draws from each one in turn)."""
     anchors = model.anchors_.get(S)
     kins = [model.kinematics_.get((S, j)) for j in range(S)]
-    if anchors is None or any(k is None for k in kins):
-        return None
-    usable = np.flatnonzero(np.logical_and.reduce([k.ok for k in kins]))
-    if not len(usable):
-        return None
-    units = usable[rng.integers(len(usable), size=n)]
+    if units is None:
+        usable = usable_anchors(model, S)
+        if not len(usable):
+            return None
+        units = _anchor_units(anchors, usable, n, rng)
     eps = rng.standard_normal((n, kins[0].factor.shape[2]))
     T = np.maximum(0.05, rng.normal(anchors.duration_mean[units], 0.1 * anchors.duration_sd[units]))
     lam = getattr(model.models_[S], "reg_covar", 1e-2)

@@ -1,4 +1,10 @@
-"""Train one CharacterModel per character from loaded samples, with a progress bar."""
+"""Train one CharacterModel per character from loaded samples, with a progress bar.
+
+With kinematics and `guard` (the default), the legibility guard (quill.guard) then weighs every
+model's anchors by how a recognizer of the training letters reads them; `reader_items` are
+the letters it learns from (default: all those being trained; pass every loaded letter so it
+knows the characters a letter could be mistaken for).
+"""
 
 from __future__ import annotations
 
@@ -9,6 +15,7 @@ from dataclasses import dataclass, field
 from rich.progress import Progress
 
 from quill.character_model import CharacterModel
+from quill.guard import GuardReport, guard_models
 from quill.model_store import to_bytes
 from quill.preprocessing import Prepared, prepare_all
 from quill.samples import Sample
@@ -22,6 +29,7 @@ DEFAULT_PARAMS = {
     "reg_covar": 1e-2,
     "shrinkage": 0.5,
     "random_state": 0,
+    "guard": True,
 }
 
 
@@ -30,6 +38,7 @@ class TrainResult:
     models: dict[str, CharacterModel] = field(default_factory=dict)
     snapshots: dict[str, bytes] = field(default_factory=dict)
     failed: dict[str, str] = field(default_factory=dict)  # char -> why
+    guard: dict[str, GuardReport] = field(default_factory=dict)  # char -> what the guard did
 
 
 def select(
@@ -52,29 +61,44 @@ def train_prepared(
     params: dict | None = None,
     version: int = 1,
     progress: bool = True,
+    reader_items: Sequence[Prepared] | None = None,
 ) -> TrainResult:
-    """Fit and encode a model per character; a character that cannot be fitted is reported."""
+    """Fit, guard and encode a model per character; a character that cannot be fitted is
+    reported."""
     params = {**DEFAULT_PARAMS, **(params or {})}
     result = TrainResult()
     with Progress(disable=not progress, transient=True) as bar:
-        task = bar.add_task("training", total=len(groups))
+        task = bar.add_task("training", total=len(groups) + 1)
         for char, items in groups.items():
             bar.update(task, description=f"training {char!r} ({len(items)} samples)")
             try:
-                model = CharacterModel.from_params(params).fit(items)
+                result.models[char] = CharacterModel.from_params(params).fit(items)
             except ValueError as exc:
                 result.failed[char] = str(exc)
-            else:
-                result.models[char] = model
-                result.snapshots[char] = to_bytes(
-                    model, version, params, [p.strokes for p in items]
-                )
             bar.advance(task)
+        if params["guard"] and params.get("kinematics"):
+            bar.update(task, description="legibility guard: reading every anchor's letters")
+            readers = reader_items if reader_items is not None else _all(groups)
+            result.guard = guard_models(result.models, readers, params["random_state"])
+        bar.advance(task)
+    for char, model in result.models.items():
+        result.snapshots[char] = to_bytes(model, version, params, [p.strokes for p in groups[char]])
     return result
 
 
+def _all(groups: dict[str, list[Prepared]]) -> list[Prepared]:
+    return [p for g in groups.values() for p in g]
+
+
 def train(
-    samples: Iterable[Sample], params: dict | None = None, version: int = 1, progress: bool = True
+    samples: Iterable[Sample],
+    params: dict | None = None,
+    version: int = 1,
+    progress: bool = True,
+    reader_samples: Iterable[Sample] | None = None,
 ) -> TrainResult:
+    """`train_prepared` on loaded samples; `reader_samples` (default: `samples`) teach the
+    legibility guard's recognizer."""
     prepared, _ = prepare_all(samples)
-    return train_prepared(by_char(prepared), params, version, progress)
+    readers = None if reader_samples is None else prepare_all(reader_samples)[0]
+    return train_prepared(by_char(prepared), params, version, progress, readers)

@@ -81,12 +81,14 @@ def walkthrough_row(samples: list) -> dict:
 
     cfg = EvalConfig()
     reserved = reserve_writers(samples, cfg.seed)
-    keep = [s for s in samples if s.writer not in reserved and s.char in WALKTHROUGH_CHARS]
+    train_writers = [s for s in samples if s.writer not in reserved]
     rec_items, note = recognizer_training(
         [], [s for s in samples if s.writer in reserved], cfg.recognizer_per_char, cfg.seed
     )
-    prepared, _ = prepare_all(keep)
-    models = train_prepared(by_char(prepared), {"kinematics": True}, progress=False).models
+    prepared, _ = prepare_all(train_writers)  # every letter teaches the guard, as in `quill train`
+    groups = {c: g for c, g in by_char(prepared).items() if c in WALKTHROUGH_CHARS}
+    trained = train_prepared(groups, {"kinematics": True}, progress=False, reader_items=prepared)
+    models = trained.models
     synth = synthesize_prepared(models, WALKTHROUGH_COUNT, 0)
     reading = legibility.read(legibility.fit_recognizer(rec_items, 0), synth)
     return row(
@@ -96,6 +98,7 @@ def walkthrough_row(samples: list) -> dict:
         n=len(synth),
         per_char={c: round(v, 3) for c, v in reading.per_char(True).items()},
         recognizer=note,
+        guard_ruled_out={c: f"{g.ruled_out}/{g.anchors}" for c, g in trained.guard.items()},
     )
 
 

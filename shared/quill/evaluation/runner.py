@@ -41,9 +41,10 @@ from quill.evaluation.generation import (
 )
 from quill.evaluation.pooling import kinematics_summary, pool
 from quill.evaluation.results import Report
+from quill.guard import guard_models
 from quill.preprocessing import prepare_all
 from quill.samples import Sample
-from quill.training import by_char
+from quill.training import DEFAULT_PARAMS, by_char
 
 __all__ = ["EvalConfig", "Evaluation", "evaluate", "run"]
 
@@ -108,16 +109,23 @@ def _run_fold(
 
 def _train(folds: Sequence[FoldData], data: EvalData, cfg: EvalConfig, stages: Stages):
     """Models of every (fold, character), trained in parallel; failures become notes."""
-    jobs = []
+    jobs, readers = [], {}
     for fd in folds:
-        train_p = fold_sets(fd, data, cfg.judged_per_char, cfg.seed).train_p
+        readers[fd.index] = train_p = fold_sets(fd, data, cfg.judged_per_char, cfg.seed).train_p
         groups = by_char(train_p)
         jobs += [(fd.index, c, groups[c]) for c in data.chars if c in groups]
-    params = {"kinematics": cfg.kinematics, **cfg.train_params}
+    params = {**DEFAULT_PARAMS, "kinematics": cfg.kinematics, **cfg.train_params}
     with stages.step("train", f"({len(jobs)} models, {cfg.n_jobs} processes)"):
         models, failed = train_folds(
-            jobs, params, cfg.n_jobs, lambda f, c: stages.bar.advance(stages.task)
+            jobs,
+            {**params, "guard": False},
+            cfg.n_jobs,
+            lambda f, c: stages.bar.advance(stages.task),
         )
+    if params["guard"] and params["kinematics"]:
+        with stages.step("guard", "(a recognizer of each fold's training letters reads anchors)"):
+            for fold, fold_models in models.items():
+                guard_models(fold_models, readers[fold], params["random_state"])
     return models, failed
 
 
@@ -196,7 +204,7 @@ def evaluate(
         folds_w = folds_w[: cfg.max_folds] if cfg.max_folds else folds_w
         folds = [FoldData(k, tr, te) for k, (tr, te) in enumerate(folds_w)]
         n_deform = sum(1 for f in folds if cfg.deform_kinds and (cfg.deform_folds or 99) > f.index)
-        total = len(folds) * (len(data.chars) + 5) + n_deform + 4
+        total = len(folds) * (len(data.chars) + 5) + n_deform + 5
         stages = Stages(total, progress)
         with stages.bar:
             with stages.step("recognizer", f"({len(rec_items)} letters)"):

@@ -1,0 +1,145 @@
+"""Legibility guard for natural letters: anchors whose letters a recognizer does not read as
+their character are drawn less often, or never.
+
+At training time a recognizer (quill.evaluation.legibility) learns the letters of the training
+writers (every letter given, not only the characters being modelled, so it can tell an 'a'
+from the 'u' it might look like). It then reads `per_anchor` natural letters drawn from each
+anchor of a model (`synthesis.draw_from_anchors`). An anchor's weight is the share of its
+letters read as its character (case folded), or 0 below `floor`; synthesis starts a letter
+from an anchor in proportion to its weight (`quill.anchors.Anchors.weight`, kept in the
+snapshot). The guard costs nothing at synthesis time. Where the recognizer cannot judge (it
+never saw the character, or rules out every anchor) the weights stay uniform.
+
+Measured on the README walkthrough (a, g, k, R, E, t, x trained on UJI + UNIPEN, read by a
+recognizer of reserved writers), the anchors' read share follows the guard's with a
+correlation of 0.44-0.78 per character; see the README for the figures with the guard on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from quill.character_model import CharacterModel
+from quill.evaluation import legibility
+from quill.evaluation.generation import render_all, trajectory_sample
+from quill.placement import place
+from quill.preprocessing import Prepared, prepare_all
+from quill.synthesis import draw_from_anchors, usable_anchors
+
+__all__ = ["GuardReport", "fit_reader", "guard_models", "vet"]
+
+PER_ANCHOR = 8  # natural letters read per anchor
+FLOOR = 0.25  # an anchor read less often than this is never drawn
+READER_PER_CHAR = 150  # training letters per character the guard's recognizer learns from
+
+
+@dataclass(frozen=True)
+class GuardReport:
+    """What the guard did to one model: anchors read, anchors ruled out, and the share of the
+    letters read as the character before (uniform anchors) and after (weighted)."""
+
+    char: str
+    anchors: int
+    ruled_out: int
+    read_before: float
+    read_after: float
+
+
+def fit_reader(
+    items: Sequence[Prepared], per_char: int = READER_PER_CHAR, random_state: int | None = 0
+) -> legibility.Recognizer | None:
+    """The guard's recognizer, fitted on at most `per_char` letters of each character (a-z,
+    A-Z) of `items`, rendered as synthesis would; None with fewer than two characters."""
+    letters = [p for p in items if p.char in legibility.LETTERS]
+    if len({p.char.lower() for p in letters}) < 2:
+        return None
+    rng = np.random.default_rng(0 if random_state is None else random_state)
+    chars = np.array([p.char for p in letters])
+    keep = np.concatenate(
+        [rng.permutation(np.flatnonzero(chars == c))[:per_char] for c in np.unique(chars)]
+    )
+    chosen = [letters[i] for i in np.sort(keep)]
+    return legibility.fit_recognizer(render_all(chosen), random_state)
+
+
+def vet(
+    model: CharacterModel,
+    reader: legibility.Recognizer,
+    per_anchor: int = PER_ANCHOR,
+    floor: float = FLOOR,
+    random_state: int | None = 0,
+) -> GuardReport | None:
+    """Weigh `model`'s anchors by how often `reader` reads their letters as the character
+    (sets `model.anchors_[S].weight`); None when the reader cannot judge this character."""
+    char = model.char_
+    if char.lower() not in {c.lower() for c in reader.classes_}:
+        return None
+    seed = 0 if random_state is None else random_state
+    units, read = [], []
+    for S in sorted(model.anchors_):
+        usable = usable_anchors(model, S)
+        if not len(usable):
+            continue
+        u = np.repeat(usable, per_anchor)
+        ok = _read_as(model, S, u, reader, seed + S)
+        units.append((S, usable, u, ok))
+        read.append(ok)
+    if not units:
+        return None
+    before = float(np.concatenate(read).mean())
+    ruled_out, total, after_num, after_den = 0, 0, 0.0, 0.0
+    for S, usable, u, ok in units:
+        A = len(model.anchors_[S].member)
+        share = np.bincount(u, weights=ok, minlength=A) / np.maximum(np.bincount(u, minlength=A), 1)
+        weight = np.zeros(A)
+        weight[usable] = np.where(share[usable] >= floor, share[usable], 0.0)
+        if not weight.sum() > 0:
+            weight = None  # the reader rules out every anchor: it cannot judge these
+        else:
+            ruled_out += int((weight[usable] == 0).sum())
+            w = weight[usable] / weight[usable].sum()
+            after_num += float((w * share[usable]).sum()) * len(usable)
+            after_den += len(usable)
+        total += len(usable)
+        model.anchors_[S] = replace(model.anchors_[S], weight=weight)
+    after = after_num / after_den if after_den else before
+    return GuardReport(char, total, ruled_out, before, after)
+
+
+def guard_models(
+    models: Mapping[str, CharacterModel],
+    reader_items: Sequence[Prepared],
+    random_state: int | None = 0,
+) -> dict[str, GuardReport]:
+    """Vet every kinematic model with one recognizer fitted on `reader_items`."""
+    if not any(m.anchors_ for m in models.values()):
+        return {}
+    reader = fit_reader(reader_items, random_state=random_state)
+    if reader is None:
+        return {}
+    reports = {c: vet(m, reader, random_state=random_state) for c, m in models.items()}
+    return {c: r for c, r in reports.items() if r is not None}
+
+
+def _read_as(
+    model: CharacterModel, S: int, units: np.ndarray, reader: legibility.Recognizer, seed: int
+) -> np.ndarray:
+    """(len(units),) 1.0 where the reader reads the letter drawn from that anchor as the
+    model's character (case folded), else 0.0."""
+    samples = [
+        trajectory_sample(
+            place(model.char_, d.strokes, d.durations, d.scale_mm or model.scale_mm_),
+            model.char_,
+            str(k),
+        )
+        for k, d in enumerate(draw_from_anchors(model, S, units, seed))
+    ]
+    prepared, _ = prepare_all(samples)
+    ok = np.zeros(len(units))
+    if prepared:
+        reading = legibility.read(reader, prepared)
+        ok[[int(p.sample_id) for p in prepared]] = reading.correct_casefold
+    return ok
