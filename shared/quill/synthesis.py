@@ -39,6 +39,7 @@ from quill.deformities import (
     linear_map,
     normalize,
 )
+from quill.estimator import LeafDensity, MemberDensity
 from quill.kinematic_model import StrokeKinematics, timing_scale
 from quill.messages.trajectory import Trajectory
 from quill.placement import place
@@ -322,7 +323,7 @@ def _draw_kinematic(
         units = _anchor_units(anchors, usable, n, rng)
     eps = rng.standard_normal((n, kins[0].factor.shape[2]))
     T = np.maximum(0.05, rng.normal(anchors.duration_mean[units], 0.1 * anchors.duration_sd[units]))
-    lam = getattr(model.models_[S], "reg_covar", 1e-2)
+    lam = model.models_[S].reg_covar
     out = []
     for j, kin in enumerate(kins):
         params, start = sample_features(kin, units, rng, noise, timing_noise, eps)
@@ -343,12 +344,11 @@ def _draw_kinematic(
     return out, anchors.scale[units]
 
 
-def _leaf_covs(est, S: int, leaves: np.ndarray) -> np.ndarray:
+def _leaf_covs(est: LeafDensity, S: int, leaves: np.ndarray) -> np.ndarray:
     """(B, S, 100, 2, 2) marginal x-y covariance of the drawn leaves (+ lam I); models
     without leaves give lam I."""
-    lam = getattr(est, "reg_covar", 1e-2)
-    out = np.broadcast_to(lam * np.eye(2), (len(leaves), S, N_GRID, 2, 2)).copy()
-    if not hasattr(est, "leaves_"):
+    out = np.broadcast_to(est.reg_covar * np.eye(2), (len(leaves), S, N_GRID, 2, 2)).copy()
+    if not isinstance(est, MemberDensity):
         return out
     for k in np.unique(leaves).tolist():
         F = est.leaves_[k].factor.reshape(S, 2, N_GRID, -1)  # per stroke: x-block, y-block
