@@ -1,102 +1,177 @@
-"""`quill` command line: one entry point; each command group lives in its own module.
+"""`quill` command line: one entry point; each command lives in a module of `quill.commands`.
 
-A command module exposes `register(subparsers)` and sets `func=` on each parser it adds.
-A benchmark module exposes `run(args) -> Iterable[dict]` (one JSON line per dict).
+The commands are listed in `COMMANDS` with the module that defines them (an `app`, a
+`typer.Typer`) and a one-line summary; a module is imported only when its command runs or
+shows its help (`quill.commands.lazy`), so `quill --help` stays fast while command modules
+import what they need at top level. This app layer (`quill.cli`, `quill.commands.*`,
+`quill.bench.*`) is the only code that imports `quill_services`.
+
+Errors: a bad option is one line on stderr and exit 2; a `QuillError` (and a configuration
+error) one line and its exit code; anything unexpected one line and exit 70
+(`QUILL_TRACEBACK=1` shows the traceback instead). Never a traceback by default.
 """
 
 from __future__ import annotations
 
-import argparse
-import importlib
-import json
 import os
 import sys
-from collections.abc import Iterable
+from importlib import metadata
+from typing import Annotated
 
-COMMAND_MODULES = (
-    "quill.commands.data",
-    "quill.commands.learn",
-    "quill.commands.demo",
-    "quill.commands.eval",
-    "quill_services.controller.cli",
-    "quill_services.recorder.cli",
-    "quill.commands.services",
-    "quill.transport",
-)
+import typer
 
-BENCHES = {
-    "learn": "quill.bench.learn",
-    "lognormal": "quill.bench.lognormal",
-    "synth": "quill.bench.synth",
-    "eval": "quill.bench.eval",
-    "services": "quill.bench.services",
-    "controller": "quill_services.controller.bench",
-    "recorder": "quill_services.recorder.bench",
+from quill.commands.lazy import LazyCommand, LazyGroup
+from quill.commands.output import CommandError, setup_logging
+from quill.errors import QuillError
+
+__all__ = ["COMMANDS", "DISTRIBUTION", "app", "main", "version"]
+
+DISTRIBUTION = "quill-handwriting"
+
+_C = "quill.commands."
+COMMANDS: dict[str, LazyCommand] = {
+    "demo": LazyCommand(
+        _C + "demo",
+        "the main job: train/load, services up, synthesize, the arm writes, a recording "
+        "and a picture",
+    ),
+    "data": LazyCommand(_C + "data", "inspect or fetch handwriting data"),
+    "train": LazyCommand(_C + "learn", "learn one model per character and save snapshots"),
+    "sample": LazyCommand(_C + "learn", "synthesize letters from a model folder"),
+    "eval": LazyCommand(
+        _C + "eval",
+        "measure human-likeness: 5-choice judge, C2ST, legibility, diversity, kinematics",
+    ),
+    "up": LazyCommand(
+        _C + "services", "every service as its own process, embedded; Ctrl-C stops all"
+    ),
+    "learner": LazyCommand(_C + "services", "run the learner service in the foreground"),
+    "synthesizer": LazyCommand(_C + "services", "run the synthesizer service in the foreground"),
+    "controller": LazyCommand(
+        _C + "controller", "run the controller service (simulated Baxter arm)"
+    ),
+    "recorder": LazyCommand(_C + "recorder", "run the recorder service (or --control it)"),
+    "synth": LazyCommand(_C + "clients", "ask the running synthesizer for letters"),
+    "teach": LazyCommand(_C + "clients", "send a demonstration to the running learner"),
+    "write": LazyCommand(
+        _C + "controller", "synthesize a letter (optionally deformed) and have the arm write it"
+    ),
+    "write-file": LazyCommand(
+        _C + "controller",
+        "write a Trajectory JSON with the simulated arm; save the result JSON and pictures",
+    ),
+    "recordings": LazyCommand(_C + "recorder", "list, inspect and repair MCAP recordings"),
+    "replay": LazyCommand(_C + "recorder", "republish a recording with its original timing"),
+    "export": LazyCommand(_C + "recorder", "draw the letters and ink of a recording"),
+    "router": LazyCommand(_C + "router", "run a zenoh router (where no zenohd exists)"),
+    "bench": LazyCommand(_C + "bench", "measure figures; prints JSON lines with --json"),
 }
 
 
-def _bench(args: argparse.Namespace) -> int:
-    if args.name not in BENCHES:
-        print(
-            f"unknown benchmark {args.name!r}; choose one of {', '.join(BENCHES)}", file=sys.stderr
-        )
-        return 2
+class QuillGroup(LazyGroup):
+    """The root group: the commands of `COMMANDS`, imported on first use."""
+
+    lazy = COMMANDS
+
+
+def version() -> str:
+    """The installed version of the `quill-handwriting` distribution."""
     try:
-        module = importlib.import_module(BENCHES[args.name])
-    except ModuleNotFoundError as exc:
-        print(f"benchmark {args.name!r} is not available in this build ({exc})", file=sys.stderr)
-        return 2
-    rows: Iterable[dict] = module.run(args)
-    for row in rows:
-        row = {"bench": args.name, **row}
-        if args.json:
-            print(json.dumps(row), flush=True)
-        else:
-            extra = {k: v for k, v in row.items() if k not in ("bench", "metric", "value", "unit")}
-            print(f"{row['metric']:<32} {row['value']!s:>14} {row.get('unit', ''):<6} {extra}")
-    return 0
+        return metadata.version(DISTRIBUTION)
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed)"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="quill", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name and name.startswith(exc.name):
-                continue  # that part of quill is not built yet
-            raise
-        module.register(sub)
-    bench = sub.add_parser("bench", help="measure figures; prints JSON lines with --json")
-    bench.add_argument("name", help=f"one of: {', '.join(BENCHES)}")
-    bench.add_argument("--json", action="store_true", help="one JSON object per line")
-    bench.add_argument("--data", nargs="+", default=None, help="data paths (default QUILL_DATA)")
-    bench.add_argument("--quick", action="store_true", help="smaller sizes, for smoke tests")
-    bench.set_defaults(func=_bench)
-    return parser
+def _print_version(value: bool) -> None:
+    if value:
+        sys.stdout.write(f"quill {version()}\n")
+        raise typer.Exit(0)
+
+
+app = typer.Typer(
+    cls=QuillGroup,
+    name="quill",
+    help="quill: learn handwriting from pen recordings, synthesize letters (optionally "
+    "deformed), and have a simulated Baxter arm write them.",
+    rich_markup_mode="rich",
+    context_settings={"help_option_names": ["-h", "--help"]},
+    add_completion=True,
+)
+
+
+@app.callback()
+def _root(
+    verbose: Annotated[
+        int,
+        typer.Option(
+            "--verbose", "-v", count=True, help="more log output: -v info, -vv debug (on stderr)"
+        ),
+    ] = 0,
+    _version: Annotated[
+        bool,
+        typer.Option(
+            "--version",
+            callback=_print_version,
+            is_eager=True,
+            help=f"print the version of {DISTRIBUTION} and exit",
+        ),
+    ] = False,
+) -> None:
+    setup_logging(verbose)
+
+
+def _command_name(state: dict) -> str:
+    return state.get("command") or "quill"
+
+
+def _is_config_error(exc: Exception) -> bool:
+    """A `quill.config.ConfigError` (if quill.config was imported, it can have raised one;
+    not importing it here keeps `quill --help` from loading pydantic and yaml)."""
+    config = sys.modules.get("quill.config")
+    return config is not None and isinstance(exc, config.ConfigError)
+
+
+def _one_line(text: str, limit: int = 500) -> str:
+    return " ".join(str(text).split())[:limit]
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run one command. A bad input is one line on stderr and a non-zero exit, never a
-    traceback: commands report what they know; a configuration error or an unexpected
-    exception is caught here (QUILL_TRACEBACK=1 shows where the latter came from)."""
-    from quill.config import ConfigError
-
-    args = build_parser().parse_args(argv)
+    """Run one command; its exit status. Errors are one line on stderr (see module doc)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args:
+        args = ["--help"]
+    state: dict = {}
+    command = typer.main.get_command(app)
     try:
-        return int(args.func(args) or 0)
+        rv = command.main(args=args, prog_name="quill", obj=state, standalone_mode=False)
+    except typer.Exit as exc:
+        return exc.exit_code
+    except typer.Abort:
+        return 130
     except KeyboardInterrupt:
         return 130
-    except ConfigError as exc:
-        print(f"quill: {exc}", file=sys.stderr)
-        return 2
+    except CommandError as exc:
+        sys.stderr.write(f"{_command_name(state)}: error: {exc.message}\n")
+        return exc.exit_code
+    except typer.TyperException as exc:  # click's usage errors: a bad option, a missing value
+        ctx = getattr(exc, "ctx", None)
+        where = ctx.command_path if ctx is not None else _command_name(state)
+        hint = f" (see {where} --help)" if ctx is not None else ""
+        sys.stderr.write(f"{where}: error: {_one_line(exc.format_message())}{hint}\n")
+        return int(getattr(exc, "exit_code", 2) or 2)
+    except QuillError as exc:
+        sys.stderr.write(f"{_command_name(state)}: error: {_one_line(exc)}\n")
+        return int(getattr(exc, "exit_code", 1))
     except Exception as exc:
+        if _is_config_error(exc):
+            sys.stderr.write(f"{_command_name(state)}: error: {_one_line(exc)}\n")
+            return 2
         if os.environ.get("QUILL_TRACEBACK"):
             raise
-        text = " ".join(f"{type(exc).__name__}: {exc}".split())[:500]
-        print(f"quill {args.command}: internal error: {text}", file=sys.stderr)
+        text = _one_line(f"{type(exc).__name__}: {exc}")
+        sys.stderr.write(f"{_command_name(state)}: internal error: {text}\n")
         return 70
+    return int(rv or 0) if isinstance(rv, int | bool | None) else 0
 
 
 if __name__ == "__main__":

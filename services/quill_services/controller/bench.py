@@ -24,13 +24,12 @@ force and peak deviation (means over letters), the median across-path stiffness 
 
 from __future__ import annotations
 
-import argparse
 import platform
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-from quill.bench.common import row
+from quill.benchmark import BenchOptions, row
 from quill.datasets import default_data_paths
 from quill.messages.controller import Placement
 from quill.messages.trajectory import Trajectory
@@ -153,7 +152,7 @@ RATIOS = (
 )
 
 
-def run(args: argparse.Namespace) -> Iterator[dict]:
+def run(args: BenchOptions) -> Iterator[dict]:
     """Yield one row per metric and mode (and the learned/fixed ink RMS ratio)."""
     quick = bool(getattr(args, "quick", False))
     letters = bench_letters(

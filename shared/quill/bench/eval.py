@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 from collections.abc import Iterator
 
-from quill.bench.common import load_by_source
-from quill.bench.common import row as _row
+from quill.benchmark import load_by_source
+from quill.benchmark import row as _row
 
 
 def row(metric: str, value, unit: str = "", **extra) -> dict:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import platform
 import time
 from collections.abc import Iterator
@@ -10,7 +9,7 @@ from collections.abc import Iterator
 import numpy as np
 from rich.progress import track
 
-from quill.bench.common import best_time, load_by_source, row
+from quill.benchmark import BenchOptions, best_time, load_by_source, row
 from quill.character_model import CharacterModel
 from quill.preprocessing import prepare_all, writer_split
 from quill.training import by_char, train_prepared
@@ -33,7 +32,7 @@ def _heldout(groups, train_w, test_w, estimators, progress) -> dict[str, dict[st
     return out
 
 
-def run(args: argparse.Namespace) -> Iterator[dict]:
+def run(args: BenchOptions) -> Iterator[dict]:
     quick = getattr(args, "quick", False)
     data = load_by_source(args.data)
     info = {"machine": platform.processor() or platform.machine()}

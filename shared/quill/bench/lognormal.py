@@ -11,7 +11,6 @@ component was found), so shares and quantiles are over all sampled strokes.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from collections import Counter
@@ -22,7 +21,7 @@ from rich.console import Console
 from rich.progress import Progress
 from scipy.ndimage import gaussian_filter1d
 
-from quill.bench.common import load_by_source, row
+from quill.benchmark import BenchOptions, load_by_source, row
 from quill.extraction import MIN_POINTS, Fit, extract
 from quill.preprocessing import prepare_all, stroke_points
 from quill.samples import Sample
@@ -108,7 +107,7 @@ def _missing_rows(name: str, why: str) -> Iterator[dict]:
     yield {"metric": f"fail_share_{name}", "value": None, "unit": "", "n": 0, "note": why}
 
 
-def run(args: argparse.Namespace) -> Iterator[dict]:
+def run(args: BenchOptions) -> Iterator[dict]:
     """Extract a fixed random sample of real strokes per dataset; one row per figure."""
     n = QUICK_STROKES if getattr(args, "quick", False) else STROKES
     data = load_by_source(getattr(args, "data", None))

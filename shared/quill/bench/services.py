@@ -10,7 +10,6 @@ characters into a temporary model folder first.
 
 from __future__ import annotations
 
-import argparse
 import os
 import shutil
 import signal
@@ -24,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from quill.bench.common import row
+from quill.benchmark import BenchOptions, row
 from quill.ports import free_port_range
 
 CHARS, CHARS_QUICK = "abc", "ab"
@@ -279,7 +278,7 @@ def _rtt_rows(quill, n: int, suffix: str, inproc_p50: float) -> Iterator[dict]:
     yield row(f"synth_error_rtt_p50_ms{suffix}", e50, "ms", n=len(refused), p99_ms=round(e99, 3))
 
 
-def run(args: argparse.Namespace) -> Iterator[dict]:
+def run(args: BenchOptions) -> Iterator[dict]:
     from quill.client import QuillClient
     from quill.config import load_settings
 

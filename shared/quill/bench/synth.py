@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections.abc import Iterator
 
 import numpy as np
 from scipy import stats
 
-from quill.bench.common import best_time, load_by_source, row
+from quill.benchmark import BenchOptions, best_time, load_by_source, row
 from quill.character_model import CharacterModel
 from quill.deformities import KINDS, Deformity
 from quill.deformity_measures import SWEEP_SIGN, measure
@@ -41,7 +40,7 @@ def _spearman(model: CharacterModel, kind: str, seeds) -> tuple[float, float]:
     return float(np.nanmedian(rhos)), float(np.median(top))
 
 
-def run(args: argparse.Namespace) -> Iterator[dict]:
+def run(args: BenchOptions) -> Iterator[dict]:
     quick = getattr(args, "quick", False)
     data = load_by_source(args.data)
     n_demo = 30 if quick else 100

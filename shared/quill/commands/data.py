@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
-import argparse
 import hashlib
-import sys
 import urllib.request
 from collections import Counter
 from pathlib import Path
+from typing import Annotated
 
-from rich.console import Console
+import typer
+from rich.progress import DownloadColumn, Progress
 from rich.table import Table
 
+from quill.commands.lazy import command_app
+from quill.commands.options import DataOption, ForceOption, refuse_overwrite
+from quill.commands.output import fail, say, show
 from quill.datasets import NoDataError, load_paths
 from quill.samples import DataFormatError
 
@@ -20,21 +23,12 @@ UJI_V2_URL = (
     "ujipenchars2.txt"
 )
 
-
-def register(sub: argparse._SubParsersAction) -> None:
-    data = sub.add_parser("data", help="inspect or fetch handwriting data")
-    dsub = data.add_subparsers(dest="data_command", required=True)
-    stats = dsub.add_parser("stats", help="what was loaded, what was skipped and why")
-    stats.add_argument("--data", nargs="+", default=None, help="files or folders (QUILL_DATA)")
-    stats.add_argument("--no-cache", action="store_true", help="re-parse, ignore the cache")
-    stats.set_defaults(func=cmd_stats)
-    fetch = dsub.add_parser("fetch", help="download UJI Pen Characters v2 (needs a network)")
-    fetch.add_argument("--out", default="data", help="folder to write ujipenchars2.txt into")
-    fetch.add_argument("--sha256", default=None, help="expected checksum of the file")
-    fetch.set_defaults(func=cmd_fetch)
+app = command_app()
+data = command_app(help="Inspect or fetch handwriting data.")
+app.add_typer(data, name="data")
 
 
-def _table(title: str, counts: Counter, cols: int = 1) -> Table:
+def _table(title: str, counts: Counter) -> Table:
     t = Table(title=title)
     t.add_column("key")
     t.add_column("count", justify="right")
@@ -43,33 +37,47 @@ def _table(title: str, counts: Counter, cols: int = 1) -> Table:
     return t
 
 
-def cmd_stats(args: argparse.Namespace) -> int:
-    console = Console()
+@data.command()
+def stats(
+    data: DataOption = None,
+    no_cache: Annotated[
+        bool, typer.Option("--no-cache", help="re-parse the files, ignore the parse cache")
+    ] = False,
+) -> None:
+    """What was loaded, what was skipped and why: counts per source, character and writer."""
     try:
-        res = load_paths(args.data, use_cache=not args.no_cache)
+        res = load_paths(data, use_cache=not no_cache)
     except (NoDataError, OSError, DataFormatError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        fail(str(exc))
     s = res.samples
-    console.print(f"[bold]{len(s)} samples kept, {len(res.skipped)} skipped[/bold]")
-    console.print(_table("per source", Counter(x.source for x in s)))
-    console.print(_table("per character", Counter(x.char for x in s)))
+    say(f"{len(s)} samples kept, {len(res.skipped)} skipped")
+    show(_table("per source", Counter(x.source for x in s)))
+    show(_table("per character", Counter(x.char for x in s)))
     by_writer = Counter(x.writer for x in s)
-    console.print(
+    say(
         f"{len(by_writer)} writers; samples per writer: "
         f"min {min(by_writer.values(), default=0)}, "
         f"max {max(by_writer.values(), default=0)}"
     )
-    console.print(_table("per writer", by_writer))
-    console.print(_table("skipped, by reason", res.skip_counts()))
-    return 0
+    show(_table("per writer", by_writer))
+    show(_table("skipped, by reason", res.skip_counts()))
 
 
-def cmd_fetch(args: argparse.Namespace) -> int:
-    out = Path(args.out) / "ujipenchars2.txt"
+@data.command()
+def fetch(
+    out: Annotated[
+        Path,
+        typer.Option("--out", "-o", metavar="DIR", help="folder to write ujipenchars2.txt into"),
+    ] = Path("data"),
+    sha256: Annotated[
+        str | None, typer.Option("--sha256", help="expected SHA-256 checksum of the file")
+    ] = None,
+    force: ForceOption = False,
+) -> None:
+    """Download UJI Pen Characters v2 (needs a network)."""
+    target = out / "ujipenchars2.txt"
+    refuse_overwrite(target, force=force)
     try:
-        from rich.progress import DownloadColumn, Progress
-
         with urllib.request.urlopen(UJI_V2_URL, timeout=20) as resp:
             total = int(resp.headers.get("Content-Length") or 0) or None
             h, chunks = hashlib.sha256(), []
@@ -80,19 +88,15 @@ def cmd_fetch(args: argparse.Namespace) -> int:
                     chunks.append(chunk)
                     bar.advance(task, len(chunk))
     except OSError as exc:
-        print(
-            f"error: cannot download UJI v2 ({exc}). Without a network, copy "
+        fail(
+            f"cannot download UJI v2 ({exc}). Without a network, copy "
             f"ujipenchars2.txt (from {UJI_V2_URL}) to a folder and set QUILL_DATA to it, "
-            f"or point QUILL_DATA at UJI v1 / UNIPEN copies such as ../shared/data.",
-            file=sys.stderr,
+            f"or point QUILL_DATA at UJI v1 / UNIPEN copies such as ../shared/data."
         )
-        return 2
     digest = h.hexdigest()
-    if args.sha256 and digest != args.sha256.lower():
-        print(f"error: checksum mismatch: got {digest}, expected {args.sha256}", file=sys.stderr)
-        return 2
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_bytes(b"".join(chunks))
-    n = len(load_paths([out]).samples)
-    print(f"wrote {out} ({n} samples, sha256 {digest}); export QUILL_DATA={out.parent}")
-    return 0
+    if sha256 and digest != sha256.lower():
+        fail(f"checksum mismatch: got {digest}, expected {sha256}")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_bytes(b"".join(chunks))
+    n = len(load_paths([target]).samples)
+    say(f"wrote {target} ({n} samples, sha256 {digest}); export QUILL_DATA={target.parent}")

@@ -9,11 +9,35 @@
 
 from __future__ import annotations
 
-import argparse
 import os
-import sys
 import time
 from pathlib import Path
+
+import numpy as np
+import typer
+from mcap.reader import make_reader
+
+from quill import keys, model_store
+from quill.client import QuillClient
+from quill.commands.lazy import command_app
+from quill.commands.options import (
+    CharsOption,
+    DataOption,
+    ForceOption,
+    ModelOption,
+    OutDirOption,
+    SeedOption,
+    refuse_overwrite,
+)
+from quill.commands.options import model_dir as resolve_model_dir
+from quill.commands.output import fail, say
+from quill.commands.services import Fleet, watch_services
+from quill.datasets import NoDataError, load_paths
+from quill.messages.controller import Placement, WriteRequest, WriteResult
+from quill.messages.recorder import RecorderControl, RecorderStatus
+from quill.plotting import grid, sample_xy, trajectory_xy
+from quill.training import select, train
+from quill.transport import request
 
 DEMO_CHARS = "abdeg"
 DEFORMED = (
@@ -28,28 +52,11 @@ HEIGHT_MM = 30.0
 MAX_PER_CHAR = 200  # demonstrations per demo letter (UNIPEN has ~1,500 of each)
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    de = sub.add_parser(
-        "demo",
-        help="the main job: train/load, services up, synthesize, the arm "
-        "writes, a recording and a picture",
-    )
-    de.add_argument("--data", nargs="+", default=None, help="files or folders (QUILL_DATA)")
-    de.add_argument("--models", default=os.environ.get("QUILL_MODEL_DIR", "models"))
-    de.add_argument("--out", default="out/demo", help="folder for pictures, results, recording")
-    de.add_argument("--chars", default=DEMO_CHARS, help=f"letters to show (default {DEMO_CHARS})")
-    de.add_argument("--seed", type=int, default=7)
-    de.set_defaults(func=cmd_demo)
-
-
 def _say(msg: str) -> None:
-    print(f"demo: {msg}", flush=True)
+    say(f"demo: {msg}")
 
 
 def _train_missing(samples, chars: str, model_dir: Path) -> None:
-    from quill import model_store
-    from quill.training import select, train
-
     have, _ = model_store.load_dir(model_dir)
     todo = "".join(c for c in chars if c not in have or not have[c].model.kinematics_)
     if todo:
@@ -61,8 +68,6 @@ def _train_missing(samples, chars: str, model_dir: Path) -> None:
 
 def _subset(samples, n: int, seed: int = 0):
     """At most n samples per character, drawn reproducibly (keeps the demo's training short)."""
-    import numpy as np
-
     rng = np.random.default_rng(seed)
     out = []
     for char in sorted({s.char for s in samples}):
@@ -73,8 +78,6 @@ def _subset(samples, n: int, seed: int = 0):
 
 
 def _start(fleet, model_dir: Path, rec_dir: Path, timeout: float = 120.0) -> None:
-    from quill.commands.services import watch_services
-
     os.environ["QUILL_MODEL_DIR"] = str(model_dir)
     os.environ["QUILL_RECORDINGS_DIR"] = str(rec_dir)
     for name in SERVICES:
@@ -106,20 +109,12 @@ def _wait_models(client, chars: str, timeout: float = 60.0) -> dict:
 
 
 def _write(client, traj, slot: int):
-    from quill import keys
-    from quill.messages.controller import Placement, WriteRequest, WriteResult
-    from quill.transport import request
-
     place = Placement(x_mm=12.0 + 50.0 * (slot % 4), y_mm=88.0 - 70.0 * (slot // 4 % 2))
     req = WriteRequest(request_id=f"demo-{slot}", trajectory=traj, placement=place)
     return request(client.session, keys.controller("write"), req, WriteResult, timeout=300.0)
 
 
 def _recording(client) -> str:
-    from quill import keys
-    from quill.messages.recorder import RecorderControl, RecorderStatus
-    from quill.transport import request
-
     st = request(
         client.session,
         keys.RECORDER_CONTROL,
@@ -131,41 +126,49 @@ def _recording(client) -> str:
 
 
 def _read_back(path: str) -> tuple[int, int]:
-    from mcap.reader import make_reader
-
     with open(path, "rb") as fh:
         summary = make_reader(fh).get_summary()
     stats = summary.statistics if summary else None
     return (stats.message_count, len(summary.channels)) if stats else (0, 0)
 
 
-def cmd_demo(args: argparse.Namespace) -> int:
-    from quill.client import QuillClient
-    from quill.commands.services import Fleet
-    from quill.datasets import NoDataError, load_paths
-    from quill.plotting import grid, sample_xy, trajectory_xy
+app = command_app()
 
-    out, model_dir = Path(args.out), Path(args.models)
+
+@app.command()
+def demo(
+    data: DataOption = None,
+    models: ModelOption = None,
+    out: OutDirOption = Path("out/demo"),
+    chars: CharsOption = DEMO_CHARS,
+    seed: SeedOption = 7,
+    force: ForceOption = False,
+) -> None:
+    """The main job, end to end through the running services: train (or load) a model per
+    letter, start the four services, synthesize natural and deformed letters, have the
+    simulated arm write them, read the recording back and draw everything to OUT/demo.png."""
+    model_dir = resolve_model_dir(models)
+    refuse_overwrite(out / "demo.png", force=force)
+    seed = 7 if seed is None else seed
     try:
-        samples = load_paths(args.data).samples
+        samples = load_paths(data).samples
     except (NoDataError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        fail(str(exc))
     # The paper's data (UJI) when it is there: mixing datasets mixes pen resolutions and styles.
     samples = [s for s in samples if s.source.startswith("uji")] or samples
-    chars = "".join(c for c in args.chars if any(s.char == c for s in samples))
+    wanted = chars or DEMO_CHARS
+    chars = "".join(c for c in wanted if any(s.char == c for s in samples))
     if not chars:
-        print(f"error: the data has none of {args.chars!r}", file=sys.stderr)
-        return 2
+        fail(f"the data has none of {wanted!r}")
     _train_missing(samples, chars, model_dir)
     fleet = Fleet()
     try:
         _start(fleet, model_dir.resolve(), (out / "recordings").resolve())
         with QuillClient() as client:
             _wait_models(client, chars)
-            natural = [client.synthesize(c, seed=args.seed, height_mm=HEIGHT_MM)[0] for c in chars]
+            natural = [client.synthesize(c, seed=seed, height_mm=HEIGHT_MM)[0] for c in chars]
             deformed = [
-                client.synthesize(c, deform={k: a}, seed=args.seed, height_mm=HEIGHT_MM)[0]
+                client.synthesize(c, deform={k: a}, seed=seed, height_mm=HEIGHT_MM)[0]
                 for c, (k, a) in zip(chars, DEFORMED * len(chars), strict=False)
             ]
             _say(f"synthesized {len(natural)} natural and {len(deformed)} deformed letters")
@@ -179,8 +182,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
                 )
             rec = _recording(client)
     except Exception as exc:  # noqa: BLE001 - report, then stop every service
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+        fail(str(exc), exit_code=1)
     finally:
         fleet.stop()
     n_msgs, n_channels = _read_back(rec) if rec else (0, 0)
@@ -188,8 +190,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
     human = [sample_xy(next(s for s in samples if s.char == c)) for c in chars]
 
     def ink(res):
-        import numpy as np
-
         return [np.column_stack([s.x, s.y]) for s in res.ink] or [np.zeros((2, 2))]
 
     n = len(chars)
@@ -209,4 +209,5 @@ def cmd_demo(args: argparse.Namespace) -> int:
     )
     ok = sum(r.ok for r in results)
     _say(f"{ok}/{len(results)} letters written; picture {path}")
-    return 0 if ok == len(results) and n_msgs > 0 else 1
+    if ok < len(results) or n_msgs == 0:
+        raise typer.Exit(1)

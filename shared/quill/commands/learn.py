@@ -2,150 +2,184 @@
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 import time
 from pathlib import Path
+from typing import Annotated, Literal
 
+import typer
+
+from quill import model_store
+from quill.commands.lazy import command_app
+from quill.commands.options import (
+    CharsOption,
+    CountOption,
+    DataOption,
+    DeformOption,
+    ForceOption,
+    HeightOption,
+    ModelOption,
+    NEstimatorsOption,
+    NoKinematicsOption,
+    OutFileOption,
+    SeedOption,
+    deform_text,
+    model_dir,
+    refuse_overwrite,
+)
+from quill.commands.output import emit, fail, say, warn
 from quill.datasets import NoDataError, load_paths
+from quill.deformities import KINDS, Deformity, normalize
+from quill.plotting import grid, speed_overlay, trajectory_xy
 from quill.samples import DataFormatError
+from quill.synthesis import draw, synthesize
+from quill.training import select, train
 
-# Heavy modules (scikit-learn, matplotlib) are imported inside the commands: `quill --help`
-# and the other commands stay fast.
-
-
-def register(sub: argparse._SubParsersAction) -> None:
-    tr = sub.add_parser("train", help="learn one model per character and save snapshots")
-    tr.add_argument("--data", nargs="+", default=None, help="files or folders (QUILL_DATA)")
-    tr.add_argument("--chars", default=None, help="characters to train, e.g. abc (default all)")
-    tr.add_argument("--writers", nargs="+", default=None, help="writer ids to train on")
-    tr.add_argument("--out", required=True, help="model folder")
-    tr.add_argument("--estimator", default="ensemble", choices=["ensemble", "single", "gmm"])
-    tr.add_argument("--splitter", default="random", choices=["random", "entropy"])
-    tr.add_argument("--n-estimators", type=int, default=30, help="trees M")
-    tr.add_argument("--max-depth", type=int, default=3)
-    tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument(
-        "--no-kinematics",
-        action="store_true",
-        help="skip the sigma-lognormal stage (faster; no deformities)",
-    )
-    tr.set_defaults(func=cmd_train)
-
-    sa = sub.add_parser("sample", help="synthesize letters from a model folder")
-    sa.add_argument("--model", required=True, help="model folder written by `quill train`")
-    sa.add_argument("--char", required=True)
-    sa.add_argument("--count", type=int, default=1)
-    sa.add_argument("--seed", type=int, default=None)
-    sa.add_argument(
-        "--deform",
-        action="append",
-        default=[],
-        metavar="KIND=AMOUNT",
-        help="a named deformity, e.g. slant=0.6 (repeatable)",
-    )
-    sa.add_argument("--height-mm", type=float, default=None, help="letter height in mm")
-    sa.add_argument(
-        "--overlay",
-        action="store_true",
-        help="png/svg: add the speed profile and the fitted lognormal components",
-    )
-    sa.add_argument(
-        "--sweep",
-        action="store_true",
-        help="png/svg: one row per deformity kind, from natural to strongly deformed",
-    )
-    sa.add_argument("--format", choices=["json", "png", "svg"], default="json")
-    sa.add_argument("--out", default=None, help="file to write (default stdout for json)")
-    sa.set_defaults(func=cmd_sample)
+app = command_app()
 
 
-def _err(msg: str) -> int:
-    print(f"error: {msg}", file=sys.stderr)
-    return 2
-
-
-def cmd_train(args: argparse.Namespace) -> int:
-    from quill import model_store
-    from quill.training import select, train
-
-    out_dir = Path(args.out)
-    if out_dir.exists() and not out_dir.is_dir():
-        return _err(f"--out {out_dir}: is a file; give a folder for the model snapshots")
+@app.command("train")
+def train_command(
+    out: Annotated[
+        Path,
+        typer.Option("--out", "-o", metavar="DIR", help="model folder to write the snapshots into"),
+    ],
+    data: DataOption = None,
+    chars: CharsOption = None,
+    writers: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--writers",
+            metavar="ID",
+            show_default=False,
+            help="writer ids to train on (default all)",
+        ),
+    ] = None,
+    estimator: Annotated[
+        Literal["ensemble", "single", "gmm"],
+        typer.Option("--estimator", help="leaf density: ensemble IOC, one tree, or a GMM"),
+    ] = "ensemble",
+    splitter: Annotated[
+        Literal["random", "entropy"],
+        typer.Option("--splitter", help="how the trees split the demonstrations"),
+    ] = "random",
+    n_estimators: NEstimatorsOption = 30,
+    max_depth: Annotated[int, typer.Option("--max-depth", min=1, help="depth of each tree")] = 3,
+    seed: SeedOption = 0,
+    no_kinematics: NoKinematicsOption = False,
+    force: ForceOption = False,
+) -> None:
+    """Learn one model per character (all in the data unless --chars) and save snapshots."""
+    if out.exists() and not out.is_dir():
+        fail(f"--out {out}: is a file; give a folder for the model snapshots")
     try:
-        res = load_paths(args.data)
+        res = load_paths(data)
     except (NoDataError, OSError, DataFormatError) as exc:
-        return _err(str(exc))
-    samples = select(res.samples, args.chars, args.writers)
+        fail(str(exc))
+    samples = select(res.samples, chars, writers)
     if not samples:
-        return _err("no samples match --chars/--writers; see `quill data stats`")
+        fail("no samples match --chars/--writers; see `quill data stats`")
+    refuse_overwrite(
+        *(out / model_store.snapshot_name(c) for c in sorted({s.char for s in samples})),
+        force=force,
+    )
     params = {
-        "estimator": args.estimator,
-        "splitter": args.splitter,
-        "n_estimators": args.n_estimators,
-        "max_depth": args.max_depth,
-        "random_state": args.seed,
-        "kinematics": not args.no_kinematics,
+        "estimator": estimator,
+        "splitter": splitter,
+        "n_estimators": n_estimators,
+        "max_depth": max_depth,
+        "random_state": seed,
+        "kinematics": not no_kinematics,
     }
     t0 = time.perf_counter()
-    out = train(samples, params)
+    result = train(samples, params)
     try:
-        for char, payload in out.snapshots.items():
-            model_store.save(out_dir, payload, char)
+        for char, payload in result.snapshots.items():
+            model_store.save(out, payload, char)
     except OSError as exc:
-        return _err(f"--out {out_dir}: cannot write the snapshots ({exc.strerror or exc})")
+        fail(f"--out {out}: cannot write the snapshots ({exc.strerror or exc})")
     dt = time.perf_counter() - t0
-    print(
-        f"trained {len(out.snapshots)} characters from {len(samples)} samples in {dt:.1f} s "
-        f"-> {args.out}"
+    say(
+        f"trained {len(result.snapshots)} characters from {len(samples)} samples in {dt:.1f} s "
+        f"-> {out}"
     )
-    for char, why in out.failed.items():
-        print(f"  skipped {char!r}: {why}", file=sys.stderr)
-    return 0 if out.snapshots else 1
+    for char, why in result.failed.items():
+        warn(f"  skipped {char!r}: {why}")
+    if not result.snapshots:
+        raise typer.Exit(1)
 
 
-def load_model(model_dir: str, char: str):
-    from quill import model_store
-
-    path = Path(model_dir) / model_store.snapshot_name(char)  # ValueError unless one char
-    if not Path(model_dir).is_dir():
-        raise FileNotFoundError(
-            f"--model {model_dir}: no such folder; train one with `quill train`"
-        )
+def load_model(folder: Path, char: str) -> model_store.LoadedModel:
+    """The snapshot of `char` in `folder`; a CommandError saying how to get it if missing."""
+    try:
+        path = folder / model_store.snapshot_name(char)
+    except ValueError as exc:  # not one character
+        fail(str(exc))
+    if not folder.is_dir():
+        fail(f"--model {folder}: no such folder; train one with `quill train`")
     if not path.exists():
-        have, _ = model_store.load_dir(Path(model_dir))
-        raise FileNotFoundError(
-            f"no model for {char!r} in {model_dir} (has: {''.join(sorted(have)) or 'none'}); "
-            f"train it with `quill train --chars {char} --out {model_dir}`"
+        have, _ = model_store.load_dir(folder)
+        fail(
+            f"no model for {char!r} in {folder} (has: {''.join(sorted(have)) or 'none'}); "
+            f"train it with `quill train --chars {char} --out {folder}`"
         )
-    return model_store.load_file(path)
-
-
-def cmd_sample(args: argparse.Namespace) -> int:
-    from quill.deformities import normalize
-
-    if args.count < 1 or args.count > 1000:
-        return _err("--count must be between 1 and 1000")
     try:
-        deform = normalize(args.deform)
-        lm = load_model(args.model, args.char)
+        return model_store.load_file(path)
     except (OSError, ValueError) as exc:  # SnapshotError is a ValueError
-        return _err(str(exc))
-    if args.format == "json":
-        return _sample_json(args, lm, deform)
-    return _sample_picture(args, lm, deform)
+        fail(str(exc))
 
 
-def _sample_json(args, lm, deform) -> int:
-    from quill.synthesis import synthesize
-
+@app.command()
+def sample(
+    char: Annotated[str, typer.Option("--char", help="the character to synthesize, e.g. a")],
+    model: ModelOption = None,
+    count: CountOption = 1,
+    seed: SeedOption = None,
+    deform: DeformOption = None,
+    height_mm: HeightOption = None,
+    overlay: Annotated[
+        bool,
+        typer.Option(
+            "--overlay", help="png/svg: add the speed profile and the fitted lognormal components"
+        ),
+    ] = False,
+    sweep: Annotated[
+        bool,
+        typer.Option(
+            "--sweep", help="png/svg: one row per deformity kind, from natural to strongly deformed"
+        ),
+    ] = False,
+    fmt: Annotated[
+        Literal["json", "png", "svg"],
+        typer.Option("--format", help="json (to stdout unless --out) or a picture"),
+    ] = "json",
+    out: OutFileOption = None,
+    force: ForceOption = False,
+) -> None:
+    """Synthesize letters from a model folder: JSON strokes or a picture (default CHAR.FORMAT)."""
     try:
-        trajs = synthesize(lm.model, args.count, args.seed, deform, args.height_mm)
+        deformities = normalize(deform or [])
     except ValueError as exc:
-        return _err(str(exc))
+        fail(str(exc))
+    lm = load_model(model_dir(model), char)
+    if fmt == "json":
+        _sample_json(lm, char, count, seed, deformities, height_mm, out, force)
+    else:
+        target = (out or Path(f"{char}.{fmt}")).with_suffix(f".{fmt}")
+        refuse_overwrite(target, force=force)
+        _sample_picture(lm, char, count, seed, deformities, height_mm, sweep, overlay, target)
+        say(f"wrote {target}")
+
+
+def _sample_json(lm, char, count, seed, deform, height_mm, out, force) -> None:
+    if out is not None:
+        refuse_overwrite(out, force=force)
+    try:
+        trajs = synthesize(lm.model, count, seed, deform, height_mm)
+    except ValueError as exc:
+        fail(str(exc))
     doc = {
-        "char": args.char,
+        "char": char,
         "model": {
             "version": lm.snapshot.version,
             "hash": lm.snapshot.hash,
@@ -158,45 +192,38 @@ def _sample_json(args, lm, deform) -> int:
         ],
     }
     text = json.dumps(doc)
-    if args.out:
-        Path(args.out).write_text(text)
+    if out is not None:
+        out.write_text(text)
     else:
-        print(text)
-    return 0
+        emit(text)
 
 
-def _sample_picture(args, lm, deform) -> int:
-    from quill.deformities import KINDS, Deformity
-    from quill.plotting import grid, speed_overlay, trajectory_xy
-    from quill.synthesis import draw, synthesize
-
-    out = Path(args.out or f"{args.char}.{args.format}").with_suffix(f".{args.format}")
-    model, label = lm.model, f"{args.char!r} v{lm.snapshot.version}"
+def _sample_picture(lm, char, count, seed, deform, height_mm, sweep, overlay, out: Path) -> None:
+    model, label = lm.model, f"{char!r} v{lm.snapshot.version}"
     try:
-        if args.sweep:
+        if sweep:
             amounts = (0.0, 0.25, 0.5, 0.75, 1.0)
             rows = [
                 (
                     k,
                     [
-                        trajectory_xy(synthesize(model, 1, args.seed or 0, [Deformity(k, a)])[0])
+                        trajectory_xy(synthesize(model, 1, seed or 0, [Deformity(k, a)])[0])
                         for a in amounts
                     ],
                 )
                 for k in KINDS
             ]
             grid(rows, out, title=f"{label}: deformity amounts 0 to 1, left to right")
-        elif args.overlay:
-            draws = draw(model, args.count, args.seed, deform)
+        elif overlay:
+            draws = draw(model, count, seed, deform)
             speed_overlay([(d.strokes, d.params, d.durations) for d in draws], out, title=label)
         else:
-            trajs = synthesize(model, args.count, args.seed, deform, args.height_mm)
+            trajs = synthesize(model, count, seed, deform, height_mm)
             grid(
-                [(args.char, [trajectory_xy(t) for t in trajs])],
+                [(char, [trajectory_xy(t) for t in trajs])],
                 out,
-                title=f"{args.count} samples of {label}" + (f", {args.deform}" if deform else ""),
+                title=f"{count} samples of {label}"
+                + (f", {deform_text(deform)}" if deform else ""),
             )
     except ValueError as exc:
-        return _err(str(exc))
-    print(f"wrote {out}")
-    return 0
+        fail(str(exc))

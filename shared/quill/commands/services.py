@@ -1,4 +1,4 @@
-"""`quill up`, `quill learner`, `quill synthesizer`, and `quill synth` / `quill teach` (clients).
+"""`quill up`, `quill learner` and `quill synthesizer`: the services as processes.
 
 `quill up` starts every service module that exists (learner, synthesizer, controller,
 recorder) as its own OS process in embedded mode, waits until each one's liveliness token is
@@ -8,10 +8,8 @@ leaving no process behind; children also get SIGTERM if `quill up` itself dies (
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import importlib.util
-import json
 import os
 import signal
 import subprocess
@@ -19,203 +17,102 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Annotated
+
+import typer
+from quill_services.learner.options import DEFAULT_MAX_PER_CHAR, LearnerOptions
+from quill_services.learner.service import run as run_learner
+from quill_services.synthesizer.options import (
+    DEFAULT_NAME,
+    DEFAULT_QUEUE,
+    DEFAULT_WORKERS,
+    SynthOptions,
+)
+from quill_services.synthesizer.service import run as run_synthesizer
+
+from quill.commands.lazy import command_app
+from quill.commands.options import (
+    CharsOption,
+    DataOption,
+    NEstimatorsOption,
+    NoKinematicsOption,
+    SeedOption,
+)
+from quill.commands.output import fail, say, service_logging, warn
+from quill.config import load_settings
+from quill.transport import open_session, watch_alive
 
 UP_SERVICES = ("learner", "synthesizer", "controller", "recorder")
 STOP_GRACE_S = 20.0
 
-
-def _err(msg: str) -> int:
-    print(f"error: {msg}", file=sys.stderr)
-    return 2
-
-
-# --- registration ------------------------------------------------------------------------
-
-
-def register(sub: argparse._SubParsersAction) -> None:
-    """Add the service and client commands (`quill router` lives in quill.transport)."""
-    from quill_services.learner.options import add_arguments as learner_arguments
-    from quill_services.synthesizer.options import add_arguments as synth_arguments
-
-    up = sub.add_parser("up", help="every service as its own process, embedded; Ctrl-C stops all")
-    up.add_argument(
-        "--services",
-        nargs="+",
-        default=None,
-        metavar="NAME",
-        help=f"subset to start (default: every one that exists of {', '.join(UP_SERVICES)})",
-    )
-    up.add_argument("--chars", default=None, help="learner: characters to model")
-    up.add_argument("--n-estimators", type=int, default=None, help="learner: trees M")
-    up.add_argument("--no-kinematics", action="store_true", help="learner: position stage only")
-    up.add_argument("--ready-timeout", type=float, default=120.0, help="seconds to come alive")
-    up.set_defaults(func=cmd_up)
-
-    learner = sub.add_parser("learner", help="run the learner service in the foreground")
-    learner_arguments(learner)
-    learner.set_defaults(func=cmd_learner)
-
-    synth = sub.add_parser("synthesizer", help="run the synthesizer service in the foreground")
-    synth_arguments(synth)
-    synth.set_defaults(func=cmd_synthesizer)
-
-    _register_clients(sub)
-
-
-def _register_clients(sub: argparse._SubParsersAction) -> None:
-    sy = sub.add_parser("synth", help="ask the running synthesizer for letters")
-    sy.add_argument("char")
-    sy.add_argument("--count", type=int, default=1)
-    sy.add_argument("--seed", type=int, default=None)
-    sy.add_argument(
-        "--deform",
-        action="append",
-        default=[],
-        metavar="KIND=AMOUNT",
-        help="a named deformity, e.g. slant=0.5 (repeatable)",
-    )
-    sy.add_argument("--height-mm", type=float, default=None)
-    sy.add_argument("--speed", type=float, default=1.0)
-    sy.add_argument("--format", choices=["json", "png"], default="json")
-    sy.add_argument("--out", default=None, help="file to write (default stdout for json)")
-    sy.add_argument("--timeout", type=float, default=15.0, help="seconds to wait for a reply")
-    sy.set_defaults(func=cmd_synth)
-
-    te = sub.add_parser("teach", help="send a demonstration to the running learner")
-    te.add_argument("char")
-    te.add_argument(
-        "--file",
-        required=True,
-        help="a Demonstration, a Trajectory, `quill sample/synth --format json` output, "
-        "or a list of strokes ({x, y[, t]} in mm)",
-    )
-    te.add_argument("--sample", type=int, default=0, help="which sample of a samples file")
-    te.add_argument("--writer", default="unknown")
-    te.add_argument("--source", default="file")
-    te.add_argument("--timeout", type=float, default=15.0)
-    te.set_defaults(func=cmd_teach)
+app = command_app()
 
 
 # --- foreground services -----------------------------------------------------------------
 
 
-def _logging() -> None:
-    import logging
-
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-
-
-def cmd_learner(args: argparse.Namespace) -> int:
-    from quill_services.learner.options import from_args
-    from quill_services.learner.service import run
-
-    from quill.config import ConfigError
-
-    _logging()
-    try:
-        return run(from_args(args))
-    except (ConfigError, ConnectionError) as exc:
-        return _err(f"learner: {exc}")
-
-
-def cmd_synthesizer(args: argparse.Namespace) -> int:
-    from quill_services.synthesizer.options import from_args
-    from quill_services.synthesizer.service import run
-
-    from quill.config import ConfigError
-
-    _logging()
-    try:
-        return run(from_args(args))
-    except (ConfigError, ConnectionError) as exc:
-        return _err(f"synthesizer: {exc}")
-
-
-# --- clients -----------------------------------------------------------------------------
-
-
-def cmd_synth(args: argparse.Namespace) -> int:
-    from quill.client import QuillClient, RequestError
-    from quill.config import ConfigError
-
-    try:
-        with QuillClient(timeout=args.timeout) as quill:
-            reply = quill.synth(
-                args.char, args.deform, args.count, args.seed, args.height_mm, args.speed
-            )
-    except (RequestError, ConfigError, ConnectionError) as exc:
-        code = getattr(exc, "code", "config")
-        return _err(f"{code}: {exc}")
-    if args.format == "json":
-        doc = {
-            "char": reply.char,
-            "model": {"version": reply.model_version, "hash": reply.model_hash},
-            "seed": reply.seed,
-            "deform": [d.model_dump() for d in reply.deform],
-            "samples": [
-                {"strokes": [{"t": s.t, "x": s.x, "y": s.y} for s in tr.strokes]}
-                for tr in reply.trajectories
-            ],
-        }
-        text = json.dumps(doc)
-        if args.out:
-            Path(args.out).write_text(text)
-        else:
-            print(text)
-        return 0
-    from quill.plotting import grid, trajectory_xy
-
-    out = Path(args.out or f"{args.char}.png").with_suffix(".png")
-    label = f"{args.char!r} v{reply.model_version}" + (f", {args.deform}" if args.deform else "")
-    grid([(args.char, [trajectory_xy(t) for t in reply.trajectories])], out, title=label)
-    print(f"wrote {out}")
-    return 0
-
-
-def load_demonstration(path: Path, char: str, sample: int, writer: str, source: str):
-    """A Demonstration from any of the file shapes `quill teach --file` takes."""
-    from quill.client import strokes_of
-    from quill.messages.demo import Demonstration
-
-    doc: Any = json.loads(path.read_bytes())
-    if isinstance(doc, dict) and doc.get("schema") == Demonstration.SCHEMA:
-        demo = Demonstration.model_validate(doc)
-        if demo.char != char:
-            raise ValueError(f"{path} is a demonstration of {demo.char!r}, not {char!r}")
-        return demo
-    if isinstance(doc, dict) and "samples" in doc:
-        samples = doc["samples"]
-        if not 0 <= sample < len(samples):
-            raise ValueError(f"{path} has {len(samples)} samples; no sample {sample}")
-        doc = samples[sample]
-    strokes = doc.get("strokes") if isinstance(doc, dict) else doc
-    if not isinstance(strokes, list) or not strokes:
-        raise ValueError(f"{path}: no strokes found (a list of {{x, y, t}} objects)")
-    return Demonstration(
-        char=char,
-        strokes=strokes_of(strokes),
-        writer=writer,
-        source=source,
-        time_ns=time.time_ns(),
+@app.command()
+def learner(
+    chars: Annotated[
+        str | None,
+        typer.Option("--chars", show_default=False, help="characters to model (default: all)"),
+    ] = None,
+    data: DataOption = None,
+    model_dir: Annotated[
+        Path | None,
+        typer.Option(
+            "--model-dir", show_default=False, help="snapshot folder (default QUILL_MODEL_DIR)"
+        ),
+    ] = None,
+    n_estimators: NEstimatorsOption = None,
+    seed: SeedOption = None,
+    no_kinematics: NoKinematicsOption = False,
+    max_demos_per_char: Annotated[
+        int, typer.Option("--max-demos-per-char", min=1, help="demonstrations kept per character")
+    ] = DEFAULT_MAX_PER_CHAR,
+) -> int:
+    """Run the learner service in the foreground (Ctrl-C stops it)."""
+    params: dict = {"kinematics": not no_kinematics}
+    if n_estimators is not None:
+        params["n_estimators"] = n_estimators
+    if seed is not None:
+        params["random_state"] = seed
+    options = LearnerOptions(
+        chars=chars,
+        data=list(data) if data else None,
+        model_dir=model_dir,
+        params=params,
+        max_demos_per_char=max_demos_per_char,
     )
-
-
-def cmd_teach(args: argparse.Namespace) -> int:
-    from quill.client import QuillClient, RequestError
-    from quill.config import ConfigError
-
+    service_logging()
     try:
-        demo = load_demonstration(Path(args.file), args.char, args.sample, args.writer, args.source)
-    except (OSError, ValueError, TypeError) as exc:
-        return _err(f"cannot read {args.file}: {exc}")
+        return run_learner(options)
+    except ConnectionError as exc:
+        fail(f"learner: {exc}")
+
+
+@app.command()
+def synthesizer(
+    name: Annotated[
+        str,
+        typer.Option(
+            "--name",
+            help="service name: liveliness token quill/alive/NAME, events quill/events/NAME/...",
+        ),
+    ] = DEFAULT_NAME,
+    workers: Annotated[
+        int, typer.Option("--workers", min=1, help="synthesis threads")
+    ] = DEFAULT_WORKERS,
+    queue: Annotated[
+        int, typer.Option("--queue", min=1, help="queries waiting at most (then busy)")
+    ] = DEFAULT_QUEUE,
+) -> int:
+    """Run the synthesizer service in the foreground (Ctrl-C stops it)."""
+    service_logging()
     try:
-        with QuillClient(timeout=args.timeout) as quill:
-            ack = quill.send_demo(demo)
-    except (RequestError, ConfigError, ConnectionError) as exc:
-        return _err(f"{getattr(exc, 'code', 'config')}: {exc}")
-    print(json.dumps(ack.to_dict()))
-    return 0
+        return run_synthesizer(SynthOptions(name=name, workers=workers, queue=queue))
+    except ConnectionError as exc:
+        fail(f"synthesizer: {exc}")
 
 
 # --- quill up ----------------------------------------------------------------------------
@@ -241,11 +138,12 @@ def _die_with_parent() -> None:
         ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
-def _learner_args(args: argparse.Namespace) -> list[str]:
-    out = ["--chars", args.chars] if args.chars else []
-    if args.n_estimators is not None:
-        out += ["--n-estimators", str(args.n_estimators)]
-    return out + (["--no-kinematics"] if args.no_kinematics else [])
+def _learner_args(chars: str | None, n_estimators: int | None, no_kinematics: bool) -> list[str]:
+    """The `python -m quill_services.learner` options `quill up` passes on."""
+    out = ["--chars", chars] if chars else []
+    if n_estimators is not None:
+        out += ["--n-estimators", str(n_estimators)]
+    return out + (["--no-kinematics"] if no_kinematics else [])
 
 
 class Fleet:
@@ -263,7 +161,7 @@ class Fleet:
             preexec_fn=_die_with_parent,
         )
         self.procs[name] = proc
-        print(f"up: started {name} pid={proc.pid}", flush=True)
+        say(f"up: started {name} pid={proc.pid}")
         return proc
 
     def exited(self) -> dict[str, int]:
@@ -280,7 +178,7 @@ class Fleet:
             try:
                 proc.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                print(f"up: {name} did not stop in {grace:g} s; killing it", file=sys.stderr)
+                warn(f"up: {name} did not stop in {grace:g} s; killing it")
                 proc.kill()
                 proc.wait()
         return {n: p.returncode for n, p in self.procs.items()}
@@ -288,9 +186,6 @@ class Fleet:
 
 def watch_services(names: list[str]):
     """(session, subscriber, alive()): alive() is the set of `names` whose token is visible."""
-    from quill.config import load_settings
-    from quill.transport import open_session, watch_alive
-
     session = open_session(load_settings(mode="peer"))
     seen: set[str] = set()
     lock = threading.Lock()
@@ -310,7 +205,7 @@ def _wait_ready(fleet: Fleet, alive, names: list[str], stop: threading.Event, ti
     while time.monotonic() < deadline and not stop.is_set() and not fleet.exited():
         up = alive()
         for name in sorted(up - reported):
-            print(f"up: {name} alive pid={fleet.procs[name].pid}", flush=True)
+            say(f"up: {name} alive pid={fleet.procs[name].pid}")
         reported |= up
         if up == set(names):
             return True
@@ -318,31 +213,51 @@ def _wait_ready(fleet: Fleet, alive, names: list[str], stop: threading.Event, ti
     return False
 
 
-def cmd_up(args: argparse.Namespace) -> int:
-    names = available(tuple(args.services or UP_SERVICES))
-    missing = set(args.services or []) - set(names)
+@app.command()
+def up(
+    services: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--services",
+            metavar="NAME",
+            show_default=False,
+            help=f"subset to start (default: every one that exists of {', '.join(UP_SERVICES)})",
+        ),
+    ] = None,
+    chars: CharsOption = None,
+    n_estimators: NEstimatorsOption = None,
+    no_kinematics: NoKinematicsOption = False,
+    ready_timeout: Annotated[
+        float,
+        typer.Option("--ready-timeout", min=0.0, help="seconds for every service to come alive"),
+    ] = 120.0,
+) -> int:
+    """Every service as its own process, embedded mode; Ctrl-C stops them all cleanly."""
+    names = available(tuple(services or UP_SERVICES))
+    missing = set(services or []) - set(names)
     if missing:
-        return _err(f"no such service module: {', '.join(sorted(missing))}")
+        fail(f"no such service module: {', '.join(sorted(missing))}")
     if not names:
-        return _err("no service modules found under services/")
+        fail("no service modules found (quill_services.*)")
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     fleet, session = Fleet(), None
     status = 0
     try:
         for name in names:  # before any zenoh thread exists (preexec_fn is not thread-safe)
-            fleet.start(name, _learner_args(args) if name == "learner" else [])
+            fleet.start(
+                name, _learner_args(chars, n_estimators, no_kinematics) if name == "learner" else []
+            )
         session, subscriber, alive = watch_services(names)
-        if _wait_ready(fleet, alive, names, stop, args.ready_timeout):
-            print(f"up: all {len(names)} services alive ({', '.join(names)}); Ctrl-C stops them")
-            sys.stdout.flush()
+        if _wait_ready(fleet, alive, names, stop, ready_timeout):
+            say(f"up: all {len(names)} services alive ({', '.join(names)}); Ctrl-C stops them")
         elif not stop.is_set():
             late = sorted(set(names) - alive())
-            print(f"up: not alive: {', '.join(late)} (exited: {fleet.exited()})", file=sys.stderr)
+            warn(f"up: not alive: {', '.join(late)} (exited: {fleet.exited()})")
             status = 1
         while status == 0 and not stop.wait(0.2):
             if fleet.exited():
-                print(f"up: a service exited: {fleet.exited()}; stopping", file=sys.stderr)
+                warn(f"up: a service exited: {fleet.exited()}; stopping")
                 status = 1
     finally:
         codes = fleet.stop()
@@ -350,5 +265,5 @@ def cmd_up(args: argparse.Namespace) -> int:
             session.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    print(f"up: stopped ({', '.join(f'{n}={c}' for n, c in codes.items())})", flush=True)
+    say(f"up: stopped ({', '.join(f'{n}={c}' for n, c in codes.items())})")
     return status

@@ -1,16 +1,37 @@
-"""Helpers shared by the benchmarks: data loading by source, timing, rows."""
+"""What every benchmark shares: its options, result rows, timing and data by source.
+
+A benchmark is a module with `run(options: BenchOptions) -> Iterable[dict]`, one `row` per
+figure; `quill bench NAME --json` prints each as one JSON line. The library's benchmarks live
+in `quill.bench.*` (app layer), the services' own in `quill_services.<name>.bench`; both
+import this module, so no service imports the app layer.
+"""
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from quill.datasets import load_paths
 from quill.samples import Sample
 
+__all__ = ["BenchOptions", "best_time", "load_by_source", "row"]
+
+
+@dataclass(frozen=True)
+class BenchOptions:
+    """The options of `quill bench NAME`: data paths (None: QUILL_DATA), JSON output (no
+    progress bars then), and smaller sizes for smoke tests."""
+
+    name: str = ""
+    data: list[str] | None = None
+    json: bool = False
+    quick: bool = False
+
 
 def row(metric: str, value: float, unit: str = "", **extra: Any) -> dict[str, Any]:
+    """One figure: `{"metric", "value" (rounded to 6 decimals), "unit", **extra}`."""
     return {"metric": metric, "value": round(float(value), 6), "unit": unit, **extra}
 
 

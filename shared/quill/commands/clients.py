@@ -1,0 +1,136 @@
+"""`quill synth` and `quill teach`: clients of the running synthesizer and learner."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import typer
+
+from quill.client import QuillClient, RequestError, strokes_of
+from quill.commands.lazy import command_app
+from quill.commands.options import (
+    CountOption,
+    DeformOption,
+    ForceOption,
+    HeightOption,
+    OutFileOption,
+    SeedOption,
+    TimeoutOption,
+    deform_text,
+    refuse_overwrite,
+)
+from quill.commands.output import emit, fail, say
+from quill.messages.demo import Demonstration
+from quill.plotting import grid, trajectory_xy
+
+app = command_app()
+
+
+@app.command()
+def synth(
+    char: Annotated[str, typer.Argument(metavar="CHAR", help="the character to synthesize, e.g. a")],
+    count: CountOption = 1,
+    seed: SeedOption = None,
+    deform: DeformOption = None,
+    height_mm: HeightOption = None,
+    speed: Annotated[
+        float, typer.Option("--speed", min=0.0, help="> 1 writes faster")
+    ] = 1.0,
+    fmt: Annotated[
+        Literal["json", "png"],
+        typer.Option("--format", help="json (to stdout unless --out) or a png picture"),
+    ] = "json",
+    out: OutFileOption = None,
+    timeout: TimeoutOption = 15.0,
+    force: ForceOption = False,
+) -> None:
+    """Ask the running synthesizer for letters (JSON strokes, or a picture, default CHAR.png)."""
+    target = (out or Path(f"{char}.png")).with_suffix(".png") if fmt == "png" else out
+    if target is not None:
+        refuse_overwrite(target, force=force)
+    try:
+        with QuillClient(timeout=timeout) as quill:
+            reply = quill.synth(char, deform or [], count, seed, height_mm, speed)
+    except (RequestError, ConnectionError) as exc:
+        fail(f"{getattr(exc, 'code', 'no_connection')}: {exc}")
+    if fmt == "json":
+        doc = {
+            "char": reply.char,
+            "model": {"version": reply.model_version, "hash": reply.model_hash},
+            "seed": reply.seed,
+            "deform": [d.model_dump() for d in reply.deform],
+            "samples": [
+                {"strokes": [{"t": s.t, "x": s.x, "y": s.y} for s in tr.strokes]}
+                for tr in reply.trajectories
+            ],
+        }
+        text = json.dumps(doc)
+        if target is not None:
+            target.write_text(text)
+        else:
+            emit(text)
+        return
+    label = f"{char!r} v{reply.model_version}" + (f", {deform_text(deform)}" if deform else "")
+    grid([(char, [trajectory_xy(t) for t in reply.trajectories])], target, title=label)
+    say(f"wrote {target}")
+
+
+def load_demonstration(path: Path, char: str, sample: int, writer: str, source: str):
+    """A Demonstration from any of the file shapes `quill teach --file` takes."""
+    doc: Any = json.loads(path.read_bytes())
+    if isinstance(doc, dict) and doc.get("schema") == Demonstration.SCHEMA:
+        demo = Demonstration.model_validate(doc)
+        if demo.char != char:
+            raise ValueError(f"{path} is a demonstration of {demo.char!r}, not {char!r}")
+        return demo
+    if isinstance(doc, dict) and "samples" in doc:
+        samples = doc["samples"]
+        if not 0 <= sample < len(samples):
+            raise ValueError(f"{path} has {len(samples)} samples; no sample {sample}")
+        doc = samples[sample]
+    strokes = doc.get("strokes") if isinstance(doc, dict) else doc
+    if not isinstance(strokes, list) or not strokes:
+        raise ValueError(f"{path}: no strokes found (a list of {{x, y, t}} objects)")
+    return Demonstration(
+        char=char,
+        strokes=strokes_of(strokes),
+        writer=writer,
+        source=source,
+        time_ns=time.time_ns(),
+    )
+
+
+@app.command()
+def teach(
+    char: Annotated[str, typer.Argument(metavar="CHAR", help="the character the demonstration shows")],
+    file: Annotated[
+        Path,
+        typer.Option(
+            "--file",
+            help="a Demonstration, a Trajectory, `quill sample/synth --format json` output, "
+            "or a list of strokes ({x, y[, t]} in mm)",
+        ),
+    ],
+    sample: Annotated[
+        int, typer.Option("--sample", min=0, help="which sample of a samples file")
+    ] = 0,
+    writer: Annotated[str, typer.Option("--writer", help="writer id to file it under")] = (
+        "unknown"
+    ),
+    source: Annotated[str, typer.Option("--source", help="where it came from")] = "file",
+    timeout: TimeoutOption = 15.0,
+) -> None:
+    """Send a demonstration to the running learner (it retrains that character)."""
+    try:
+        demo = load_demonstration(file, char, sample, writer, source)
+    except (OSError, ValueError, TypeError) as exc:
+        fail(f"cannot read {file}: {exc}")
+    try:
+        with QuillClient(timeout=timeout) as quill:
+            ack = quill.send_demo(demo)
+    except (RequestError, ConnectionError) as exc:
+        fail(f"{getattr(exc, 'code', 'no_connection')}: {exc}")
+    emit(json.dumps(ack.to_dict()))
