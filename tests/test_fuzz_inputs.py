@@ -243,8 +243,8 @@ def _quill(*args) -> tuple[int, str]:
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
         try:
             rc = cli.main([str(a) for a in args])
-        except SystemExit as exc:  # argparse
-            rc = exc.code if isinstance(exc.code, int) else 2
+        except SystemExit as exc:  # main() returns its status; never exits itself
+            raise AssertionError(f"quill {args} raised SystemExit({exc.code})") from None
     return rc, err.getvalue()
 
 
@@ -260,7 +260,11 @@ def _clean_refusal(rc: int, err: str, path: Path | None = None) -> None:
 @given(data=st.data())
 def test_cli_commands_on_fuzzed_files(snapshot_bytes, tmp_path, data):
     rec = _write(tmp_path / "r.mcap", data.draw(mutated(RECORDING)))
-    for args in (("recordings", "info", rec), ("export", rec, "--out", tmp_path / "r.png")):
+    # --force: hypothesis reuses tmp_path, so an earlier example may have written r.png / s
+    for args in (
+        ("recordings", "info", rec),
+        ("export", rec, "--out", tmp_path / "r.png", "--force"),
+    ):
         _clean_refusal(*_quill(*args), rec)
     rc, err = _quill("recordings", "list", tmp_path)
     assert "Traceback" not in err and "internal error" not in err, err
@@ -268,8 +272,9 @@ def test_cli_commands_on_fuzzed_files(snapshot_bytes, tmp_path, data):
     _clean_refusal(*_quill("data", "stats", "--no-cache", "--data", uji), uji)
     models = tmp_path / "models"
     snap = _write(models / model_store.snapshot_name("a"), data.draw(mutated(snapshot_bytes)))
-    _clean_refusal(*_quill("sample", "--model", models, "--char", "a", "--out", tmp_path / "s"))
-    rc, err = _quill("sample", "--model", models, "--char", "a", "--out", tmp_path / "s")
+    sample = ("sample", "--model", models, "--char", "a", "--out", tmp_path / "s", "--force")
+    _clean_refusal(*_quill(*sample))
+    rc, err = _quill(*sample)
     assert rc == 0 or str(snap) in err or "snapshot" in err, err
 
 

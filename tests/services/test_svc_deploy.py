@@ -23,21 +23,22 @@ def compose() -> dict:
     return yaml.safe_load((COMPOSE / "docker-compose.yml").read_text())
 
 
-def test_compose_file_matches_the_cli_and_the_settings(compose):
-    from quill.cli import build_parser
+def test_compose_file_matches_the_cli_and_the_settings(compose, capsys):
+    from quill.cli import main
     from quill.config import ENV_VARS
 
     services = compose["services"]
     router = services["router"]
     assert router["image"].startswith("eclipse/zenoh")
     assert any("7447" in str(arg) for arg in router["command"])
-    parser = build_parser()
     for name in SERVICES:
         svc = services[name]
         command = svc["command"]
         assert command[0] == "quill", name
-        args = parser.parse_args(command[1:])  # exits (SystemExit) if the CLI lacks it
-        assert callable(args.func), name
+        capsys.readouterr()
+        # --help after the options: the command exists and parses them (else exit 2)
+        assert main([*command[1:], "--help"]) == 0, capsys.readouterr().err
+        assert f"quill {' '.join(command[1:])}" in capsys.readouterr().out, name
         env = svc["environment"]
         assert set(env) <= set(ENV_VARS), set(env) - set(ENV_VARS)
         assert env["QUILL_MODE"] == "client"

@@ -31,14 +31,14 @@ app = command_app()
 
 @app.command()
 def synth(
-    char: Annotated[str, typer.Argument(metavar="CHAR", help="the character to synthesize, e.g. a")],
+    char: Annotated[
+        str, typer.Argument(metavar="CHAR", help="the character to synthesize, e.g. a")
+    ],
     count: CountOption = 1,
     seed: SeedOption = None,
     deform: DeformOption = None,
     height_mm: HeightOption = None,
-    speed: Annotated[
-        float, typer.Option("--speed", min=0.0, help="> 1 writes faster")
-    ] = 1.0,
+    speed: Annotated[float, typer.Option("--speed", min=0.0, help="> 1 writes faster")] = 1.0,
     fmt: Annotated[
         Literal["json", "png"],
         typer.Option("--format", help="json (to stdout unless --out) or a png picture"),
@@ -105,7 +105,9 @@ def load_demonstration(path: Path, char: str, sample: int, writer: str, source: 
 
 @app.command()
 def teach(
-    char: Annotated[str, typer.Argument(metavar="CHAR", help="the character the demonstration shows")],
+    char: Annotated[
+        str, typer.Argument(metavar="CHAR", help="the character the demonstration shows")
+    ],
     file: Annotated[
         Path,
         typer.Option(

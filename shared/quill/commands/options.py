@@ -12,6 +12,7 @@ from typing import Annotated
 import typer
 
 from quill.commands.output import fail
+from quill.config import load_settings
 from quill.deformities import KINDS, Deformity, parse
 
 __all__ = [
@@ -57,8 +58,6 @@ def model_dir(model: Path | None) -> Path:
     """`--model`, else QUILL_MODEL_DIR (through Settings), else `models`."""
     if model is not None:
         return model
-    from quill.config import load_settings
-
     return Path(load_settings().model_dir)
 
 

@@ -60,6 +60,7 @@ def fail(message: str, *, exit_code: int = 2) -> NoReturn:
 
 @cache
 def _console(stderr: bool) -> Console:
+    # imported on first output, not with quill.cli: `quill --version` needs no rich
     from rich.console import Console
 
     # file=None: rich writes to the sys.stdout/sys.stderr of the moment (tests redirect them).
