@@ -8,7 +8,6 @@ with congestion control BLOCK; the MCAP file is then read back with mcap's reade
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import signal
@@ -20,6 +19,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from mcap.reader import make_reader
+from quill.benchmark import BenchOptions
 from quill.ports import free_port_range
 
 PROBE_KEY = "quill/bench/probe"
@@ -233,7 +233,7 @@ def _sigkill_loss(rate: float, before_kill_s: float) -> Iterator[dict]:
         }
 
 
-def run(args: argparse.Namespace) -> Iterator[dict]:
+def run(args: BenchOptions) -> Iterator[dict]:
     """The recorder benchmark rows (see the module docstring); `--quick`: 5 s instead of 30 s."""
     seconds = 5.0 if getattr(args, "quick", False) else 30.0
     yield from _throughput(seconds)
