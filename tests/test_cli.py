@@ -262,3 +262,33 @@ def test_internal_errors_are_one_line_unless_quill_traceback(monkeypatch, capsys
     monkeypatch.setenv("QUILL_TRACEBACK", "1")
     with pytest.raises(RuntimeError, match="kaput"):
         main(["data", "stats"])
+
+
+def test_bench_json_is_one_object_per_line_with_the_bench_name_first(monkeypatch, capsys):
+    import types
+
+    import quill.commands.bench as bench_cmd
+    from quill.benchmark import row
+    from quill.cli import main
+
+    seen = []
+
+    def run(options):
+        seen.append(options)
+        yield row("fit_ms", 1.23456789, "ms", n=3)
+        yield row("share", 0.5)
+
+    monkeypatch.setitem(sys.modules, "fake_bench", types.SimpleNamespace(run=run))
+    monkeypatch.setitem(bench_cmd.BENCHES, "fake", "fake_bench")
+    assert main(["bench", "fake", "--json", "--quick", "--data", "a", "b"]) == 0
+    assert capsys.readouterr().out.splitlines() == [
+        '{"bench": "fake", "metric": "fit_ms", "value": 1.234568, "unit": "ms", "n": 3}',
+        '{"bench": "fake", "metric": "share", "value": 0.5, "unit": ""}',
+    ]
+    (options,) = seen
+    assert (options.name, options.data, options.json, options.quick) == (
+        "fake",
+        ["a", "b"],
+        True,
+        True,
+    )

@@ -21,7 +21,7 @@ from typing import Annotated
 import typer
 
 from quill.commands.lazy import LazyCommand, LazyGroup
-from quill.commands.output import CommandError, setup_logging
+from quill.commands.output import CommandError, emit, error, setup_logging
 from quill.errors import QuillError
 
 __all__ = ["COMMANDS", "DISTRIBUTION", "app", "main", "version"]
@@ -84,7 +84,7 @@ def version() -> str:
 
 def _print_version(value: bool) -> None:
     if value:
-        sys.stdout.write(f"quill {version()}\n")
+        emit(f"quill {version()}")
         raise typer.Exit(0)
 
 
@@ -131,10 +131,6 @@ def _is_config_error(exc: Exception) -> bool:
     return config is not None and isinstance(exc, config.ConfigError)
 
 
-def _one_line(text: str, limit: int = 500) -> str:
-    return " ".join(str(text).split())[:limit]
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run one command; its exit status. Errors are one line on stderr (see module doc)."""
     args = list(sys.argv[1:] if argv is None else argv)
@@ -151,25 +147,24 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 130
     except CommandError as exc:
-        sys.stderr.write(f"{_command_name(state)}: error: {exc.message}\n")
+        error(_command_name(state), exc.message)
         return exc.exit_code
     except typer.TyperException as exc:  # click's usage errors: a bad option, a missing value
         ctx = getattr(exc, "ctx", None)
         where = ctx.command_path if ctx is not None else _command_name(state)
         hint = f" (see {where} --help)" if ctx is not None else ""
-        sys.stderr.write(f"{where}: error: {_one_line(exc.format_message())}{hint}\n")
+        error(where, f"{exc.format_message()}{hint}")
         return int(getattr(exc, "exit_code", 2) or 2)
     except QuillError as exc:
-        sys.stderr.write(f"{_command_name(state)}: error: {_one_line(exc)}\n")
+        error(_command_name(state), str(exc))
         return int(getattr(exc, "exit_code", 1))
     except Exception as exc:
         if _is_config_error(exc):
-            sys.stderr.write(f"{_command_name(state)}: error: {_one_line(exc)}\n")
+            error(_command_name(state), str(exc))
             return 2
         if os.environ.get("QUILL_TRACEBACK"):
             raise
-        text = _one_line(f"{type(exc).__name__}: {exc}")
-        sys.stderr.write(f"{_command_name(state)}: internal error: {text}\n")
+        error(_command_name(state), f"{type(exc).__name__}: {exc}", kind="internal error")
         return 70
     return int(rv or 0) if isinstance(rv, int | bool | None) else 0
 

@@ -6,7 +6,7 @@
 - `emit(text)`: machine-readable output (JSON), written to stdout byte for byte;
 - `warn(text)`: a note about something skipped or late, on stderr;
 - `fail(message)` raises `CommandError`; `quill.cli.main` turns it (and every other
-  `QuillError`) into one line on stderr and a non-zero exit, never a traceback.
+  `QuillError`) into one line on stderr (`error`) and a non-zero exit, never a traceback.
 
 Logging is set up once per run by `setup_logging`: quiet (warnings) by default, `-v` for info,
 `-vv` for debug; a service run in the foreground (`quill learner`, ...) logs info by default,
@@ -28,6 +28,7 @@ if TYPE_CHECKING:
 __all__ = [
     "CommandError",
     "emit",
+    "error",
     "fail",
     "say",
     "service_logging",
@@ -82,6 +83,14 @@ def emit(text: str) -> None:
     """Machine-readable output on stdout, exactly `text` and a newline."""
     sys.stdout.write(text + "\n")
     sys.stdout.flush()
+
+
+def error(where: str, message: str, *, kind: str = "error") -> None:
+    """The one line a failed command leaves on stderr: `WHERE: error: MESSAGE` (whitespace,
+    newlines included, folded to single spaces; at most 500 characters of message)."""
+    text = " ".join(str(message).split())[:500]
+    sys.stderr.write(f"{where}: {kind}: {text}\n")
+    sys.stderr.flush()
 
 
 def warn(text: str) -> None:
