@@ -23,7 +23,9 @@ def letters(uji_v1):
 
 @pytest.fixture(scope="module")
 def reader(letters):
-    return guard.fit_reader(letters, per_char=12, random_state=0)
+    found = guard.fit_reader(letters, per_char=12, random_state=0)
+    assert found is not None and 0.5 < found.accuracy <= 1.0
+    return found.recognizer
 
 
 def _model(letters, char):

@@ -29,11 +29,13 @@ from quill.placement import place
 from quill.preprocessing import Prepared, prepare_all
 from quill.synthesis import draw_from_anchors, usable_anchors
 
-__all__ = ["GuardReport", "fit_reader", "guard_models", "vet"]
+__all__ = ["GuardReport", "Guarding", "Reader", "fit_reader", "guard_models", "vet"]
 
 PER_ANCHOR = 8  # natural letters read per anchor
 FLOOR = 0.25  # an anchor read less often than this is never drawn
 READER_PER_CHAR = 150  # training letters per character the guard's recognizer learns from
+HOLD_OUT = 0.25  # share of the writers whose letters measure the guard's recognizer
+MIN_ACCURACY = 0.8  # a recognizer that reads fewer of people's letters does not guard
 
 
 @dataclass(frozen=True)
@@ -48,21 +50,37 @@ class GuardReport:
     read_after: float
 
 
+@dataclass(frozen=True)
+class Reader:
+    """The guard's recognizer and how well it reads people it never saw: `accuracy` on the
+    letters of a seeded share of the writers held out of its training (case folded)."""
+
+    recognizer: legibility.Recognizer
+    accuracy: float
+
+
 def fit_reader(
     items: Sequence[Prepared], per_char: int = READER_PER_CHAR, random_state: int | None = 0
-) -> legibility.Recognizer | None:
+) -> Reader | None:
     """The guard's recognizer, fitted on at most `per_char` letters of each character (a-z,
-    A-Z) of `items`, rendered as synthesis would; None with fewer than two characters."""
+    A-Z) of `items`, rendered as synthesis would, but for HOLD_OUT of the writers, whose
+    letters measure it; None with fewer than two characters or two writers."""
     letters = [p for p in items if p.char in legibility.LETTERS]
-    if len({p.char.lower() for p in letters}) < 2:
+    writers = sorted({p.writer for p in letters})
+    if len({p.char.lower() for p in letters}) < 2 or len(writers) < 2:
         return None
     rng = np.random.default_rng(0 if random_state is None else random_state)
-    chars = np.array([p.char for p in letters])
-    keep = np.concatenate(
-        [rng.permutation(np.flatnonzero(chars == c))[:per_char] for c in np.unique(chars)]
-    )
-    chosen = [letters[i] for i in np.sort(keep)]
-    return legibility.fit_recognizer(render_all(chosen), random_state)
+    held = set(rng.permutation(writers)[: max(1, round(HOLD_OUT * len(writers)))].tolist())
+    train = _per_char([p for p in letters if p.writer not in held], per_char, rng)
+    test = _per_char([p for p in letters if p.writer in held], per_char, rng)
+    recognizer = legibility.fit_recognizer(render_all(train), random_state)
+    return Reader(recognizer, legibility.read(recognizer, render_all(test)).accuracy(True))
+
+
+def _per_char(items: list[Prepared], n: int, rng: np.random.Generator) -> list[Prepared]:
+    chars = np.array([p.char for p in items])
+    keep = [rng.permutation(np.flatnonzero(chars == c))[:n] for c in np.unique(chars)]
+    return [items[i] for i in np.sort(np.concatenate(keep))] if keep else []
 
 
 def vet(
@@ -109,19 +127,39 @@ def vet(
     return GuardReport(char, total, ruled_out, before, after)
 
 
+@dataclass(frozen=True)
+class Guarding:
+    """What the guard did to a set of models: its recognizer's accuracy on held-out writers
+    (None: none could be fitted) and a report per model it weighed (none when it was off)."""
+
+    reader_accuracy: float | None
+    reports: dict[str, GuardReport]
+
+    def summary(self) -> str:
+        if self.reader_accuracy is None:
+            return "off (too few characters or writers to fit its recognizer)"
+        acc = f"its recognizer reads {self.reader_accuracy:.2f} of held-out writers' letters"
+        if not self.reports:
+            return f"off ({acc}, under {MIN_ACCURACY})"
+        ruled = ", ".join(f"{c} {r.ruled_out}/{r.anchors}" for c, r in self.reports.items())
+        return f"on ({acc}); anchors ruled out: {ruled}"
+
+
 def guard_models(
     models: Mapping[str, CharacterModel],
     reader_items: Sequence[Prepared],
     random_state: int | None = 0,
-) -> dict[str, GuardReport]:
-    """Vet every kinematic model with one recognizer fitted on `reader_items`."""
+) -> Guarding:
+    """Vet every kinematic model with one recognizer fitted on `reader_items`, if that
+    recognizer reads at least MIN_ACCURACY of held-out writers' letters (a weaker one would
+    rule out good anchors: measured on UJI's 6-writer folds, it cost legibility)."""
     if not any(m.anchors_ for m in models.values()):
-        return {}
+        return Guarding(None, {})
     reader = fit_reader(reader_items, random_state=random_state)
-    if reader is None:
-        return {}
-    reports = {c: vet(m, reader, random_state=random_state) for c, m in models.items()}
-    return {c: r for c, r in reports.items() if r is not None}
+    if reader is None or reader.accuracy < MIN_ACCURACY:
+        return Guarding(None if reader is None else reader.accuracy, {})
+    reports = {c: vet(m, reader.recognizer, random_state=random_state) for c, m in models.items()}
+    return Guarding(reader.accuracy, {c: r for c, r in reports.items() if r is not None})
 
 
 def _read_as(

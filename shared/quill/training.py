@@ -12,10 +12,11 @@ from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
 from rich.progress import Progress
 
 from quill.character_model import CharacterModel
-from quill.guard import GuardReport, guard_models
+from quill.guard import READER_PER_CHAR, Guarding, guard_models
 from quill.model_store import to_bytes
 from quill.preprocessing import Prepared, prepare_all
 from quill.samples import Sample
@@ -38,7 +39,7 @@ class TrainResult:
     models: dict[str, CharacterModel] = field(default_factory=dict)
     snapshots: dict[str, bytes] = field(default_factory=dict)
     failed: dict[str, str] = field(default_factory=dict)  # char -> why
-    guard: dict[str, GuardReport] = field(default_factory=dict)  # char -> what the guard did
+    guard: Guarding | None = None  # what the legibility guard did (None: not asked)
 
 
 def select(
@@ -97,8 +98,18 @@ def train(
     progress: bool = True,
     reader_samples: Iterable[Sample] | None = None,
 ) -> TrainResult:
-    """`train_prepared` on loaded samples; `reader_samples` (default: `samples`) teach the
-    legibility guard's recognizer."""
+    """`train_prepared` on loaded samples; `reader_samples` (default: `samples`; at most
+    READER_PER_CHAR of each character, seeded) teach the legibility guard's recognizer."""
     prepared, _ = prepare_all(samples)
-    readers = None if reader_samples is None else prepare_all(reader_samples)[0]
+    readers = None
+    if reader_samples is not None:
+        readers = prepare_all(_per_char(list(reader_samples), READER_PER_CHAR))[0]
     return train_prepared(by_char(prepared), params, version, progress, readers)
+
+
+def _per_char(samples: list[Sample], n: int, seed: int = 0) -> list[Sample]:
+    """At most n samples of each character, a seeded choice, in their order."""
+    rng = np.random.default_rng(seed)
+    chars = np.array([s.char for s in samples])
+    keep = [rng.permutation(np.flatnonzero(chars == c))[:n] for c in np.unique(chars)]
+    return [samples[i] for i in np.sort(np.concatenate(keep))] if keep else []

@@ -8,15 +8,17 @@ where a reference exists (real against real; the paper's 0.226 for people).
 
 from __future__ import annotations
 
-import argparse
 from collections.abc import Iterator
-from typing import TYPE_CHECKING
 
-from quill.benchmark import load_by_source
+from quill.benchmark import BenchOptions, load_by_source
 from quill.benchmark import row as _row
-
-if TYPE_CHECKING:
-    from quill.evaluation.results import Report
+from quill.evaluation import legibility
+from quill.evaluation.folds import recognizer_training, reserve_writers
+from quill.evaluation.generation import synthesize_prepared
+from quill.evaluation.results import Report
+from quill.evaluation.runner import EvalConfig, evaluate
+from quill.preprocessing import prepare_all
+from quill.training import by_char, train_prepared
 
 
 def row(metric: str, value, unit: str = "", **extra) -> dict:
@@ -42,12 +44,10 @@ def _uji(data: dict) -> tuple[str, list]:
     return "", []
 
 
-def run(args: argparse.Namespace) -> Iterator[dict]:
+def run(args: BenchOptions) -> Iterator[dict]:
     """UJI (writer split, recognizer from UNIPEN) and UNIPEN (donor split, `_unipen`,
     recognizer from UJI and reserved donors), then the README walkthrough's legibility."""
-    from quill.evaluation.runner import EvalConfig, evaluate
-
-    quick = getattr(args, "quick", False)
+    quick = args.quick
     data = load_by_source(args.data)
     source, uji = _uji(data)
     unipen = data.get("unipen", [])
@@ -72,13 +72,6 @@ def walkthrough_row(samples: list) -> dict:
     """`readme_walkthrough_legible_share`: the recognizer's reading of 8 natural letters each
     of a, g, k, R, E, t, x from models trained as `quill train` does (default parameters, all
     data) but for a reserved share of the writers, who alone train the recognizer."""
-    from quill.evaluation import legibility
-    from quill.evaluation.folds import recognizer_training, reserve_writers
-    from quill.evaluation.generation import synthesize_prepared
-    from quill.evaluation.runner import EvalConfig
-    from quill.preprocessing import prepare_all
-    from quill.training import by_char, train_prepared
-
     cfg = EvalConfig()
     reserved = reserve_writers(samples, cfg.seed)
     train_writers = [s for s in samples if s.writer not in reserved]
@@ -98,7 +91,7 @@ def walkthrough_row(samples: list) -> dict:
         n=len(synth),
         per_char={c: round(v, 3) for c, v in reading.per_char(True).items()},
         recognizer=note,
-        guard_ruled_out={c: f"{g.ruled_out}/{g.anchors}" for c, g in trained.guard.items()},
+        guard=trained.guard.summary() if trained.guard else "not asked",
     )
 
 
