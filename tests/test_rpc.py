@@ -200,3 +200,65 @@ def test_puts_go_the_same_way_without_a_reply(session):
 def test_the_event_keeps_the_selector(endpoint, session):
     endpoint.on_query(FakeQuery(b"", key="quill/test/ping", parameters="x=1"))
     assert session.events()[0].key == "quill/test/ping?x=1"
+
+
+class Order(Message):
+    SCHEMA = "quill.test.Order"
+    request_id: str = ""
+    text: str = ""
+
+
+def test_a_repeated_request_id_gets_the_first_outcome_and_runs_once(session):
+    """Issue 14 (exactly-once): the server remembers recent ids and answers a repeat alike."""
+    runs: list[str] = []
+
+    def handler(request: Order, _key: str) -> Pong:
+        runs.append(request.text)
+        return Pong(text=f"{request.text}-{len(runs)}")
+
+    endpoint = Endpoint(session, "svc", "ping", handler, request_type=Order, remember=2)
+    first, again = FakeQuery(Order(request_id="r1", text="a").to_json()), FakeQuery(
+        Order(request_id="r1", text="changed").to_json()
+    )
+    endpoint.on_query(first)
+    endpoint.on_query(again)
+    assert runs == ["a"] and again.ok == first.ok == Pong(text="a-1").to_json()
+    assert [e.repeat for e in session.events()] == [False, True]
+    endpoint.on_query(FakeQuery(Order(text="no id").to_json()))  # no id: no memory
+    endpoint.on_query(FakeQuery(Order(text="no id").to_json()))
+    assert runs == ["a", "no id", "no id"]
+    for rid in ("r2", "r3"):  # the memory is bounded: r1 is forgotten
+        endpoint.on_query(FakeQuery(Order(request_id=rid, text=rid).to_json()))
+    endpoint.on_query(FakeQuery(Order(request_id="r1", text="a").to_json()))
+    assert runs[-1] == "a" and len(runs) == 6
+
+
+def test_a_transient_error_is_not_remembered(session):
+    calls = []
+
+    def handler(request: Order, _key: str) -> Pong:
+        calls.append(request.request_id)
+        if len(calls) == 1:
+            raise QuillError("full, try later", code="rate_limited")
+        return Pong(text="ok")
+
+    endpoint = Endpoint(session, "svc", "ping", handler, request_type=Order, remember=8)
+    q1, q2 = (FakeQuery(Order(request_id="r").to_json()) for _ in range(2))
+    endpoint.on_query(q1)
+    endpoint.on_query(q2)
+    assert q1.error().code == "rate_limited" and q2.ok == Pong(text="ok").to_json()
+    assert calls == ["r", "r"]
+
+
+def test_the_event_holds_the_summary_of_the_request_when_asked(session):
+    endpoint = Endpoint(
+        session,
+        "svc",
+        "ping",
+        _handler,
+        request_type=Ping,
+        summarize=lambda request: Pong(text=f"{len(request.text)} chars"),
+    )
+    endpoint.on_query(FakeQuery(Ping(text="secret").to_json()))
+    (event,) = session.events()
+    assert event.request == Pong(text="6 chars").to_dict() and "secret" not in str(event.request)

@@ -181,7 +181,7 @@ def test_query_across_processes_and_no_reply(spawn, embedded_env):
     a.send("get quill/test/echo/beta hi")
     assert a.expect(ev="reply")["message"] == "beta:hi"
     a.send("get quill/test/echo/nobody hi")
-    assert a.expect(ev="reply_error")["code"] == "no_reply"
+    assert a.expect(ev="reply_error")["code"] == "no_service"  # nothing was sent
 
 
 def test_error_reply_and_event_in_process(embedded_env):

@@ -5,14 +5,18 @@
         ack = quill.teach("a", strokes, writer="child-07")
         held = quill.models()            # {"a": ModelInfo(version=.., hash=..), ...}
 
-Every call raises `RequestError` (`.code`: the service's error code, or `no_reply`) when the
-service refuses or does not answer. Settings (mode, endpoints, TLS) come from
-`quill.config.load_settings()` unless given.
+Every call raises `RequestError` (`.code`: the service's error code; `no_service` when
+nothing serves the key, `no_reply` when a request went out and no reply came) when the
+service refuses or does not answer. Reads (synthesis, listings) are re-sent while no reply
+comes; a demonstration is sent once, with a fresh `request_id` (a uuid) the learner uses to
+answer a repeat with its first outcome: it is never re-sent after it reached the learner.
+Settings (mode, endpoints, TLS) come from `quill.config.load_settings()` unless given.
 """
 
 from __future__ import annotations
 
 import time
+import uuid
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, TypeVar
 
@@ -40,10 +44,9 @@ from quill.wire import deform_spec_of, deformity_of
 DEFAULT_TIMEOUT_S = 10.0
 UNTIMED_RATE_HZ = 100.0  # strokes given without t get this sampling rate
 UNTIMED_GAP_S = 0.25
-RETRY_S = 0.05
 M = TypeVar("M", bound=Message)
 
-__all__ = ["QuillClient", "RequestError", "strokes_of"]
+__all__ = ["QuillClient", "RequestError", "new_request_id", "strokes_of"]
 
 DeformArg = Mapping[str, float] | Iterable[Deformity | str | DeformSpec] | None
 
@@ -86,6 +89,11 @@ def _with_times(items: list[Any]) -> list[StrokeMsg]:
     return out
 
 
+def new_request_id() -> str:
+    """A fresh request id for exactly-once requests (a random uuid)."""
+    return str(uuid.uuid4())
+
+
 def strokes_of(strokes: Trajectory | Sequence[Any]) -> list[StrokeMsg]:
     """StrokeMsg list from a Trajectory, StrokeMsg/dict/Stroke items (no `t`: 100 Hz assumed)."""
     if isinstance(strokes, Trajectory):
@@ -124,18 +132,21 @@ class QuillClient:
             raise RuntimeError("QuillClient is not open; use it as a context manager")
         return self._session
 
-    def call(self, key: str, message: Message, reply_type: type[M], timeout: float | None) -> M:
-        """`request`, retried while nothing answers yet (a fresh session is still connecting,
-        or the service is starting) until `timeout`; every call here is idempotent."""
-        deadline = time.monotonic() + (timeout or self.timeout)
-        while True:
-            left = deadline - time.monotonic()
-            try:
-                return request(self.session, key, message, reply_type, max(left, 0.05))
-            except RequestError as exc:
-                if exc.code != "no_reply" or deadline - time.monotonic() < RETRY_S:
-                    raise
-            time.sleep(RETRY_S)
+    def call(
+        self,
+        key: str,
+        message: Message,
+        reply_type: type[M],
+        timeout: float | None,
+        *,
+        resend: bool = True,
+    ) -> M:
+        """`request` within `timeout`: it waits while nothing serves `key` yet (a fresh session
+        still connecting, a service starting); `resend` (reads) re-sends after an empty answer,
+        without it a request that reached a server is never sent again."""
+        return request(
+            self.session, key, message, reply_type, timeout or self.timeout, resend=resend
+        )
 
     # -- synthesis --
 
@@ -199,13 +210,18 @@ class QuillClient:
                 session=session,
                 note=note,
                 time_ns=time.time_ns(),
+                request_id=new_request_id(),
             )
         except (ValueError, TypeError) as exc:
             raise RequestError("invalid", f"bad demonstration: {exc}") from None
         return self.send_demo(demo, timeout)
 
     def send_demo(self, demo: Demonstration, timeout: float | None = None) -> DemoAck:
-        return self.call(keys.demo(demo.char), demo, DemoAck, timeout)
+        """Send `demo` once (a request id is added if it has none; sending the same one
+        again gets the first ack and stores nothing new)."""
+        if not demo.request_id:
+            demo = demo.model_copy(update={"request_id": new_request_id()})
+        return self.call(keys.demo(demo.char), demo, DemoAck, timeout, resend=False)
 
     # -- listings --
 

@@ -32,6 +32,8 @@ def event_json(
     reply: bytes | None,
     error: ErrorReply | None = None,
     duration_ms: float = 0.0,
+    *,
+    repeat: bool = False,
 ) -> bytes:
     """The JSON `Event` of one request-reply, `request`/`reply` being encoded messages."""
     omitted: list[str] = []
@@ -52,6 +54,7 @@ def event_json(
         duration_ms=duration_ms,
         time_ns=time.time_ns(),
         omitted=omitted,
+        repeat=repeat,
     ).model_dump_json(by_alias=True, exclude={"request", "reply"})
     return b"".join(
         [head.encode()[:-1], b',"request":', request_part, b',"reply":', reply_part, b"}"]

@@ -10,13 +10,20 @@ each query (or put) on its keys it
 3. answers the reply, or an `ErrorReply` built by `error_reply(exc)`: a `QuillError` gives
    its `code` and one-line message, anything else `internal` with the exception's type and
    text (never a traceback; that goes to the log);
-4. publishes an `Event` on `quill/events/<service>/<what>` and calls `on_outcome(outcome)`.
+4. publishes an `Event` on `quill/events/<service>/<what>` (the request as
+   `summarize(request)` gives it, when the full request must not be republished) and calls
+   `on_outcome(outcome)`.
 
 With `work=WorkQueue(...)` steps 1-4 run off the zenoh thread, and a full queue answers
-`busy` at once. Puts (`Endpoint.on_put`) go the same way with no reply.
+`busy` at once. Puts (`Endpoint.on_put`) go the same way with no reply. With `remember=N`,
+a request carrying a non-empty `request_id` that was seen among the last N is not handled
+again: it gets the first outcome (`Outcome.repeat`, `Event.repeat`; quill.transport.recent).
 
 `request(session, key, message, reply_type, timeout)` sends one query and decodes the reply,
-raising `RequestError` (`.code`: the server's code, or `no_reply`).
+raising `RequestError` (`.code`: the server's code; `no_service` when no queryable matched the
+key within the timeout, so nothing was sent; `no_reply` when the query went out and nothing
+came back). A query that reached a queryable is never sent again (the server may have acted
+on it: a write, a demonstration); only `resend=True` (reads) re-sends after an empty answer.
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ from quill.errors import QuillError, one_line
 from quill.messages.base import Message, MessageError
 from quill.messages.events import ErrorReply
 from quill.transport.events import event_json, publish
+from quill.transport.recent import TRANSIENT_CODES, RecentOutcomes
 from quill.transport.work import WorkQueue
 
 __all__ = [
@@ -55,7 +63,8 @@ RETRY_UNMATCHED_S = 0.05  # pause between queries that found no queryable at all
 
 
 class RequestError(MessageError):
-    """A request got an error reply (server's code) or no reply at all (`no_reply`)."""
+    """A request got an error reply (server's code), found no server (`no_service`: nothing
+    was sent) or got no reply after it was sent (`no_reply`: it may have been acted on)."""
 
     code = "no_reply"
 
@@ -83,6 +92,7 @@ class Outcome:
     reply_json: bytes | None = None
     error: ErrorReply | None = None
     duration_ms: float = 0.0
+    repeat: bool = False  # the request id was seen before: this is the first outcome again
 
     @property
     def ok(self) -> bool:
@@ -126,6 +136,8 @@ class Endpoint:
         work: WorkQueue | None = None,
         on_outcome: Callable[[Outcome], None] | None = None,
         busy_message: str | None = None,
+        remember: int | None = None,
+        summarize: Callable[[Message], Message] | None = None,
     ) -> None:
         if decode is None:
             if request_type is None:
@@ -135,17 +147,16 @@ class Endpoint:
         self.handler, self.decode, self.work = handler, decode, work
         self.on_outcome = on_outcome
         self.busy_message = busy_message or f"{service} is busy; retry in a moment"
+        self.recent: RecentOutcomes[Outcome] | None = (
+            None if remember is None else RecentOutcomes(remember)
+        )
+        self.summarize = summarize
 
     # -- the steps --
 
-    def handle(self, call: Call) -> Outcome:
-        """Decode and handle one call (no reply sent); errors become the outcome's error."""
-        started = time.perf_counter()
-        outcome = Outcome(call)
+    def _guard(self, call: Call, outcome: Outcome, step: Callable[[], None]) -> None:
         try:
-            outcome.request = self.decode(call)
-            outcome.reply = self.handler(outcome.request, call.key)
-            outcome.reply_json = outcome.reply.to_json()
+            step()
         except QuillError as exc:
             outcome.error = error_reply(exc)
         except Exception as exc:  # a bug must not take the service down
@@ -153,6 +164,40 @@ class Endpoint:
             outcome.error = error_reply(exc)
         if outcome.error is not None:
             outcome.reply = outcome.reply_json = None
+
+    def _answer(self, call: Call, request: Message) -> Outcome:
+        outcome = Outcome(call, request)
+
+        def step() -> None:
+            outcome.reply = self.handler(request, call.key)
+            outcome.reply_json = outcome.reply.to_json()
+
+        self._guard(call, outcome, step)
+        return outcome
+
+    def handle(self, call: Call) -> Outcome:
+        """Decode and handle one call (no reply sent); errors become the outcome's error."""
+        started = time.perf_counter()
+        outcome = Outcome(call)
+
+        def decode() -> None:
+            outcome.request = self.decode(call)
+
+        self._guard(call, outcome, decode)
+        if outcome.request is not None and outcome.error is None:
+            request = outcome.request
+            rid = getattr(request, "request_id", "") if self.recent is not None else ""
+            if rid and self.recent is not None:
+                first, repeat = self.recent.run(
+                    rid,
+                    lambda: self._answer(call, request),
+                    keep=lambda o: o.error is None or o.error.code not in TRANSIENT_CODES,
+                )
+                outcome = Outcome(
+                    call, request, first.reply, first.reply_json, first.error, repeat=repeat
+                )
+            else:
+                outcome = self._answer(call, request)
         outcome.duration_ms = (time.perf_counter() - started) * 1e3
         return outcome
 
@@ -162,16 +207,18 @@ class Endpoint:
 
     def finish(self, outcome: Outcome) -> None:
         """Publish the event of `outcome` and hand it to `on_outcome`."""
-        call = outcome.call
-        request_json = None if outcome.request is None else outcome.request.to_json()
+        call, request = outcome.call, outcome.request
+        if request is not None and self.summarize is not None:
+            request = self.summarize(request)
         event = event_json(
             self.service,
             self.what,
             call.selector,
-            request_json,
+            None if request is None else request.to_json(),
             outcome.reply_json,
             outcome.error,
             outcome.duration_ms,
+            repeat=outcome.repeat,
         )
         publish(self.session, keys.event(self.service, self.what), event)
         if self.on_outcome is not None:
@@ -250,28 +297,62 @@ def _first_reply(replies: Any, reply_type: type[M]) -> M | None:
     return None
 
 
+def _wait_matching(querier: Any, deadline: float) -> bool:
+    """Wait until a queryable matches `querier` (True) or `deadline` passes (False)."""
+    while True:
+        if querier.matching_status.matching:
+            return True
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return False
+        time.sleep(min(RETRY_UNMATCHED_S, left))
+
+
 def request(
     session: zenoh.Session,
     key: str,
     message: Message | None,
     reply_type: type[M],
     timeout: float = 5.0,
+    *,
+    resend: bool = False,
 ) -> M:
-    """Query `key`; return the first reply decoded as `reply_type`, or raise RequestError.
+    """Query `key` (a key expression, optionally `?parameters`); return the first reply
+    decoded as `reply_type`, or raise RequestError.
 
-    While no queryable is known for `key` (a service still starting, or its declaration not
-    yet arrived), the query is retried until `timeout`; a query that reached a queryable is
-    never sent twice.
+    While no queryable matches `key` (a service still starting, or its declaration not yet
+    arrived) nothing is sent; once one matches, the query is sent once. If it then gets no
+    reply (the server died with it, or the timeout passed) it is not sent again, code
+    `no_reply`, unless `resend` (for reads, which are safe to repeat). Code `no_service`:
+    no queryable matched within `timeout`.
     """
     payload = None if message is None else message.to_json()
+    key_expr, _, parameters = key.partition("?")
     deadline = time.monotonic() + timeout
+    sent = False
     while (left := deadline - time.monotonic()) > 0:
-        found = _first_reply(session.get(key, payload=payload, timeout=left), reply_type)
+        querier = session.declare_querier(key_expr, timeout=left)
+        try:
+            if not _wait_matching(querier, deadline):
+                break
+            replies = querier.get(payload=payload, parameters=parameters or None)
+            sent = True
+            found = _first_reply(replies, reply_type)
+        finally:
+            querier.undeclare()
         if found is not None:
             return found
+        if not resend:
+            break
         time.sleep(min(RETRY_UNMATCHED_S, max(0.0, deadline - time.monotonic())))
+    if sent:
+        raise RequestError(
+            "no_reply",
+            f"{key} got the request but no reply within {timeout:g} s; not sent again, as the "
+            "service may have acted on it (check its events before retrying)",
+        )
     raise RequestError(
-        "no_reply",
-        f"nothing answered {key} within {timeout:g} s; is the service up? "
+        "no_service",
+        f"nothing serves {key} (waited {timeout:g} s); is the service up? "
         f"(liveliness: {keys.ALIVE_ALL})",
     )
