@@ -21,7 +21,8 @@ KEY = "quill/test/once"
 
 @pytest.fixture
 def sessions():
-    env = {"QUILL_MODE": "peer", "QUILL_PORT_BASE": str(free_port_range(4)), "QUILL_PEER_SLOTS": "4"}
+    port = str(free_port_range(4))
+    env = {"QUILL_MODE": "peer", "QUILL_PORT_BASE": port, "QUILL_PEER_SLOTS": "4"}
     server, client = open_session(load_settings(env)), open_session(load_settings(env))
     try:
         yield server, client

@@ -217,8 +217,9 @@ def test_a_repeated_request_id_gets_the_first_outcome_and_runs_once(session):
         return Pong(text=f"{request.text}-{len(runs)}")
 
     endpoint = Endpoint(session, "svc", "ping", handler, request_type=Order, remember=2)
-    first, again = FakeQuery(Order(request_id="r1", text="a").to_json()), FakeQuery(
-        Order(request_id="r1", text="changed").to_json()
+    first, again = (
+        FakeQuery(Order(request_id="r1", text="a").to_json()),
+        FakeQuery(Order(request_id="r1", text="changed").to_json()),
     )
     endpoint.on_query(first)
     endpoint.on_query(again)

@@ -44,6 +44,16 @@ ENV_VARS: dict[str, str] = {
     "QUILL_RECORD_EXCLUDE": "comma-separated key expressions the recorder skips",
     "QUILL_CACHE": "folder of the parsed-dataset cache (default ~/.cache/quill)",
     "QUILL_TRACEBACK": "set (non-empty) to print the full traceback of an unexpected CLI error",
+    "QUILL_SNAPSHOT_KEY": "learner: Ed25519 private key file signing snapshots "
+    "(default <model_dir>/.keys/learner.key, created on first start)",
+    "QUILL_SNAPSHOT_TRUSTED_KEY": "synthesizer: the learner's public key file it trusts "
+    "(default <model_dir>/.keys/learner.pub)",
+    "QUILL_INSECURE_SNAPSHOTS": "true: a synthesizer with no trusted key accepts unsigned "
+    "snapshots (default false: it refuses them)",
+    "QUILL_ADOPT_UNSIGNED": "learner: sign unsigned snapshot files found in its model folder, "
+    "e.g. from `quill train` (default true; false: skip them)",
+    "QUILL_DEMO_RATE": "learner: demonstrations per second one source may send (default 2)",
+    "QUILL_DEMO_BURST": "learner: demonstrations one source may send at once (default 30)",
 }
 
 # Settings whose name (any segment of a `zenoh:` override path too) matches one of these are
@@ -98,6 +108,12 @@ class Settings(BaseModel):
     data: list[Path] = Field(default_factory=list)
     cache_dir: Path | None = None  # None: ~/.cache/quill (quill.datasets.cache)
     traceback: bool = False
+    snapshot_key: Path | None = None  # None: <model_dir>/.keys/learner.key (quill.signing)
+    snapshot_trusted_key: Path | None = None  # None: <model_dir>/.keys/learner.pub
+    insecure_snapshots: bool = False
+    adopt_unsigned: bool = True
+    demo_rate_per_s: float = Field(default=2.0, gt=0.0, le=1e6)
+    demo_burst: int = Field(default=30, ge=1, le=1_000_000)
     recorder: RecorderSettings = Field(default_factory=RecorderSettings)
     zenoh: dict[str, Any] = Field(default_factory=dict)
 
@@ -160,12 +176,21 @@ def _from_env(env: Mapping[str, str]) -> dict[str, Any]:
         "QUILL_MODEL_DIR": "model_dir",
         "QUILL_RECORDINGS_DIR": "recordings_dir",
         "QUILL_CACHE": "cache_dir",
+        "QUILL_SNAPSHOT_KEY": "snapshot_key",
+        "QUILL_SNAPSHOT_TRUSTED_KEY": "snapshot_trusted_key",
+        "QUILL_DEMO_RATE": "demo_rate_per_s",
+        "QUILL_DEMO_BURST": "demo_burst",
     }
     out: dict[str, Any] = {field: env[name] for name, field in scalar.items() if env.get(name)}
     for name, field in (("QUILL_CONNECT", "connect"), ("QUILL_LISTEN", "listen")):
         if env.get(name):
             out[field] = _split(env[name])
-    for name, field in (("QUILL_TLS_MTLS", "tls_mtls"), ("QUILL_TIMESTAMPING", "timestamping")):
+    for name, field in (
+        ("QUILL_TLS_MTLS", "tls_mtls"),
+        ("QUILL_TIMESTAMPING", "timestamping"),
+        ("QUILL_INSECURE_SNAPSHOTS", "insecure_snapshots"),
+        ("QUILL_ADOPT_UNSIGNED", "adopt_unsigned"),
+    ):
         if name in env:
             out[field] = _bool(name, env[name])
     if env.get("QUILL_TRACEBACK"):

@@ -1,4 +1,8 @@
-"""A folder of character snapshots: save, load and list, one file per character."""
+"""A folder of character snapshots: save, load and list, one file per character.
+
+Loading with a `verifier` (quill.signing.Verifier) refuses, with a SignatureError naming the
+file, a snapshot not signed by that key; without one, signatures are not checked.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from quill.character_model import CharacterModel
+from quill.signing import Verifier
 from quill.snapshot import Snapshot, SnapshotError, data_fingerprint, decode, encode, write_atomic
 
 
@@ -34,9 +39,10 @@ def to_bytes(
     )
 
 
-def from_bytes(payload: bytes) -> LoadedModel:
-    """Verify and rebuild; any inconsistency is a SnapshotError."""
-    snap = decode(payload)
+def from_bytes(payload: bytes, verifier: Verifier | None = None) -> LoadedModel:
+    """Verify (the signature first, with `verifier`) and rebuild; any inconsistency is a
+    SnapshotError."""
+    snap = decode(payload, verifier)
     try:
         model = CharacterModel.from_state(snap.char, snap.model, snap.arrays)
     except (KeyError, ValueError, TypeError, IndexError) as exc:
@@ -50,12 +56,12 @@ def save(model_dir: Path, payload: bytes, char: str) -> Path:
     return path
 
 
-def load_file(path: Path) -> LoadedModel:
+def load_file(path: Path, verifier: Verifier | None = None) -> LoadedModel:
     """Load one snapshot file; SnapshotError naming the file if it is not the model its name
-    says (`char-0061.json` must hold 'a')."""
+    says (`char-0061.json` must hold 'a') or, with `verifier`, not signed by its key."""
     path = Path(path)
     try:
-        lm = from_bytes(path.read_bytes())
+        lm = from_bytes(path.read_bytes(), verifier)
     except SnapshotError as exc:
         raise SnapshotError(f"{path}: {exc}") from None
     expected = snapshot_name(lm.snapshot.char)
@@ -67,12 +73,14 @@ def load_file(path: Path) -> LoadedModel:
     return lm
 
 
-def load_dir(model_dir: Path) -> tuple[dict[str, LoadedModel], dict[str, str]]:
+def load_dir(
+    model_dir: Path, verifier: Verifier | None = None
+) -> tuple[dict[str, LoadedModel], dict[str, str]]:
     """Every valid snapshot in the folder, and {file: error} for those that are not."""
     models, errors = {}, {}
     for path in sorted(Path(model_dir).glob("char-*.json")):
         try:
-            lm = load_file(path)
+            lm = load_file(path, verifier)
         except (SnapshotError, OSError) as exc:
             errors[str(path)] = str(exc)
             continue

@@ -2,8 +2,14 @@
 
 Layout: {"format": "quill.snapshot", "format_version": 1, "char", "version", "created",
 "params", "data_fingerprint", "n_train", "model": {...}, "arrays": {name: {dtype, shape, data}},
-"hash"}. `hash` is sha256 over the canonical JSON (sorted keys, no spaces) of everything else;
-decode() checks format, version, hash, dtypes and shapes before it builds anything.
+"hash", "signature"}. `hash` is sha256 over the canonical JSON (sorted keys, no spaces) of
+everything but `hash` and `signature`; decode() checks format, version, hash, dtypes and shapes
+before it builds anything.
+
+`signature` (added by `sign`, optional) is {"alg": "ed25519", "key": key id, "value": base64}
+over the canonical JSON of everything but `signature` (so it covers the hash). The hash alone
+has no key: anyone can recompute it; only the signature says the learner made the snapshot.
+`verify(doc, verifier)` checks it on the parsed document before any field is looked at.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from quill.errors import QuillError
+from quill.signing import ALGORITHM, Signer, Verifier
 
 FORMAT = "quill.snapshot"
 FORMAT_VERSION = 1
@@ -32,6 +39,12 @@ class SnapshotError(QuillError, ValueError):
     """A snapshot is malformed, tampered with, truncated, or of an unknown version."""
 
     code = "bad_snapshot"
+
+
+class SignatureError(SnapshotError):
+    """A snapshot is unsigned, or not signed by the trusted learner key."""
+
+    code = "bad_signature"
 
 
 @dataclass(frozen=True)
@@ -47,6 +60,7 @@ class Snapshot:
     model: dict[str, Any]
     arrays: dict[str, np.ndarray]
     hash: str
+    signed_by: str = ""  # key id of the signature (not verified by decode; see verify)
 
 
 def canonical(obj: Any) -> bytes:
@@ -123,14 +137,65 @@ def encode(
     return canonical(doc)
 
 
-def decode(payload: bytes | str) -> Snapshot:
-    """Parse and verify; raises SnapshotError naming what is wrong, never half-loads."""
-    if len(payload) > MAX_SNAPSHOT_BYTES:
-        raise SnapshotError(f"snapshot of {len(payload)} bytes exceeds {MAX_SNAPSHOT_BYTES}")
+def _signed_part(doc: dict[str, Any]) -> bytes:
+    return canonical({k: v for k, v in doc.items() if k != "signature"})
+
+
+def sign(payload: bytes, signer: Signer) -> bytes:
+    """The snapshot bytes `payload` with the signature of `signer` (replacing any other)."""
     try:
         doc = json.loads(payload)
     except (ValueError, UnicodeDecodeError) as exc:
+        raise SnapshotError(f"cannot sign: not a snapshot ({exc})") from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise SnapshotError(f"cannot sign: not a quill snapshot (format must be {FORMAT!r})")
+    value = signer.sign(_signed_part(doc))
+    doc["signature"] = {"alg": ALGORITHM, "key": signer.key_id, "value": value}
+    return canonical(doc)
+
+
+def is_signed(doc: Any) -> bool:
+    return isinstance(doc, dict) and "signature" in doc
+
+
+def verify(doc: Any, verifier: Verifier) -> None:
+    """Raise SignatureError unless the parsed snapshot document `doc` carries a signature of
+    `verifier`'s key over its content. Looks at nothing else first."""
+    if not isinstance(doc, dict):
+        raise SignatureError("not a snapshot document; refused unverified")
+    sig = doc.get("signature")
+    if sig is None:
+        raise SignatureError("snapshot is not signed; only the learner's signed snapshots count")
+    if not isinstance(sig, dict) or sig.get("alg") != ALGORITHM:
+        raise SignatureError(f"snapshot signature is not an {ALGORITHM} signature")
+    value = sig.get("value")
+    if not isinstance(value, str) or not verifier.verify(_signed_part(doc), value):
+        who = sig.get("key") if isinstance(sig.get("key"), str) else "?"
+        raise SignatureError(
+            f"snapshot signature (key {who[:16]}) does not verify with the trusted learner key "
+            f"{verifier.key_id}: forged, modified, or signed by another learner"
+        )
+
+
+def parse(payload: bytes | str) -> Any:
+    """The JSON document of snapshot bytes (size-checked), not yet verified in any way."""
+    if len(payload) > MAX_SNAPSHOT_BYTES:
+        raise SnapshotError(f"snapshot of {len(payload)} bytes exceeds {MAX_SNAPSHOT_BYTES}")
+    try:
+        return json.loads(payload)
+    except (ValueError, UnicodeDecodeError) as exc:
         raise SnapshotError(f"snapshot is not valid JSON (truncated?): {exc}") from None
+
+
+def decode(payload: bytes | str, verifier: Verifier | None = None) -> Snapshot:
+    """Parse and check; raises SnapshotError naming what is wrong, never half-loads.
+
+    With `verifier`, the signature is checked first (SignatureError if it is missing or not
+    of that key); without, a signature present is kept but not checked.
+    """
+    doc = parse(payload)
+    if verifier is not None:
+        verify(doc, verifier)
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise SnapshotError(f"not a quill snapshot (format must be {FORMAT!r})")
     if doc.get("format_version") != FORMAT_VERSION:
@@ -138,6 +203,8 @@ def decode(payload: bytes | str) -> Snapshot:
             f"snapshot format_version {doc.get('format_version')!r} is not supported "
             f"(this build reads {FORMAT_VERSION}); retrain with `quill train`"
         )
+    signature = doc.pop("signature", None)
+    signed_by = signature.get("key", "") if isinstance(signature, dict) else ""
     claimed = doc.pop("hash", None)
     if claimed != hashlib.sha256(canonical(doc)).hexdigest():
         raise SnapshotError("snapshot hash mismatch: the file was modified or corrupted")
@@ -165,6 +232,7 @@ def decode(payload: bytes | str) -> Snapshot:
         doc["model"],
         arrays,
         claimed,
+        signed_by if isinstance(signed_by, str) else "",
     )
 
 

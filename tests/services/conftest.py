@@ -26,6 +26,14 @@ def trained_models(tmp_path_factory, uji_v1):
     return out
 
 
+@pytest.fixture(scope="session")
+def signer():
+    """A learner signing key of the test session (quill.signing)."""
+    from quill.signing import Signer, generate
+
+    return Signer(generate())
+
+
 @pytest.fixture
 def model_dir(tmp_path, trained_models):
     """A private copy of the trained folder (the learner writes into it)."""

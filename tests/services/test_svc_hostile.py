@@ -152,6 +152,7 @@ def test_hostile_requests_each_get_an_error_reply(spawn, env, client, model_dir)
     from quill.synthesis import synthesize
 
     events = Events(client.session)
+    env = {**env, "QUILL_DEMO_BURST": "100000"}  # every check path here, not the rate limit
     synth = spawn(["-m", "quill_services.synthesizer"], env)  # both at once: whichever is first,
     learner = start_learner(spawn, env)  # the synthesizer gets every snapshot
     synth.wait_alive("synthesizer")
@@ -198,14 +199,15 @@ def test_hostile_requests_each_get_an_error_reply(spawn, env, client, model_dir)
     learner_view = client.learner_models()
     assert [(m.version, m.n_demos) for m in learner_view.models] == [(1, 0), (1, 0)]
 
-    # Bad snapshots on quill/model/<char>: refused with an event; the held model stays.
+    # Bad snapshots on quill/model/<char>: refused with an event; the held model stays (the
+    # learner signed the file when it adopted it: a changed field breaks the signature).
     doc = ModelSnapshot.of((model_dir / snapshot_name("a")).read_bytes()).to_dict()
     doc["snapshot"]["n_train"] += 1
     session.put(keys.model("a"), json.dumps(doc).encode())
     session.put(keys.model("b"), b"\x00not a snapshot")
     snap_key = keys.event("synthesizer", "snapshot_rejected")
     assert wait_until(lambda: len(events.of(snap_key)) >= 2, 20)
-    assert {e["code"] for e in events.of(snap_key)} == {"bad_snapshot", "bad_json"}
+    assert {e["code"] for e in events.of(snap_key)} == {"bad_signature", "bad_json"}
     assert {c: (m.version, m.hash) for c, m in client.models().items()} == {
         c: (m.version, m.hash) for c, m in held.items()
     }

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import threading
 import time
@@ -84,10 +85,19 @@ def test_json_request_round_trip():
 
 
 @pytest.fixture(scope="module")
-def snapshot_bytes(trained_models):
+def snapshot_bytes(trained_models, signer):
+    """The trained snapshots of 'a' and 'b', signed by the test learner key."""
     from quill.model_store import snapshot_name
+    from quill.snapshot import sign
 
-    return {c: (trained_models / snapshot_name(c)).read_bytes() for c in "ab"}
+    return {c: sign((trained_models / snapshot_name(c)).read_bytes(), signer) for c in "ab"}
+
+
+@pytest.fixture
+def cache(signer):
+    from quill_services.synthesizer.model_cache import ModelCache, SnapshotTrust
+
+    return ModelCache(SnapshotTrust.of(signer.verifier()))
 
 
 def _wire(payload: bytes, **changes) -> bytes:
@@ -97,25 +107,31 @@ def _wire(payload: bytes, **changes) -> bytes:
     return msg.model_copy(update=changes).to_json() if changes else msg.to_json()
 
 
-def _newer(payload: bytes, version: int) -> bytes:
-    """The same model re-encoded as another version (a valid, different snapshot)."""
+def _newer(payload: bytes, version: int, signer=None) -> bytes:
+    """The same model re-encoded as another version (a valid, different snapshot), signed by
+    `signer` when given."""
     from quill.model_store import from_bytes, to_bytes
+    from quill.snapshot import sign
 
     lm = from_bytes(payload)
-    return to_bytes(lm.model, version, lm.snapshot.params, [np.zeros(3)])
+    fresh = to_bytes(lm.model, version, lm.snapshot.params, [np.zeros(3)])
+    return fresh if signer is None else sign(fresh, signer)
 
 
-def test_cache_keeps_the_old_model_when_a_new_one_is_bad(snapshot_bytes):
-    from quill_services.synthesizer.model_cache import ModelCache
+def test_cache_keeps_the_old_model_when_a_new_one_is_bad(snapshot_bytes, cache, signer):
+    from quill.snapshot import canonical, sign
 
-    cache = ModelCache()
     a = snapshot_bytes["a"]
     assert cache.offer("quill/model/a", _wire(a)).outcome == "loaded"
     held = cache.get("a").snapshot.hash
     doc = json.loads(_wire(a))
-    doc["snapshot"]["n_train"] += 1  # tampered: the content hash no longer matches
+    doc["snapshot"]["n_train"] += 1  # tampered: the signature no longer matches
+    resigned = json.loads(_wire(a))  # tampered, then signed by the learner: the hash fails
+    resigned["snapshot"]["n_train"] += 1
+    resigned["snapshot"] = json.loads(sign(canonical(resigned["snapshot"]), signer))
     bad = [
-        (json.dumps(doc).encode(), "bad_snapshot"),
+        (json.dumps(doc).encode(), "bad_signature"),
+        (json.dumps(resigned).encode(), "bad_snapshot"),
         (b"\x00garbage", "bad_json"),
         (b'{"schema": "quill.ModelSnapshot"}', "invalid"),
         (_wire(snapshot_bytes["b"]), "wrong_key"),
@@ -125,11 +141,63 @@ def test_cache_keeps_the_old_model_when_a_new_one_is_bad(snapshot_bytes):
         assert (status.outcome, status.code) == ("rejected", code), status
         assert cache.get("a").snapshot.hash == held and status.held_version == 1
     assert cache.offer("quill/model/a", _wire(a)).outcome == "duplicate"
-    v3 = _newer(a, 3)
+    v3 = _newer(a, 3, signer)
     assert cache.offer("quill/model/a", _wire(v3)).outcome == "loaded"
-    assert cache.offer("quill/model/a", _wire(_newer(a, 2))).outcome == "stale"
+    assert cache.offer("quill/model/a", _wire(_newer(a, 2, signer))).outcome == "stale"
     assert cache.get("a").snapshot.version == 3
     assert [m.char for m in cache.infos()] == ["a"]
+
+
+def test_forged_snapshots_are_refused_and_never_shadow_the_real_next_version(
+    snapshot_bytes, cache, signer
+):
+    """Issue 14, defect 1: the model of 'b' as 'a' v999 (hash recomputed) was loaded and made
+    the learner's real v2 stale. Unsigned and foreign-signed snapshots are refused now."""
+    from quill.signing import Signer, generate
+    from quill.snapshot import canonical
+
+    a, b = snapshot_bytes["a"], snapshot_bytes["b"]
+    assert cache.offer("quill/model/a", _wire(a)).outcome == "loaded"
+    as_a = json.loads(_newer(b, 999))  # b's model, relabelled 'a' v999, hash recomputed
+    as_a.pop("hash")
+    as_a["char"] = "a"
+    as_a["hash"] = hashlib.sha256(canonical(as_a)).hexdigest()
+    unsigned = canonical(as_a)
+    foreign = sign_with(unsigned, Signer(generate()))
+    for forged in (unsigned, foreign):
+        status = cache.offer("quill/model/a", _wire(forged))
+        assert (status.outcome, status.code) == ("rejected", "bad_signature"), status
+        assert "signature" in status.message or "not signed" in status.message
+    assert cache.get("a").snapshot.version == 1
+    real_next = _newer(a, 2, signer)
+    assert cache.offer("quill/model/a", _wire(real_next)).outcome == "loaded"
+    assert cache.get("a").snapshot.version == 2
+
+
+def sign_with(payload: bytes, signer) -> bytes:
+    from quill.snapshot import sign
+
+    return sign(payload, signer)
+
+
+def test_a_synthesizer_without_a_trusted_key_refuses_unless_insecure(snapshot_bytes, tmp_path):
+    from quill.signing import PUBLIC_NAME, save_public_key
+    from quill_services.synthesizer.model_cache import ModelCache, SnapshotTrust
+
+    a = snapshot_bytes["a"]
+    key = tmp_path / PUBLIC_NAME
+    strict = ModelCache(SnapshotTrust(key))
+    status = strict.offer("quill/model/a", _wire(a))
+    assert (status.outcome, status.code) == ("rejected", "bad_signature")
+    assert "no trusted learner key" in status.message and str(key) in status.message
+    insecure = ModelCache(SnapshotTrust(key, insecure=True))
+    assert insecure.offer("quill/model/a", _wire(a)).outcome == "loaded"
+    # The key appears (the learner created it after this synthesizer started): used from then.
+    from quill.signing import generate
+
+    save_public_key(key, generate().public_key())
+    status = strict.offer("quill/model/a", _wire(a))
+    assert (status.outcome, status.code) == ("rejected", "bad_signature")
 
 
 # --- demonstrations ----------------------------------------------------------------------
@@ -245,12 +313,14 @@ def test_event_json_is_a_valid_event_with_both_bodies():
     assert huge_event.request == {}
 
 
-def test_synthesizer_says_no_model_then_unknown_char(snapshot_bytes):
+def test_synthesizer_says_no_model_then_unknown_char(snapshot_bytes, signer):
     from quill.messages.synth import DeformSpec, SynthRequest
+    from quill_services.synthesizer.model_cache import SnapshotTrust
     from quill_services.synthesizer.options import SynthOptions
     from quill_services.synthesizer.service import Synthesizer
 
-    synth = Synthesizer(None, SynthOptions())  # handle() needs no session
+    trust = SnapshotTrust.of(signer.verifier())
+    synth = Synthesizer(None, SynthOptions(), trust)  # handle() needs no session
     try:
         assert _code(synth.handle, SynthRequest(char="a")) == "no_model"
         synth.cache.offer("quill/model/a", _wire(snapshot_bytes["a"]))

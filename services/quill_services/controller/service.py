@@ -12,6 +12,12 @@ quill.messages.trajectory / writing_plan.PlanParams (`too_long`, `too_large`) ar
 before anything is sampled, so no request can hold the arm for long. On
 SIGINT/SIGTERM a write in progress lifts the pen and ends with fault `aborted`. It is ready
 when its liveliness token `quill/alive/controller` is visible.
+
+Exactly-once: a write whose `request_id` (the client sets a uuid) is among the last
+REMEMBERED_WRITES is not written again; it gets the first result (quill.transport.recent).
+The client's part is never to re-send a write that reached a controller
+(quill.transport.rpc.request), so a controller killed mid-letter and restarted does not
+write that letter again.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from quill_services.controller.writer import Writer
 
 SERVICE = "controller"
 WRITE_QUEUE = 4  # writes waiting behind the one in progress; more are refused `busy`
+REMEMBERED_WRITES = 1024  # request ids answered again with their first result
 log = logging.getLogger("quill.controller")
 
 
@@ -167,6 +174,7 @@ def run(settings: Settings | None = None, *, realtime: bool = False) -> int:
             request_type=WriteRequest,
             work=work,
             on_outcome=svc.log_outcome,
+            remember=REMEMBERED_WRITES,
         )
         entities = writes.declare(key, puts=True)
 

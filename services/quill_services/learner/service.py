@@ -16,10 +16,32 @@ changes nothing and is reported on `quill/events/learner/demo_rejected`. `quill/
 lists what the learner holds. A restart resumes from disk: same versions, no retraining, except
 for demonstrations stored but not yet in a model (learner-state.json says which are in).
 
-Readiness: the liveliness token `quill/alive/learner` appears once the stored snapshots are
-published and the keys above answer; once the characters it lacked are trained too, the
-learner publishes its `ModelsReply` on `quill/events/learner/ready`. Demonstrations go through
-the request/reply helper of quill.transport.rpc (`Endpoint`), puts and queries alike.
+Signing: every snapshot the learner saves or publishes carries its Ed25519 signature
+(quill.signing; private key `Settings.snapshot_key`, default `<model_dir>/.keys/learner.key`,
+created on first start). Synthesizers refuse snapshots without it. A file in the model folder
+whose signature does not verify with this key (forged, modified, another learner's) is not
+served; an unsigned one (as `quill train` writes them) is signed and rewritten, unless
+`Settings.adopt_unsigned` is false. Every refusal is a `ServiceFault` event (`failed`).
+
+Storage faults: before it serves, the learner checks that it can write its model folder, its
+demonstrations folder and its key. If it cannot (read-only, missing, full), it publishes a
+`ServiceFault` on `quill/events/learner/failed` and a `ServiceStatus` (not ready, why) on
+`quill/events/learner/status`, does not declare its liveliness token, and tries again with a
+back-off (0.5 s doubling to 30 s) until it can. A retrain whose result cannot be saved is a
+`failed` event too and is retried with back-off (at most 6 times, retrain.py); a demonstration
+that cannot be stored is answered `storage_error` (nothing acknowledged).
+
+Demonstrations: each carries a `request_id` (the client sets a uuid); a repeated id gets the
+first outcome again and stores nothing (quill.transport.recent, last 1024 ids). Each source
+is rate-limited (`Settings.demo_rate_per_s`, `demo_burst`; rate_limit.py): over the limit the
+answer is `rate_limited`. Events name a demonstration by request id, character and source
+(`DemoSummary`, `DemoAck`, `DemoRejected`), never with its strokes or the writer's name.
+
+Readiness: the liveliness token `quill/alive/learner` appears once the storage check passed,
+the stored snapshots are published and the keys above answer; once the characters it lacked
+are trained too, the learner publishes its `ModelsReply` on `quill/events/learner/ready`.
+Demonstrations go through the request/reply helper of quill.transport.rpc (`Endpoint`), puts
+and queries alike.
 """
 
 from __future__ import annotations
@@ -35,10 +57,10 @@ import zenoh
 import zenoh.ext as zext
 from quill import keys
 from quill.config import Settings, load_settings
-from quill.errors import one_line
+from quill.errors import QuillError, one_line
 from quill.messages.base import Message
-from quill.messages.demo import MAX_DEMO_BYTES, DemoAck, Demonstration, DemoRejected
-from quill.messages.events import ErrorReply
+from quill.messages.demo import MAX_DEMO_BYTES, DemoAck, Demonstration, DemoRejected, DemoSummary
+from quill.messages.events import ErrorReply, ServiceFault, ServiceStatus
 from quill.messages.model import (
     LEARNER_MODELS_KEY,
     ModelSnapshot,
@@ -48,13 +70,15 @@ from quill.messages.model import (
 )
 from quill.model_store import LoadedModel, from_bytes, save, snapshot_name
 from quill.samples import Sample
-from quill.snapshot import SnapshotError, write_atomic
+from quill.signing import Signer, SigningKeyError, learner_key_path
+from quill.snapshot import SnapshotError, is_signed, parse, sign, write_atomic
 from quill.transport import Call, Endpoint, Outcome, ServiceRunner, WorkQueue, serve
 from quill.wire import model_info
 
 from quill_services.learner.demonstrations import DemoError, DemoStore, check
 from quill_services.learner.options import LearnerOptions
-from quill_services.learner.retrain import Retrainer
+from quill_services.learner.rate_limit import RateLimiter
+from quill_services.learner.retrain import Retrainer, RetryLater
 
 log = logging.getLogger("quill.learner")
 SERVICE = "learner"
@@ -62,6 +86,9 @@ STATE_FILE = "learner-state.json"
 STATE_FORMAT = "quill.learner-state"
 HEARTBEAT_S = 1.0  # sporadic heartbeat: a subscriber that missed the last snapshot recovers it
 DEMO_QUEUE = 32
+REMEMBERED_REQUESTS = 1024  # demonstration request ids answered again with the first outcome
+STORAGE_BACKOFF_S = (0.5, 30.0)  # first and longest wait between storage checks at start
+PROBE_NAME = ".quill-write-probe"
 
 
 def say(text: str) -> None:
@@ -172,6 +199,11 @@ class Learner:
         self.session = session
         self.options = options
         self.model_dir = Path(options.model_dir or settings.model_dir)
+        self.key_path = learner_key_path(settings.snapshot_key, self.model_dir)
+        self.key_configured = settings.snapshot_key is not None
+        self.adopt_unsigned = settings.adopt_unsigned
+        self.signer: Signer | None = None  # set by open_storage()
+        self.limiter = RateLimiter(settings.demo_rate_per_s, settings.demo_burst)
         self.data = OriginalData(options.data or settings.data or None)
         self.store = DemoStore(
             self.model_dir / "demonstrations", max_per_char=options.max_demos_per_char
@@ -182,7 +214,9 @@ class Learner:
         self._pubs: dict[str, zext.AdvancedPublisher] = {}
         self._lock = threading.Lock()
         self._closed = False
-        self.retrainer = Retrainer(self._retrain)
+        self.retrainer = Retrainer(
+            self._retrain, on_retry=self._retry_fault, on_give_up=self._give_up_fault
+        )
         self.work = WorkQueue("learner-demo", maxsize=DEMO_QUEUE, workers=1)
         self._entities: list = []
 
@@ -199,6 +233,8 @@ class Learner:
             work=self.work,
             on_outcome=self._demo_outcome,
             busy_message="the learner is busy; send it again shortly",
+            remember=REMEMBERED_REQUESTS,
+            summarize=summarize_demo,
         )
         self._entities = [
             *demos.declare(f"{keys.ROOT}/demo/*", puts=True),
@@ -215,6 +251,91 @@ class Learner:
             pubs, self._pubs = list(self._pubs.values()), {}
         for pub in pubs:
             pub.undeclare()
+
+    # -- storage --
+
+    def open_storage(self) -> str | None:
+        """Check the folders can be written and load (or create) the signing key; the reason
+        (one line) if not."""
+        try:
+            for folder in (self.model_dir, self.store.root):
+                folder.mkdir(parents=True, exist_ok=True)
+                probe = folder / PROBE_NAME
+                write_atomic(probe, b"")
+                probe.unlink()
+            if self.key_configured:
+                self.signer = Signer.load(self.key_path)
+            else:
+                self.signer = Signer.load_or_create(self.key_path)
+        except OSError as exc:
+            where = exc.filename or self.model_dir
+            return one_line(
+                f"cannot write {where} ({exc.strerror or exc}); make the model folder "
+                f"{self.model_dir} writable (QUILL_MODEL_DIR) and free some space"
+            )
+        except SigningKeyError as exc:
+            return exc.message
+        return None
+
+    def wait_storage(self, stopping: threading.Event) -> bool:
+        """`open_storage` until it works (True) or a stop is asked (False); each failure is a
+        `failed` event and a not-ready `status` event, retried with back-off."""
+        first, longest = STORAGE_BACKOFF_S
+        attempt = 0
+        while (reason := self.open_storage()) is not None:
+            attempt += 1
+            delay = min(first * 2 ** (attempt - 1), longest)
+            self._fault("storage", reason, attempt=attempt, retry_in_s=delay)
+            self._event("status", ServiceStatus(service=SERVICE, ready=False, reason=reason))
+            if stopping.wait(delay):
+                return False
+        if attempt:
+            say(f"storage usable again after {attempt} failed checks")
+        return True
+
+    def _fault(
+        self,
+        stage: str,
+        message: str,
+        *,
+        code: str = "storage_error",
+        char: str = "",
+        attempt: int = 0,
+        retry_in_s: float | None = None,
+        gave_up: bool = False,
+    ) -> None:
+        """Publish a `ServiceFault` on `quill/events/learner/failed` and say it on stderr."""
+        fault = ServiceFault(
+            service=SERVICE,
+            stage=stage,
+            code=code,
+            char=char,
+            message=one_line(message),
+            attempt=attempt,
+            retry_in_s=retry_in_s,
+            gave_up=gave_up,
+        )
+        retry = f" (attempt {attempt}, again in {retry_in_s:g} s)" if retry_in_s else ""
+        print(f"{SERVICE}: {stage} failed: {fault.message}{retry}", file=sys.stderr, flush=True)
+        self._event("failed", fault)
+
+    def _retry_fault(self, char: str, attempt: int, delay: float, reason: str) -> None:
+        self._fault("retrain", reason, char=char, attempt=attempt, retry_in_s=delay)
+
+    def _give_up_fault(self, char: str, attempts: int, reason: str) -> None:
+        message = f"gave up after {attempts} attempts: {reason}"
+        self._fault("retrain", message, char=char, attempt=attempts, gave_up=True)
+        self._event("retrained", RetrainReport(char=char, ok=False, message=one_line(message)))
+
+    def _sign(self, payload: bytes) -> bytes:
+        if self.signer is None:
+            raise RuntimeError("the learner's signing key is not loaded (open_storage first)")
+        return sign(payload, self.signer)
+
+    def _persist(self, char: str, loaded: LoadedModel, payload: bytes, demos: list[str]) -> None:
+        """Save the snapshot file and the state (OSError if the folder cannot be written)."""
+        save(self.model_dir, payload, char)
+        self.state.record(char, loaded, demos)
 
     # -- models on disk and on the wire --
 
@@ -253,18 +374,39 @@ class Learner:
             if not self._closed:
                 log.warning("could not publish %r: %s", char, exc)
 
+    def _load_file(self, path: Path) -> tuple[LoadedModel, bytes, bool]:
+        """(model, signed payload, adopted) of one file; SnapshotError/OSError if refused."""
+        assert self.signer is not None
+        payload = path.read_bytes()
+        adopt = self.adopt_unsigned and not is_signed(parse(payload))
+        loaded = from_bytes(payload, None if adopt else self.signer.verifier())
+        char = loaded.snapshot.char
+        if path.name != snapshot_name(char):
+            raise SnapshotError(
+                f"holds the model of {char!r}, which belongs in {snapshot_name(char)}; "
+                "not served (rename or retrain it)",
+                code="wrong_file",
+            )
+        if adopt:
+            payload = self._sign(payload)
+            loaded = from_bytes(payload)
+        return loaded, payload, adopt
+
     def _load_dir(self) -> None:
         for path in sorted(self.model_dir.glob("char-*.json")):
             try:
-                payload = path.read_bytes()
-                loaded = from_bytes(payload)
+                loaded, payload, adopted = self._load_file(path)
             except (OSError, SnapshotError) as exc:
-                print(f"{SERVICE}: skipped {path}: {exc}", file=sys.stderr, flush=True)
+                code = exc.code if isinstance(exc, QuillError) else "storage_error"
+                self._fault("snapshot", f"skipped {path}: {exc}", code=code)
                 continue
             char = loaded.snapshot.char
-            if path.name != snapshot_name(char):
-                print(f"{SERVICE}: skipped {path}: holds {char!r}", file=sys.stderr, flush=True)
-                continue
+            if adopted:
+                try:
+                    save(self.model_dir, payload, char)
+                except OSError as exc:
+                    self._fault("save", f"cannot sign {path} in place: {exc}", char=char)
+                say(f"signed the unsigned snapshot {path.name} ({char!r})")
             self.install(char, loaded, payload)
 
     def _to_train(self) -> list[str]:
@@ -289,13 +431,14 @@ class Learner:
                 try:
                     samples = self.data.samples(char) + self.store.samples(char)
                     version = self.state.version_floor(char) + 1
-                    payload = fit_snapshot(char, samples, params, version)
+                    payload = self._sign(fit_snapshot(char, samples, params, version))
+                    loaded = from_bytes(payload)
+                    self._persist(char, loaded, payload, self.store.ids(char))
                 except (ValueError, RuntimeError) as exc:
                     print(f"{SERVICE}: cannot train {char!r}: {exc}", file=sys.stderr, flush=True)
+                except OSError as exc:
+                    self._fault("save", f"cannot save the model of {char!r}: {exc}", char=char)
                 else:
-                    loaded = from_bytes(payload)
-                    save(self.model_dir, payload, char)
-                    self.state.record(char, loaded, self.store.ids(char))
                     self.install(char, loaded, payload)
                     trained += 1
                 bar.advance(task)
@@ -325,6 +468,7 @@ class Learner:
                 self.retrainer.request(char)
         self.ready.set()
         self._event("ready", self._models(ModelsQuery(), LEARNER_MODELS_KEY))
+        self._event("status", ServiceStatus(service=SERVICE, ready=True))
         say(f"ready models={len(self.models)} loaded={loaded} trained={trained}")
         if self.models:
             self.data.ensure()  # so the first retrain does not wait for the data
@@ -339,17 +483,26 @@ class Learner:
         ids = self.store.ids(char)
         try:
             samples = self.data.samples(char) + self.store.samples(char, ids)
+        except OSError as exc:
+            raise RetryLater(f"cannot read the demonstrations of {char!r}: {exc}") from None
+        try:
             params = dict(current.snapshot.params)
             payload = fit_snapshot(char, samples, params, current.snapshot.version + 1)
+            payload = self._sign(payload)
             loaded = from_bytes(payload)
-        except (ValueError, RuntimeError, OSError) as exc:
+        except (ValueError, RuntimeError) as exc:
             self._event("retrained", RetrainReport(char=char, ok=False, message=one_line(exc)))
             log.error("retraining %r failed: %s", char, exc)
             return
         if self._closed:
             return
-        save(self.model_dir, payload, char)
-        self.state.record(char, loaded, ids)
+        try:
+            self._persist(char, loaded, payload, ids)
+        except OSError as exc:
+            raise RetryLater(
+                f"cannot save the retrained {char!r} v{loaded.snapshot.version} in "
+                f"{self.model_dir}: {exc.strerror or exc} ({exc.filename or ''})"
+            ) from None
         self.install(char, loaded, payload)
         seconds = time.perf_counter() - started
         snap = loaded.snapshot
@@ -386,13 +539,28 @@ class Learner:
     def accept(self, demo: Demonstration, key: str) -> DemoAck:
         """Check, store and queue a retrain; raise DemoError (nothing changed) if refused."""
         char = demo.char
+        wait = self.limiter.take(demo.source)
+        if wait > 0:
+            raise DemoError(
+                "rate_limited",
+                f"source {demo.source!r} sends demonstrations faster than the learner takes "
+                f"them; send the next one in {wait:.1f} s",
+            )
         with self._lock:
             known = {c: lm.model.stroke_counts_.tolist() for c, lm in self.models.items()}
             current = self.models.get(char)
         check(demo, known)
         if not self.data.ensure():
             raise DemoError("no_data", f"no original data to retrain on: {self.data.error}")
-        added = self.store.add(demo, key)
+        try:
+            added = self.store.add(demo, key)
+        except OSError as exc:
+            self._fault("demo", f"cannot store a demonstration of {char!r}: {exc}", char=char)
+            raise DemoError(
+                "storage_error",
+                f"the learner cannot store demonstrations now ({exc.strerror or exc}); "
+                "nothing was kept, send it again later",
+            ) from None
         queued = self.retrainer.request(char) if added.new else char in self.retrainer.pending()
         return DemoAck(
             demo_id=added.demo_id,
@@ -401,19 +569,23 @@ class Learner:
             n_demos=added.n_demos,
             current_version=current.snapshot.version if current else 0,
             retrain_queued=queued,
+            request_id=demo.request_id,
         )
 
     def _demo_outcome(self, outcome: Outcome) -> None:
-        """After a demonstration's reply: `demo_accepted` or `demo_rejected` (with the reason)."""
+        """After a demonstration's reply: `demo_accepted` or `demo_rejected` (with the reason);
+        nothing for a repeated request id (it was reported the first time)."""
+        if outcome.repeat:
+            return
         if outcome.ok and isinstance(outcome.reply, DemoAck):
             self._event("demo_accepted", outcome.reply)
             return
         error = outcome.error or ErrorReply(code="internal", message="no reply")
         demo = outcome.request if isinstance(outcome.request, Demonstration) else None
         key = outcome.call.key
-        writer, source, char = "", "", ""
+        source, char, request_id = "", "", ""
         if demo is not None:
-            writer, source, char = demo.writer, demo.source, demo.char
+            source, char, request_id = demo.source, demo.char, demo.request_id
         else:
             try:
                 char = keys.char_of(key)
@@ -424,8 +596,8 @@ class Learner:
             char=char,
             code=error.code,
             message=error.message,
-            writer=writer,
             source=source,
+            request_id=request_id,
         )
         self._event("demo_rejected", rejected)
         size = len(outcome.call.payload)
@@ -446,12 +618,28 @@ class Learner:
             log.debug("event %s not published: %s", what, exc)
 
 
+def summarize_demo(demo: Message) -> Message:
+    """What the event of a demonstration request says of it: ids and sizes, no strokes, no
+    writer name."""
+    if not isinstance(demo, Demonstration):
+        return demo
+    return DemoSummary(
+        char=demo.char,
+        source=demo.source,
+        request_id=demo.request_id,
+        n_strokes=len(demo.strokes),
+        n_points=sum(len(s.t) for s in demo.strokes),
+    )
+
+
 def run(options: LearnerOptions | None = None, settings: Settings | None = None) -> int:
     """Serve until SIGINT/SIGTERM (module docstring)."""
     settings = settings or load_settings()
     with ServiceRunner(SERVICE, settings, ready=False) as runner:
         learner = Learner(runner.session, settings, options or LearnerOptions())
         runner.add_closer(learner.close)
+        if not learner.wait_storage(runner.stopping):
+            return 0  # stopped while the storage was unusable (each try was reported)
         learner.load()
         learner.declare()
         runner.ready()  # serving what it loaded; training what is missing goes on meanwhile

@@ -1,30 +1,81 @@
 """The newest valid snapshot of every character, and what happened to each one offered.
 
-`offer(key, payload)` checks a `ModelSnapshot` (schema, size, key, content hash, that the model
-rebuilds and draws) before it replaces anything: a bad snapshot leaves the held model in place.
-"Newest" is the highest (version, created); an older or repeated snapshot changes nothing.
+`offer(key, payload)` checks a `ModelSnapshot` before it replaces anything: size and schema,
+then the learner's signature (`SnapshotTrust`, before any other field is looked at), then the
+key, the content hash, that the model rebuilds and draws. A bad snapshot leaves the held model
+in place and is `rejected` (code `bad_signature` for an unsigned or foreign one). "Newest" is
+the highest (version, created) among verified snapshots only, so a forged version 999 never
+makes the learner's real next version stale; an older or repeated one changes nothing.
 """
 
 from __future__ import annotations
 
 import threading
+from pathlib import Path
 
 from quill import keys
 from quill.errors import one_line
 from quill.messages.base import MessageError
 from quill.messages.model import ModelInfo, ModelSnapshot, SnapshotStatus
 from quill.model_store import LoadedModel
-from quill.snapshot import SnapshotError
+from quill.signing import SigningKeyError, Verifier
+from quill.snapshot import SignatureError, SnapshotError, is_signed, verify
 from quill.synthesis import synthesize
 from quill.wire import load_snapshot, model_info
 
 MAX_CHARS = 4096
 
 
+class SnapshotTrust:
+    """Which snapshots count: those signed by the learner key in `path` (quill.signing).
+
+    The key file is read when the first snapshot arrives after it exists (the learner may
+    create it after this synthesizer started) and kept from then on (a new key needs a
+    restart). With no key file, every snapshot is refused (`bad_signature`, saying what to
+    configure) unless `insecure`, which accepts snapshots unverified.
+    """
+
+    def __init__(self, path: Path | None, insecure: bool = False) -> None:
+        self.path = Path(path) if path else None
+        self.insecure = insecure
+        self._verifier: Verifier | None = None
+        self._lock = threading.Lock()
+
+    @classmethod
+    def of(cls, verifier: Verifier) -> SnapshotTrust:
+        trust = cls(None)
+        trust._verifier = verifier
+        return trust
+
+    def verifier(self) -> Verifier | None:
+        with self._lock:
+            if self._verifier is None and self.path is not None and self.path.exists():
+                try:
+                    self._verifier = Verifier.load(self.path)
+                except SigningKeyError as exc:
+                    raise SignatureError(f"trusted key unusable: {exc}") from None
+            return self._verifier
+
+    def check(self, doc: object) -> None:
+        """Raise SignatureError unless `doc` (a parsed snapshot document) is trusted."""
+        verifier = self.verifier()
+        if verifier is not None:
+            verify(doc, verifier)
+        elif not self.insecure:
+            where = self.path or "QUILL_SNAPSHOT_TRUSTED_KEY"
+            state = "signed" if is_signed(doc) else "unsigned"
+            raise SignatureError(
+                f"{state} snapshot refused: no trusted learner key ({where} does not exist); "
+                "configure QUILL_SNAPSHOT_TRUSTED_KEY with the learner's learner.pub, or set "
+                "QUILL_INSECURE_SNAPSHOTS=1 on a closed test network"
+            )
+
+
 class ModelCache:
     """Thread-safe map char -> LoadedModel; `get` is a plain dict read."""
 
-    def __init__(self, max_chars: int = MAX_CHARS) -> None:
+    def __init__(self, trust: SnapshotTrust, max_chars: int = MAX_CHARS) -> None:
+        self.trust = trust
         self.max_chars = max_chars
         self._models: dict[str, LoadedModel] = {}
         self._lock = threading.Lock()
@@ -44,7 +95,7 @@ class ModelCache:
     def offer(self, key: str, payload: bytes) -> SnapshotStatus:
         """Verify and maybe hold the snapshot in `payload` received on `key`."""
         try:
-            message = self._decode(key, payload)
+            message = self._decode(key, payload)  # verifies the signature first
             loaded = load_snapshot(message)  # SnapshotError unless the content hash matches
             char, snap = message.char, loaded.snapshot
             held = self._models.get(char)
@@ -52,7 +103,7 @@ class ModelCache:
                 return self._status(char, snap.version, snap.hash, "duplicate")
             _warm_up(loaded)
         except (MessageError, SnapshotError) as exc:
-            code = exc.code if isinstance(exc, MessageError) else "bad_snapshot"
+            code = exc.code
             return self._status(_char_of(key), 0, "", "rejected", code, str(exc))
         with self._lock:
             held = self._models.get(char)
@@ -66,11 +117,11 @@ class ModelCache:
             self._models[char] = loaded
         return self._status(char, snap.version, snap.hash, "loaded")
 
-    @staticmethod
-    def _decode(key: str, payload: bytes) -> ModelSnapshot:
+    def _decode(self, key: str, payload: bytes) -> ModelSnapshot:
         if len(payload) > ModelSnapshot.MAX_BYTES:
             raise MessageError("too_large", f"snapshot message of {len(payload)} bytes")
         message = ModelSnapshot.from_json(payload)
+        self.trust.check(message.snapshot)  # before the version or any array is looked at
         if _char_of(key) != message.char:
             raise MessageError("wrong_key", f"a snapshot of {message.char!r} arrived on {key}")
         return message

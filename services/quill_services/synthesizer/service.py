@@ -3,7 +3,10 @@
 Snapshots come from an AdvancedSubscriber on `quill/model/*` with history and late publisher
 detection (it gets the learner's cached latest snapshot of every character, whichever of the
 two starts first) and heartbeat recovery (a missed publication is fetched again). Each one is
-verified off the zenoh thread (model_cache.py); the outcome is an event
+verified off the zenoh thread (model_cache.py): first the learner's Ed25519 signature against
+the trusted public key (`Settings.snapshot_trusted_key`, default
+`<model_dir>/.keys/learner.pub`; quill.signing), so an unsigned or foreign snapshot is refused
+(`bad_signature`) and no forged version can shadow a real one. The outcome is an event
 `quill/events/<name>/snapshot_{loaded,duplicate,stale,rejected}` (`SnapshotStatus`).
 
 Queries on `quill/synth` (JSON `SynthRequest`) and `quill/synth/<char>?count=..&deform=..`
@@ -30,13 +33,14 @@ from quill.messages.base import Message, MessageError
 from quill.messages.model import SYNTH_MODELS_KEY, ModelsQuery, ModelsReply, SnapshotStatus
 from quill.messages.synth import MAX_SEED, SynthReply, SynthRequest
 from quill.messages.trajectory import MAX_LETTER_S
+from quill.signing import trusted_key_path
 from quill.synthesis import synthesize
 from quill.transport import Endpoint, ServiceRunner, WorkQueue, serve
 from quill.transport.events import publish
 from quill.wire import deformity_of
 
 from quill_services.synthesizer import requests
-from quill_services.synthesizer.model_cache import ModelCache
+from quill_services.synthesizer.model_cache import ModelCache, SnapshotTrust
 from quill_services.synthesizer.options import SynthOptions
 
 log = logging.getLogger("quill.synthesizer")
@@ -46,10 +50,10 @@ SNAPSHOT_QUEUE = 256
 class Synthesizer:
     """Snapshot intake, synthesis queries and the models listing of one synthesizer."""
 
-    def __init__(self, session: zenoh.Session, options: SynthOptions) -> None:
+    def __init__(self, session: zenoh.Session, options: SynthOptions, trust: SnapshotTrust) -> None:
         self.session = session
         self.name = options.name
-        self.cache = ModelCache()
+        self.cache = ModelCache(trust)
         self.work = WorkQueue(f"{self.name}-synth", maxsize=options.queue, workers=options.workers)
         self.intake = WorkQueue(f"{self.name}-snapshots", maxsize=SNAPSHOT_QUEUE, workers=1)
         self.queries = Endpoint(
@@ -154,7 +158,9 @@ def run(options: SynthOptions | None = None, settings: Settings | None = None) -
     options = options or SynthOptions()
     settings = settings or load_settings()
     with ServiceRunner(options.name, settings, ready=False) as runner:
-        synth = Synthesizer(runner.session, options)
+        key = trusted_key_path(settings.snapshot_trusted_key, settings.model_dir)
+        trust = SnapshotTrust(key, insecure=settings.insecure_snapshots)
+        synth = Synthesizer(runner.session, options, trust)
         runner.add_closer(synth.close)
         synth.declare()
         runner.ready()

@@ -14,6 +14,7 @@ MAX_DEMO_STROKES = 16
 MAX_DEMO_BYTES = 1024 * 1024  # a demonstration payload larger than this is refused unread
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9 ._@:+-]{0,63}$"
 SOURCE_PATTERN = r"^[a-z][a-z0-9_-]{0,31}$"
+REQUEST_ID_PATTERN = r"^[A-Za-z0-9._:-]{0,64}$"
 
 
 class Demonstration(Message):
@@ -27,6 +28,9 @@ class Demonstration(Message):
     session: str | None = Field(default=None, pattern=NAME_PATTERN)
     note: str | None = Field(default=None, max_length=512)
     time_ns: int = Field(default=0, ge=0)  # sender's wall clock, for provenance
+    # Set by the client (a uuid) for exactly-once delivery: the learner answers a repeated id
+    # with the first outcome and stores nothing new. Empty: no such guarantee.
+    request_id: str = Field(default="", pattern=REQUEST_ID_PATTERN)
 
     @field_validator("char")
     @classmethod
@@ -44,15 +48,31 @@ class DemoAck(Message):
     n_demos: int  # accepted demonstrations of this character, this one included
     current_version: int  # the version served now
     retrain_queued: bool  # a retrain will publish current_version + 1 (or later)
+    request_id: str = Field(default="", max_length=64)  # the demonstration's request id
 
 
 class DemoRejected(Message):
-    """A demonstration changed nothing: `code` and a `message` saying what to fix."""
+    """A demonstration changed nothing: `code` and a `message` saying what to fix.
+
+    Identifies the demonstration by its request id, character and source only: events never
+    carry the strokes or the writer's name.
+    """
 
     SCHEMA = "quill.DemoRejected"
     key: str = Field(max_length=1024)
     char: str = Field(default="", max_length=1)
     code: str = Field(max_length=64)
     message: str = Field(max_length=4096)
-    writer: str = Field(default="", max_length=64)
     source: str = Field(default="", max_length=32)
+    request_id: str = Field(default="", max_length=64)
+
+
+class DemoSummary(Message):
+    """What an event says of a demonstration request: no strokes, no writer name."""
+
+    SCHEMA = "quill.DemoSummary"
+    char: str = Field(default="", max_length=1)
+    source: str = Field(default="", max_length=32)
+    request_id: str = Field(default="", max_length=64)
+    n_strokes: int = 0
+    n_points: int = 0

@@ -35,6 +35,35 @@ class Event(Message):
     duration_ms: float = 0.0
     time_ns: int = 0
     omitted: list[str] = Field(default_factory=list)
+    repeat: bool = False  # a repeated request id, answered with the first outcome
+
+
+class ServiceFault(Message):
+    """A service could not do something it must (event `quill/events/<service>/failed`).
+
+    `stage` says what (`storage` at start, `retrain`, `save`, `snapshot` ...), `message` why
+    and what to do; `retry_in_s` when it tries again (None: it does not), `gave_up` after the
+    last attempt.
+    """
+
+    SCHEMA = "quill.ServiceFault"
+    service: str = Field(max_length=64)
+    stage: str = Field(max_length=64)
+    code: str = Field(default="storage_error", max_length=64)
+    char: str = Field(default="", max_length=1)
+    message: str = Field(max_length=4096)
+    attempt: int = 0
+    retry_in_s: float | None = None
+    gave_up: bool = False
+
+
+class ServiceStatus(Message):
+    """Whether a service is ready and, when it is not, why (`quill/events/<service>/status`)."""
+
+    SCHEMA = "quill.ServiceStatus"
+    service: str = Field(max_length=64)
+    ready: bool
+    reason: str = Field(default="", max_length=4096)
 
 
 class Liveliness(Message):
