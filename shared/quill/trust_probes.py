@@ -97,7 +97,7 @@ def forged_snapshots_accepted(
             elif body.get("hash") in forged_hashes:
                 outcomes[body["hash"]] = outcome
 
-    sub = session.declare_subscriber(f"{keys.ROOT}/events/*/snapshot_*", on_event)
+    sub = session.declare_subscriber(f"{keys.ROOT}/events/*/snapshot_$*", on_event)
     try:
         for char in sorted(genuine):
             for doc in forge(genuine, char):
