@@ -294,6 +294,80 @@ def test_retrainer_coalesces_and_reruns_a_char_asked_during_its_run():
     assert r.request("a") is False
 
 
+def test_a_retrain_that_cannot_store_is_retried_with_back_off_then_given_up():
+    """Issue 14, defect 4: a failed save died with a traceback, no event, no retry."""
+    from quill.transport import wait_until
+    from quill_services.learner.retrain import Retrainer, RetryLater
+
+    runs, retries, gave_up = [], [], []
+
+    def train(char: str) -> None:
+        runs.append((char, time.monotonic()))
+        if char == "a" or len(runs) < 3:
+            raise RetryLater(f"cannot save {char!r}: read-only")
+
+    r = Retrainer(
+        train,
+        retries=3,
+        backoff_s=0.05,
+        max_backoff_s=0.1,
+        on_retry=lambda c, n, d, why: retries.append((c, n, d, why)),
+        on_give_up=lambda c, n, why: gave_up.append((c, n, why)),
+    )
+    try:
+        r.request("b")  # fails twice, then saves
+        assert wait_until(lambda: r.idle(), 10)
+        assert [c for c, _ in runs] == ["b", "b", "b"]
+        assert [(c, n, d) for c, n, d, _ in retries] == [("b", 1, 0.05), ("b", 2, 0.1)]
+        assert runs[1][1] - runs[0][1] >= 0.05  # waited its back-off
+        r.request("a")  # never saves: 1 + 3 tries, then given up (bounded)
+        assert wait_until(lambda: gave_up, 10)
+        assert gave_up == [("a", 4, "cannot save 'a': read-only")]
+        assert [n for c, n, _, _ in retries if c == "a"] == [1, 2, 3]
+        assert wait_until(lambda: r.idle(), 10) and "a" not in r.pending()
+    finally:
+        r.close()
+
+
+def test_rate_limiter_gives_each_source_a_burst_then_a_rate():
+    from quill_services.learner.rate_limit import RateLimiter
+
+    now = [0.0]
+    limiter = RateLimiter(rate=2.0, burst=3, max_sources=2, clock=lambda: now[0])
+    assert [limiter.take("tablet") for _ in range(3)] == [0.0, 0.0, 0.0]
+    assert limiter.take("tablet") == pytest.approx(0.5)
+    assert limiter.take("dialogue") == 0.0  # its own bucket
+    now[0] = 0.5
+    assert limiter.take("tablet") == 0.0 and limiter.take("tablet") > 0
+    for i in range(5):  # at most max_sources buckets are kept
+        limiter.take(f"junk{i}")
+    assert len(limiter._buckets) == 2
+
+
+def test_recent_outcomes_runs_one_request_id_once_even_when_concurrent():
+    from quill.transport.recent import RecentOutcomes
+
+    recent: RecentOutcomes[str] = RecentOutcomes(4)
+    entered, release, runs = threading.Event(), threading.Event(), []
+
+    def slow() -> str:
+        runs.append(1)
+        entered.set()
+        release.wait(10)
+        return "first"
+
+    results = []
+    first = threading.Thread(target=lambda: results.append(recent.run("x", slow, bool)))
+    first.start()
+    assert entered.wait(10)
+    second = threading.Thread(target=lambda: results.append(recent.run("x", slow, bool)))
+    second.start()
+    release.set()
+    first.join(10)
+    second.join(10)
+    assert runs == [1] and sorted(results) == [("first", False), ("first", True)]
+
+
 def test_event_json_is_a_valid_event_with_both_bodies():
     from quill.messages.events import ErrorReply, Event
     from quill.messages.synth import SynthRequest
