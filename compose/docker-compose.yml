@@ -42,6 +42,8 @@ services:
   synthesizer:
     <<: *quill-service
     command: ["quill", "synthesizer"]
+    volumes:
+      - models:/models:ro  # only for /models/.keys/learner.pub, the key it trusts
 
   controller:
     <<: *quill-service
