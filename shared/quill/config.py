@@ -35,6 +35,9 @@ ENV_VARS: dict[str, str] = {
     "QUILL_USER": "zenoh user name (user/password authentication)",
     "QUILL_PASSWORD": "zenoh password for QUILL_USER",
     "QUILL_AUTH_DICTIONARY": "router side: file of user:password lines it accepts",
+    "QUILL_ACL": "router side: true to enforce the role access control of quill.access",
+    "QUILL_ACL_ROLES": "router side: YAML file of role -> usernames / cert_common_names",
+    "QUILL_ALLOW_INSECURE": "true to listen on a non-loopback endpoint without TLS and auth",
     "QUILL_TIMESTAMPING": "true (default) to stamp every publication with the zenoh HLC time",
     "QUILL_LOG": "zenoh log level when RUST_LOG is unset (error|warn|info|debug; default warn)",
     "QUILL_MODEL_DIR": "folder of model snapshots (default models)",
@@ -91,6 +94,9 @@ class Settings(BaseModel):
     user: str | None = None
     password: str | None = None
     auth_dictionary: Path | None = None
+    acl: bool = False  # router: enforce quill.access roles (zenoh access_control)
+    acl_roles: Path | None = None  # router: role -> identities file (default: user = role)
+    allow_insecure: bool = False  # listen beyond loopback without TLS + auth anyway
     timestamping: bool = True
     log: str = "warn"
     model_dir: Path = Path("models")
@@ -156,6 +162,7 @@ def _from_env(env: Mapping[str, str]) -> dict[str, Any]:
         "QUILL_USER": "user",
         "QUILL_PASSWORD": "password",
         "QUILL_AUTH_DICTIONARY": "auth_dictionary",
+        "QUILL_ACL_ROLES": "acl_roles",
         "QUILL_LOG": "log",
         "QUILL_MODEL_DIR": "model_dir",
         "QUILL_RECORDINGS_DIR": "recordings_dir",
@@ -165,7 +172,12 @@ def _from_env(env: Mapping[str, str]) -> dict[str, Any]:
     for name, field in (("QUILL_CONNECT", "connect"), ("QUILL_LISTEN", "listen")):
         if env.get(name):
             out[field] = _split(env[name])
-    for name, field in (("QUILL_TLS_MTLS", "tls_mtls"), ("QUILL_TIMESTAMPING", "timestamping")):
+    for name, field in (
+        ("QUILL_TLS_MTLS", "tls_mtls"),
+        ("QUILL_TIMESTAMPING", "timestamping"),
+        ("QUILL_ACL", "acl"),
+        ("QUILL_ALLOW_INSECURE", "allow_insecure"),
+    ):
         if name in env:
             out[field] = _bool(name, env[name])
     if env.get("QUILL_TRACEBACK"):

@@ -2,14 +2,16 @@
 
 `python -m quill.transport.router` runs one with the process's settings (listening on
 `QUILL_LISTEN`, default `tcp/127.0.0.1:7447`); it is ready when its liveliness token
-`quill/alive/router` is visible, and stops on SIGINT/SIGTERM.
+`quill/alive/router` is visible, and stops on SIGINT/SIGTERM. With `QUILL_ACL=true` it
+enforces the roles of `quill.access` (identities from `QUILL_ACL_ROLES`); a non-loopback
+listen needs TLS and `QUILL_AUTH_DICTIONARY` (see `quill.transport.config.check_listen`).
 """
 
 from __future__ import annotations
 
 import sys
 
-from quill.config import Settings, load_settings
+from quill.config import ConfigError, Settings, load_settings
 from quill.transport.config import DEFAULT_ROUTER_ENDPOINT
 from quill.transport.runner import ServiceRunner
 
@@ -26,5 +28,14 @@ def run_router(settings: Settings | None = None) -> int:
     return 0
 
 
+def main() -> int:
+    """`python -m quill.transport.router`: a configuration problem is one line, exit 2."""
+    try:
+        return run_router()
+    except ConfigError as exc:
+        print(f"router: {exc.message}", file=sys.stderr)
+        return 2
+
+
 if __name__ == "__main__":
-    sys.exit(run_router())
+    sys.exit(main())

@@ -1,0 +1,289 @@
+"""Who may do what on quill's keys: roles, their grants, and the router's zenoh access control.
+
+In a deployment every process authenticates to the router (user/password, and/or a TLS client
+certificate); the router maps the identity to a *role* and its zenoh `access_control` lets each
+role do only what `GRANTS` lists. Everything not granted is denied (`default_permission:
+deny`); the router forwards (egress) whatever it admitted (ingress), so each message is judged
+once, on the link it came in by.
+
+| role | may, besides reading |
+|---|---|
+| learner | publish `quill/model/*` (and its history), answer demos and `quill/learner/models` |
+| synthesizer | answer `quill/synth`, `quill/synth/<c>`, `quill/synthesizer/models` |
+| controller | answer and take `quill/controller/write`; publish its state, pen, ink, result |
+| recorder | answer `quill/recorder/control` |
+| tablet, dialogue | send demos, ask `quill/controller/write` and `quill/recorder/control` |
+| anyone else | read: subscribe to anything, query synthesis and the model listings |
+
+Each service also announces `quill/alive/<name>` and publishes `quill/events/<name>/...` for its
+own name only (synthesizer replicas: any name starting with `synthesizer`).
+
+Identities: `RoleMap` (from a YAML file `role: {usernames: [...], cert_common_names: [...]}`;
+by default each role's user name is the role name). `access_control(roles)` is the zenoh
+config section; `router_config(settings)` the whole zenohd config (listen, TLS, users, ACL).
+`python -m quill.access router-config [--out FILE]` writes it for a zenohd router (compose/);
+`python -m quill.transport.router` applies the same section itself when `QUILL_ACL` is set.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from quill import keys
+from quill.config import ConfigError, Settings, load_settings
+from quill.errors import QuillError
+
+__all__ = [
+    "GRANTS",
+    "ROLES",
+    "Grant",
+    "Identity",
+    "RoleMap",
+    "access_control",
+    "load_roles",
+    "main",
+    "router_config",
+]
+
+ROLES = ("learner", "synthesizer", "controller", "recorder", "tablet", "dialogue")
+
+# zenoh's ACL message kinds (zenoh 1.x, `access_control.rules[].messages`).
+PUT, DELETE, SUB, QUERY, REPLY, QUERYABLE = (
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+)
+TOKEN, LIVELINESS_QUERY, LIVELINESS_SUB = (
+    "liveliness_token",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+)
+ALL_MESSAGES = (PUT, DELETE, SUB, QUERY, REPLY, QUERYABLE, TOKEN, LIVELINESS_QUERY, LIVELINESS_SUB)
+
+MODELS = f"{keys.ROOT}/model/*"
+# zenoh-ext advanced publishers/subscribers (the models' history and miss detection) talk on
+# `<key>/@adv/...`; a verbatim `@adv` chunk is matched by no wildcard, so it is named here.
+MODELS_ADV = f"{MODELS}/@adv/**"
+DEMOS = f"{keys.ROOT}/demo/*"
+WRITE = keys.controller("write")
+SYNTH_CHAR = f"{keys.SYNTH}/*"
+
+
+@dataclass(frozen=True)
+class Grant:
+    """Some zenoh message kinds allowed on some key expressions, coming in from a role."""
+
+    messages: tuple[str, ...]
+    key_exprs: tuple[str, ...]
+
+
+def _service(name: str) -> tuple[Grant, ...]:
+    """What every service does under its own name: liveliness token and events."""
+    return (
+        Grant((TOKEN,), (f"{keys.ROOT}/alive/{name}",)),
+        Grant((PUT,), (f"{keys.ROOT}/events/{name}/**",)),
+    )
+
+
+_SENDER = Grant((PUT, QUERY), (DEMOS, WRITE, keys.RECORDER_CONTROL))
+
+# Role -> what it may send (ingress at the router). "*" is everyone, authenticated or not.
+GRANTS: dict[str, tuple[Grant, ...]] = {
+    "*": (
+        Grant((SUB, LIVELINESS_SUB, LIVELINESS_QUERY), ("**", MODELS_ADV)),
+        Grant((QUERY,), (keys.SYNTH, SYNTH_CHAR, keys.SYNTH_MODELS, keys.LEARNER_MODELS)),
+        Grant((QUERY,), (MODELS_ADV,)),  # a late subscriber asks for the models' history
+    ),
+    "learner": (
+        Grant((PUT, DELETE, QUERYABLE, REPLY, TOKEN), (MODELS, MODELS_ADV)),
+        Grant((QUERYABLE, REPLY), (DEMOS, keys.LEARNER_MODELS)),
+        *_service("learner"),
+    ),
+    "synthesizer": (
+        Grant((QUERYABLE, REPLY), (keys.SYNTH, SYNTH_CHAR, keys.SYNTH_MODELS)),
+        *_service("synthesizer$*"),
+    ),
+    "controller": (
+        Grant((QUERYABLE, REPLY), (WRITE,)),
+        Grant((PUT,), tuple(keys.controller(t) for t in ("state", "pen", "ink", "result"))),
+        *_service("controller"),
+    ),
+    "recorder": (
+        Grant((QUERYABLE, REPLY), (keys.RECORDER_CONTROL,)),
+        *_service("recorder"),
+    ),
+    "tablet": (_SENDER,),
+    "dialogue": (_SENDER,),
+}
+
+
+class AccessError(ConfigError):
+    """The role file is unreadable or names an unknown role; says which and why."""
+
+
+@dataclass(frozen=True)
+class Identity:
+    """How the router recognises a role: any of these user names or certificate common names."""
+
+    usernames: tuple[str, ...] = ()
+    cert_common_names: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class RoleMap:
+    """Role -> Identity. A role with no identity has no member (nobody gets its grants)."""
+
+    identities: dict[str, Identity] = field(default_factory=dict)
+
+    @classmethod
+    def default(cls) -> RoleMap:
+        """Each role's user name is the role's own name (learner, synthesizer, ...)."""
+        return cls({role: Identity(usernames=(role,)) for role in ROLES})
+
+
+def load_roles(path: Path | None) -> RoleMap:
+    """The RoleMap of a YAML/JSON file `role: {usernames: [...], cert_common_names: [...]}`;
+    `None`: `RoleMap.default()`. Roles left out of the file have no member."""
+    if path is None:
+        return RoleMap.default()
+    try:
+        doc = yaml.safe_load(Path(path).read_text(encoding="utf-8")) or {}
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise AccessError(f"QUILL_ACL_ROLES={path}: cannot read it ({exc})") from None
+    if not isinstance(doc, dict):
+        raise AccessError(f"QUILL_ACL_ROLES={path}: the top level must map roles to identities")
+    out: dict[str, Identity] = {}
+    for role, spec in doc.items():
+        if role not in ROLES:
+            raise AccessError(f"QUILL_ACL_ROLES={path}: unknown role {role!r}; one of {ROLES}")
+        spec = spec or {}
+        extra = set(spec) - {"usernames", "cert_common_names"}
+        if not isinstance(spec, dict) or extra:
+            raise AccessError(
+                f"QUILL_ACL_ROLES={path}: role {role!r} takes usernames and cert_common_names"
+            )
+        out[role] = Identity(
+            usernames=tuple(str(u) for u in spec.get("usernames") or ()),
+            cert_common_names=tuple(str(c) for c in spec.get("cert_common_names") or ()),
+        )
+    return RoleMap(out)
+
+
+def _subjects(role: str, identity: Identity) -> list[dict[str, Any]]:
+    """One zenoh subject per kind of identity: user names OR common names (a subject with
+    both lists would require both)."""
+    out = []
+    if identity.usernames:
+        out.append({"id": f"{role}-users", "usernames": list(identity.usernames)})
+    if identity.cert_common_names:
+        out.append({"id": f"{role}-certs", "cert_common_names": list(identity.cert_common_names)})
+    return out
+
+
+def access_control(roles: RoleMap | None = None) -> dict[str, Any]:
+    """The zenoh `access_control` config section enforcing GRANTS for `roles`."""
+    roles = RoleMap.default() if roles is None else roles
+    rules: list[dict[str, Any]] = [
+        {
+            "id": "forward",
+            "messages": list(ALL_MESSAGES),
+            "flows": ["egress"],
+            "permission": "allow",
+            "key_exprs": ["**", MODELS_ADV],
+        }
+    ]
+    subjects: list[dict[str, Any]] = [{"id": "everyone"}]
+    policies: list[dict[str, Any]] = []
+    for role, grants in GRANTS.items():
+        ids = [f"{role}-{i}" if role != "*" else f"everyone-{i}" for i in range(len(grants))]
+        rules += [
+            {
+                "id": rid,
+                "messages": list(g.messages),
+                "flows": ["ingress"],
+                "permission": "allow",
+                "key_exprs": list(g.key_exprs),
+            }
+            for rid, g in zip(ids, grants, strict=True)
+        ]
+        if role == "*":
+            policies.append(
+                {"id": "everyone", "rules": ["forward", *ids], "subjects": ["everyone"]}
+            )
+            continue
+        role_subjects = _subjects(role, roles.identities.get(role, Identity()))
+        if role_subjects:
+            subjects += role_subjects
+            policies.append(
+                {"id": role, "rules": ids, "subjects": [s["id"] for s in role_subjects]}
+            )
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
+
+
+def _nest(flat: dict[str, Any]) -> dict[str, Any]:
+    """`{"a/b/c": v}` -> `{"a": {"b": {"c": v}}}` (a zenohd config file is nested)."""
+    out: dict[str, Any] = {}
+    for path, value in flat.items():
+        node = out
+        *parents, leaf = path.split("/")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return out
+
+
+def router_config(settings: Settings) -> dict[str, Any]:
+    """The whole config of a router for `settings` (mode, listen, TLS, users, ACL) as a
+    nested dict, for `zenohd -c FILE`; the same entries `quill.transport.config` applies.
+    Refuses (ConfigError) an insecure non-loopback listen, like every quill process."""
+    from quill.transport.config import router_entries
+
+    return _nest(router_entries(settings.model_copy(update={"mode": "router"})))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m quill.access router-config [--out FILE]`: the router's config as JSON."""
+    parser = argparse.ArgumentParser(
+        prog="python -m quill.access", description=__doc__.split("\n")[0]
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    rc = sub.add_parser("router-config", help="zenohd config (listen, TLS, users, ACL) as JSON")
+    rc.add_argument("--out", type=Path, help="write here instead of stdout")
+    sub.add_parser("acl", help="only the access_control section, as JSON")
+    args = parser.parse_args(argv)
+    try:
+        settings = load_settings()
+        if args.command == "acl":
+            doc = {"access_control": access_control(load_roles(settings.acl_roles))}
+        else:
+            doc = router_config(settings.model_copy(update={"acl": True}))
+    except QuillError as exc:
+        print(f"error: {exc.message}", file=sys.stderr)
+        return 2
+    text = json.dumps(doc, indent=2) + "\n"
+    if getattr(args, "out", None):
+        args.out.write_text(text, encoding="utf-8")
+        print(f"wrote {args.out}")
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
