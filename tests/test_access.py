@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import threading
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -222,3 +223,50 @@ def test_only_senders_drive_the_arm_and_everyone_may_synthesize(acl_router):
 def test_a_wrong_password_is_refused(acl_router):
     with pytest.raises(zenoh.ZError):
         acl_router("intruder")
+
+
+def test_router_config_is_valid_for_zenoh(tmp_path):
+    doc = router_config(
+        Settings(
+            listen=["tls/[::]:7447"],
+            tls_root_ca=tmp_path / "ca.pem",
+            tls_cert=tmp_path / "c.pem",
+            tls_key=tmp_path / "k.pem",
+            auth_dictionary=tmp_path / "users.txt",
+        )
+    )
+    zenoh.Config.from_json5(json.dumps(doc))  # zenohd reads the same schema
+
+
+def test_compose_deploys_with_tls_users_and_roles():
+    import yaml
+    from quill.access import ROLES
+
+    root = Path(__file__).resolve().parents[1] / "compose"
+    services = yaml.safe_load((root / "docker-compose.yml").read_text())["services"]
+    router = services.pop("router")
+    assert router["command"][:2] == ["-c", "/secrets/router.json"]
+    assert "tls/[::]:7447" in router["command"]
+    mounted = {v.split(":")[1] for v in router["volumes"]}
+    assert {"/secrets/router.json", "/secrets/users.txt", "/secrets/router-key.pem"} <= mounted
+    assert {"learner", "synthesizer", "synthesizer-2", "controller", "recorder"} <= set(services)
+    for name, svc in services.items():
+        env = svc["environment"]
+        assert env["QUILL_CONNECT"].startswith("tls/") and env["QUILL_TLS_ROOT_CA"], name
+        (env_file,) = svc["env_file"]
+        role = env_file.removeprefix("secrets/").removesuffix(".env")
+        assert role in ROLES and name.startswith(role), (name, env_file)
+        assert "QUILL_PASSWORD" not in env and "QUILL_USER" not in env  # from the secrets
+
+
+def test_pki_and_users(tmp_path):
+    from quill.access import make_pki, make_users
+
+    pki = make_pki(tmp_path / "pki", ["router", "10.0.0.1"])
+    assert pki.ca.read_text().startswith("-----BEGIN CERTIFICATE-----")
+    assert (pki.key.stat().st_mode & 0o777) == 0o600
+    table = make_users(tmp_path / "users", ("learner", "tablet"))
+    lines = table.read_text().splitlines()
+    assert [line.split(":")[0] for line in lines] == ["learner", "tablet"]
+    env = (tmp_path / "users" / "tablet.env").read_text()
+    assert "QUILL_USER=tablet\n" in env and lines[1].split(":", 1)[1] in env

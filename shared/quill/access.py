@@ -23,6 +23,8 @@ by default each role's user name is the role name). `access_control(roles)` is t
 config section; `router_config(settings)` the whole zenohd config (listen, TLS, users, ACL).
 `python -m quill.access router-config [--out FILE]` writes it for a zenohd router (compose/);
 `python -m quill.transport.router` applies the same section itself when `QUILL_ACL` is set.
+`python -m quill.access pki DIR --host router` makes a CA and router certificate and
+`python -m quill.access users DIR` the user table with one env file per role.
 """
 
 from __future__ import annotations
@@ -45,10 +47,13 @@ __all__ = [
     "ROLES",
     "Grant",
     "Identity",
+    "Pki",
     "RoleMap",
     "access_control",
     "load_roles",
     "main",
+    "make_pki",
+    "make_users",
     "router_config",
 ]
 
@@ -257,6 +262,96 @@ def router_config(settings: Settings) -> dict[str, Any]:
     return _nest(router_entries(settings.model_copy(update={"mode": "router"})))
 
 
+@dataclass(frozen=True)
+class Pki:
+    """A CA and the router's certificate and key (PEM files)."""
+
+    ca: Path
+    cert: Path
+    key: Path
+
+
+def make_pki(folder: Path, hosts: list[str], days: int = 365) -> Pki:
+    """A new CA (`ca.pem`; its key is not kept) and a router certificate (`router.pem`,
+    `router-key.pem`, mode 0600) valid for the names and IP addresses `hosts`.
+
+    For tests and first deployments; a site with its own CA gives its files instead.
+    """
+    import datetime as dt
+    import ipaddress
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
+    if not hosts:
+        raise AccessError("a router certificate needs at least one host name or IP address")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    now = dt.datetime.now(dt.UTC)
+    names: list[x509.GeneralName] = []
+    for host in hosts:
+        try:
+            names.append(x509.IPAddress(ipaddress.ip_address(host)))
+        except ValueError:
+            names.append(x509.DNSName(host))
+
+    def subject(cn: str) -> x509.Name:
+        return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+
+    def builder(cn: str, issuer: x509.Name, key: ec.EllipticCurvePrivateKey, ca: bool):
+        return (
+            x509.CertificateBuilder()
+            .subject_name(subject(cn))
+            .issuer_name(issuer)
+            .public_key(key.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(now - dt.timedelta(minutes=5))
+            .not_valid_after(now + dt.timedelta(days=days))
+            .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True)
+        )
+
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_cert = builder("quill CA", subject("quill CA"), ca_key, True).sign(ca_key, hashes.SHA256())
+    key = ec.generate_private_key(ec.SECP256R1())
+    cert = (
+        builder(hosts[0], ca_cert.subject, key, False)
+        .add_extension(x509.SubjectAlternativeName(names), critical=False)
+        .sign(ca_key, hashes.SHA256())
+    )
+    pki = Pki(folder / "ca.pem", folder / "router.pem", folder / "router-key.pem")
+    pki.ca.write_bytes(ca_cert.public_bytes(serialization.Encoding.PEM))
+    pki.cert.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    pki.key.touch(mode=0o600)
+    pki.key.write_bytes(
+        key.private_bytes(
+            serialization.Encoding.PEM,
+            serialization.PrivateFormat.PKCS8,
+            serialization.NoEncryption(),
+        )
+    )
+    return pki
+
+
+def make_users(folder: Path, users: tuple[str, ...] = ROLES) -> Path:
+    """A random password per user: the router's `users.txt` (`user:password` lines) and one
+    `<user>.env` file (QUILL_USER, QUILL_PASSWORD) per user, all mode 0600; users.txt's path."""
+    import secrets
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    passwords = {user: secrets.token_urlsafe(18) for user in users}
+    table = folder / "users.txt"
+    table.touch(mode=0o600)
+    table.write_text("".join(f"{u}:{p}\n" for u, p in passwords.items()), encoding="utf-8")
+    for user, password in passwords.items():
+        env = folder / f"{user}.env"
+        env.touch(mode=0o600)
+        env.write_text(f"QUILL_USER={user}\nQUILL_PASSWORD={password}\n", encoding="utf-8")
+    return table
+
+
 def main(argv: list[str] | None = None) -> int:
     """`python -m quill.access router-config [--out FILE]`: the router's config as JSON."""
     parser = argparse.ArgumentParser(
@@ -266,8 +361,22 @@ def main(argv: list[str] | None = None) -> int:
     rc = sub.add_parser("router-config", help="zenohd config (listen, TLS, users, ACL) as JSON")
     rc.add_argument("--out", type=Path, help="write here instead of stdout")
     sub.add_parser("acl", help="only the access_control section, as JSON")
+    pki = sub.add_parser("pki", help="a new CA and router certificate (PEM) in a folder")
+    pki.add_argument("folder", type=Path)
+    pki.add_argument("--host", action="append", required=True, help="router name or IP")
+    users = sub.add_parser("users", help="users.txt and <user>.env with random passwords")
+    users.add_argument("folder", type=Path)
+    users.add_argument("--user", action="append", help=f"user names (default: {ROLES})")
     args = parser.parse_args(argv)
     try:
+        if args.command == "pki":
+            made = make_pki(args.folder, args.host)
+            print(f"wrote {made.ca}, {made.cert}, {made.key}")
+            return 0
+        if args.command == "users":
+            table = make_users(args.folder, tuple(args.user or ROLES))
+            print(f"wrote {table} and one .env file per user in {args.folder}")
+            return 0
         settings = load_settings()
         if args.command == "acl":
             doc = {"access_control": access_control(load_roles(settings.acl_roles))}

@@ -127,11 +127,16 @@ def test_killing_one_synthesizer_fails_no_query(dep):
     outcome = multihost.failover(dep, victim="synthesizer-1", clients=8)
     FIGURES["failover_failed_queries"] = outcome["failed"]
     print("\nfailover:", json.dumps(outcome))
-    assert outcome["killed"] and outcome["after_kill"] >= 48, outcome
+    assert outcome["killed"] and outcome["after_kill"] >= 160, outcome
+    assert set(outcome["served_before_kill"]) >= {"synthesizer-1", "synthesizer-2"}, outcome
     assert outcome["failed"] == 0, outcome
     dep.start_synthesizer("synthesizer-1", "synth1")
     with _client(dep, "viewer") as quill:
         dep.wait_alive(quill.session, {"synthesizer-1"}, multihost.SERVICE_TIMEOUT_S)
+        # Alive is not ready: until it holds every model, a replica answers `no_model`, and a
+        # client takes the first reply, good or not (see the report on quill.transport.request).
+        held = lambda: set(_synth_models(quill.session, "synthesizer-1") or {}) == {"a", "b"}  # noqa: E731
+        assert wait_until(held, 30, 0.2)
 
 
 def test_router_restart_is_rejoined_and_a_late_synthesizer_gets_the_latest_models(dep):

@@ -41,7 +41,7 @@ def test_compose_file_matches_the_cli_and_the_settings(compose):
         env = svc["environment"]
         assert set(env) <= set(ENV_VARS), set(env) - set(ENV_VARS)
         assert env["QUILL_MODE"] == "client"
-        assert env["QUILL_CONNECT"] == "tcp/router:7447"
+        assert env["QUILL_CONNECT"] == "tls/router:7447"  # TLS + user/password + ACL
         assert "router" in svc["depends_on"]
         assert svc["build"]["dockerfile"] == "compose/Dockerfile"
     assert {"models", "recordings"} <= set(compose["volumes"])

@@ -24,7 +24,6 @@ The figures of tracker issue 14 (`quill bench trust`):
 from __future__ import annotations
 
 import contextlib
-import datetime as dt
 import ipaddress
 import json
 import os
@@ -42,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from quill import keys
+from quill.access import Pki, make_pki
 from quill.config import Settings, load_settings
 
 __all__ = [
@@ -94,84 +94,6 @@ def netns_unavailable(subnet: str = SUBNET) -> str | None:
 
 
 # --- certificates ----------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Pki:
-    """A throwaway CA and the router's certificate (PEM files)."""
-
-    ca: Path
-    cert: Path
-    key: Path
-
-
-def make_pki(folder: Path, router_ip: str) -> Pki:
-    """A CA and a router certificate for `router_ip` (and the name `router`), valid one day."""
-    from cryptography import x509
-    from cryptography.hazmat.primitives import hashes, serialization
-    from cryptography.hazmat.primitives.asymmetric import ec
-    from cryptography.x509.oid import NameOID
-
-    folder.mkdir(parents=True, exist_ok=True)
-    now = dt.datetime.now(dt.UTC)
-
-    def name(cn: str) -> x509.Name:
-        return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)])
-
-    ca_key = ec.generate_private_key(ec.SECP256R1())
-    ca_cert = (
-        x509.CertificateBuilder()
-        .subject_name(name("quill test CA"))
-        .issuer_name(name("quill test CA"))
-        .public_key(ca_key.public_key())
-        .serial_number(x509.random_serial_number())
-        .not_valid_before(now - dt.timedelta(minutes=5))
-        .not_valid_after(now + dt.timedelta(days=1))
-        .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
-        .add_extension(
-            x509.KeyUsage(
-                digital_signature=True,
-                content_commitment=False,
-                key_encipherment=False,
-                data_encipherment=False,
-                key_agreement=False,
-                key_cert_sign=True,
-                crl_sign=True,
-                encipher_only=False,
-                decipher_only=False,
-            ),
-            critical=True,
-        )
-        .sign(ca_key, hashes.SHA256())
-    )
-    key = ec.generate_private_key(ec.SECP256R1())
-    san = x509.SubjectAlternativeName(
-        [x509.DNSName("router"), x509.IPAddress(ipaddress.ip_address(router_ip))]
-    )
-    cert = (
-        x509.CertificateBuilder()
-        .subject_name(name("router"))
-        .issuer_name(ca_cert.subject)
-        .public_key(key.public_key())
-        .serial_number(x509.random_serial_number())
-        .not_valid_before(now - dt.timedelta(minutes=5))
-        .not_valid_after(now + dt.timedelta(days=1))
-        .add_extension(san, critical=False)
-        .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-        .sign(ca_key, hashes.SHA256())
-    )
-    pki = Pki(folder / "ca.pem", folder / "router.pem", folder / "router-key.pem")
-    pki.ca.write_bytes(ca_cert.public_bytes(serialization.Encoding.PEM))
-    pki.cert.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
-    pki.key.write_bytes(
-        key.private_bytes(
-            serialization.Encoding.PEM,
-            serialization.PrivateFormat.PKCS8,
-            serialization.NoEncryption(),
-        )
-    )
-    pki.key.chmod(0o600)
-    return pki
 
 
 # --- namespaces --------------------------------------------------------------------------------
@@ -317,7 +239,7 @@ class Deployment:
 
     def __post_init__(self) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
-        self.pki = self.pki or make_pki(self.folder / "pki", self.lab.router_ip)
+        self.pki = self.pki or make_pki(self.folder / "pki", ["router", self.lab.router_ip])
         self.passwords = self.passwords or {u: f"{u}-{os.urandom(6).hex()}" for u in USERS}
         users = self.folder / "users.txt"
         users.write_text("".join(f"{u}:{p}\n" for u, p in self.passwords.items()))
@@ -572,12 +494,14 @@ def failover(
     dep: Deployment,
     victim: str = "synthesizer-1",
     clients: int = 8,
-    before: int = 24,
-    after: int = 48,
+    before: int = 40,
+    after: int = 160,
+    min_after_s: float = 2.0,
     timeout_s: float = 60.0,
 ) -> dict[str, Any]:
     """`clients` threads query synthesis in a loop; once `before` answers came, `victim` is
-    SIGKILLed; the run stops after `after` more answers. Failed queries are counted."""
+    SIGKILLed; the run stops after `after` more answers and `min_after_s`. Failed queries are
+    counted; `served_before_kill` says which replicas answered (both should have)."""
     from quill.client import QuillClient
     from quill.transport import RequestError
 
@@ -585,6 +509,17 @@ def failover(
     counts = {"ok": 0, "failed": 0, "ok_after_kill": 0}
     errors: list[str] = []
     killed, done = threading.Event(), threading.Event()
+    killed_at = [0.0]
+    served: dict[str, int] = {}
+
+    def on_event(sample: Any) -> None:  # quill/events/<synthesizer>/synth
+        if not killed.is_set():
+            name = str(sample.key_expr).split("/")[2]
+            with lock:
+                served[name] = served.get(name, 0) + 1
+
+    watcher = QuillClient(dep.settings("viewer")).open()
+    events = watcher.session.declare_subscriber(f"{keys.ROOT}/events/*/synth", on_event)
 
     def worker(i: int) -> None:
         with QuillClient(dep.settings("viewer"), timeout=15.0) as quill:
@@ -603,8 +538,10 @@ def failover(
                         counts["ok_after_kill"] += 1
                     if counts["ok"] >= before and not killed.is_set():
                         killed.set()
+                        killed_at[0] = time.monotonic()
                         dep.nodes[victim].kill(signal.SIGKILL)
-                    if counts["ok_after_kill"] >= after:
+                    long_enough = time.monotonic() - killed_at[0] >= min_after_s
+                    if counts["ok_after_kill"] >= after and long_enough:
                         done.set()
 
     threads = [threading.Thread(target=worker, args=(i,), daemon=True) for i in range(clients)]
@@ -615,11 +552,14 @@ def failover(
     done.set()
     for t in threads:
         t.join(30)
+    events.undeclare()
+    watcher.close()
     return {
         "failed": counts["failed"],
         "queries": counts["ok"] + counts["failed"],
         "after_kill": counts["ok_after_kill"],
         "killed": killed.is_set(),
+        "served_before_kill": served,
         "seconds": round(time.monotonic() - started, 2),
         "errors": errors[:5],
     }

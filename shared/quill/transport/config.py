@@ -117,7 +117,7 @@ def check_listen(settings: Settings, listen: list[str]) -> None:
         if missing:
             raise ConfigError(
                 f"refusing to listen on {endpoint} (reachable from other hosts) without TLS and "
-                f"authentication: set {' and '.join(missing)}, or QUILL_ALLOW_INSECURE=1"
+                f"authentication: set {'; and '.join(missing)}; or QUILL_ALLOW_INSECURE=1"
             )
 
 
