@@ -56,6 +56,9 @@ def test_tls_alone_or_auth_alone_is_not_enough(tmp_path):
 def test_a_raw_zenoh_listen_override_is_checked_too():
     with pytest.raises(ConfigError, match="0.0.0.0"):
         entries(Settings(zenoh={"listen/endpoints": ["tcp/0.0.0.0:7447"]}))
+    with pytest.raises(ConfigError, match="10.0.0.1"):
+        entries(Settings(zenoh={"listen/endpoints": {"router": ["tcp/10.0.0.1:7447"]}}))
+    entries(Settings(zenoh={"listen/endpoints": {"peer": ["tcp/127.0.0.1:7447"]}}))
 
 
 def test_the_insecure_flag_comes_from_the_environment():
@@ -270,3 +273,51 @@ def test_pki_and_users(tmp_path):
     assert [line.split(":")[0] for line in lines] == ["learner", "tablet"]
     env = (tmp_path / "users" / "tablet.env").read_text()
     assert "QUILL_USER=tablet\n" in env and lines[1].split(":", 1)[1] in env
+
+
+def test_roles_by_certificate_common_name_with_mutual_tls(tmp_path):
+    """Identities by TLS client certificate: only the certificate named for the learner
+    publishes models; another valid certificate only reads."""
+    from quill.access import make_pki
+
+    pki = make_pki(tmp_path, ["localhost"], clients=("learner.lab", "kiosk.lab"))
+    roles = tmp_path / "roles.yaml"
+    roles.write_text("learner: {cert_common_names: [learner.lab]}\n")
+    endpoint = f"tls/localhost:{free_port_range(1)}"
+    tls = {"tls_root_ca": pki.ca, "tls_mtls": True}
+    router = zenoh.open(
+        zenoh_config(
+            Settings(
+                mode="router",
+                listen=[endpoint],
+                tls_cert=pki.cert,
+                tls_key=pki.key,
+                acl=True,
+                acl_roles=roles,
+                **tls,
+            )
+        )
+    )
+    sessions = [router]
+    try:
+
+        def connect(cn: str) -> zenoh.Session:
+            cert, key = tmp_path / f"{cn}.pem", tmp_path / f"{cn}-key.pem"
+            settings = Settings(
+                mode="client", connect=[endpoint], tls_cert=cert, tls_key=key, **tls
+            )
+            sessions.append(zenoh.open(zenoh_config(settings)))
+            return sessions[-1]
+
+        watcher, kiosk = connect("kiosk.lab"), connect("kiosk.lab")
+        got, _sub = _received(watcher, "quill/model/*")  # a put is delivered locally: not kiosk
+        learner = connect("learner.lab")
+        put = lambda: (learner.put(keys.model("a"), b"legit"), got)[1]  # noqa: E731
+        assert wait_until(put, 10, interval=0.1)
+        kiosk.put(keys.model("b"), b"forged")
+        learner.put(keys.model("a"), b"after")
+        assert wait_until(lambda: (keys.model("a"), b"after") in got, 10)
+        assert wait_until(lambda: (keys.model("b"), b"forged") in got, 1.0) is False
+    finally:
+        for session in reversed(sessions):
+            session.close()

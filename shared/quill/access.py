@@ -271,9 +271,11 @@ class Pki:
     key: Path
 
 
-def make_pki(folder: Path, hosts: list[str], days: int = 365) -> Pki:
+def make_pki(folder: Path, hosts: list[str], days: int = 365, clients: tuple[str, ...] = ()) -> Pki:
     """A new CA (`ca.pem`; its key is not kept) and a router certificate (`router.pem`,
-    `router-key.pem`, mode 0600) valid for the names and IP addresses `hosts`.
+    `router-key.pem`, mode 0600) valid for the names and IP addresses `hosts`; for each common
+    name in `clients`, a client certificate `<cn>.pem` / `<cn>-key.pem` for mutual TLS (the
+    router's ACL can name it in `cert_common_names`).
 
     For tests and first deployments; a site with its own CA gives its files instead.
     """
@@ -320,17 +322,25 @@ def make_pki(folder: Path, hosts: list[str], days: int = 365) -> Pki:
         .add_extension(x509.SubjectAlternativeName(names), critical=False)
         .sign(ca_key, hashes.SHA256())
     )
+
+    def write(cert_path: Path, key_path: Path, cert: x509.Certificate, key: Any) -> None:
+        cert_path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+        key_path.touch(mode=0o600)
+        key_path.write_bytes(
+            key.private_bytes(
+                serialization.Encoding.PEM,
+                serialization.PrivateFormat.PKCS8,
+                serialization.NoEncryption(),
+            )
+        )
+
     pki = Pki(folder / "ca.pem", folder / "router.pem", folder / "router-key.pem")
     pki.ca.write_bytes(ca_cert.public_bytes(serialization.Encoding.PEM))
-    pki.cert.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
-    pki.key.touch(mode=0o600)
-    pki.key.write_bytes(
-        key.private_bytes(
-            serialization.Encoding.PEM,
-            serialization.PrivateFormat.PKCS8,
-            serialization.NoEncryption(),
-        )
-    )
+    write(pki.cert, pki.key, cert, key)
+    for cn in clients:
+        client_key = ec.generate_private_key(ec.SECP256R1())
+        client = builder(cn, ca_cert.subject, client_key, False).sign(ca_key, hashes.SHA256())
+        write(folder / f"{cn}.pem", folder / f"{cn}-key.pem", client, client_key)
     return pki
 
 

@@ -149,9 +149,17 @@ def entries(
     if settings.acl and settings.mode == "router":
         out["access_control"] = access_control(load_roles(settings.acl_roles))
     out.update(settings.zenoh)
-    final = out.get("listen/endpoints") or []
-    check_listen(settings, [final] if isinstance(final, str) else list(final))
+    check_listen(settings, _endpoint_list(out.get("listen/endpoints")))
     return out
+
+
+def _endpoint_list(value: Any) -> list[str]:
+    """Endpoints of a `listen/endpoints` value: a list, one string, or per mode (a dict)."""
+    if isinstance(value, str):
+        return [value]
+    if isinstance(value, dict):
+        return [e for v in value.values() for e in _endpoint_list(v)]
+    return [str(e) for e in value or []]
 
 
 def router_entries(settings: Settings) -> dict[str, Any]:
