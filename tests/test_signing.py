@@ -12,6 +12,7 @@ import pytest
 from quill import model_store
 from quill.character_model import CharacterModel
 from quill.config import load_settings
+from quill.ensemble import EnsembleIOC
 from quill.preprocessing import prepare_all
 from quill.signing import (
     PRIVATE_NAME,
@@ -29,7 +30,7 @@ from quill.snapshot import SignatureError, SnapshotError, canonical, decode, sig
 @pytest.fixture(scope="module")
 def payload(uji_v1):
     items, _ = prepare_all([s for s in uji_v1.samples if s.char == "a"])
-    model = CharacterModel(n_estimators=4).fit(items)
+    model = CharacterModel(EnsembleIOC(n_estimators=4)).fit(items)
     return model_store.to_bytes(model, 1, {}, [p.strokes for p in items])
 
 
