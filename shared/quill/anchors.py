@@ -34,6 +34,8 @@ from functools import cached_property
 
 import numpy as np
 
+__all__ = ["N_POINTS", "STROKE_DIM", "Anchors", "smallest_leaves", "find_anchors"]
+
 N_POINTS = 100
 STROKE_DIM = 2 * N_POINTS
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import contextlib
 import functools
 
+__all__ = ["one_blas_thread"]
+
 
 @functools.cache
 def _controller():

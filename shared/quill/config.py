@@ -20,6 +20,19 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from quill.errors import QuillError
 
+__all__ = [
+    "ENV_VARS",
+    "SECRET_PATTERNS",
+    "REDACTED",
+    "ConfigError",
+    "RecorderSettings",
+    "Settings",
+    "is_secret_name",
+    "redact",
+    "env_value",
+    "load_settings",
+]
+
 ENV_VARS: dict[str, str] = {
     "QUILL_CONFIG": "path of a YAML/JSON config file (same field names as Settings)",
     "QUILL_MODE": "zenoh mode: peer (embedded, default) | client | router",

@@ -35,6 +35,22 @@ import numpy as np
 from quill.messages.synth import DEFORMITY_KINDS as KINDS
 from quill.messages.synth import check_deformity
 
+__all__ = [
+    "SLANT_MAX",
+    "ALIGN_MAX",
+    "CONTINUITY_DELAY",
+    "PLACEMENT_MAX",
+    "Deformity",
+    "parse",
+    "normalize",
+    "apply_component",
+    "extra_time",
+    "linear_map",
+    "apply_letter",
+    "apply_placement",
+    "COMPONENT_KINDS",
+]
+
 SLANT_MAX = np.deg2rad(30.0)
 ALIGN_MAX = np.deg2rad(45.0)
 CONTINUITY_DELAY = 0.12  # phase units per component rank at amount 1

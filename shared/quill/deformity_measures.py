@@ -18,6 +18,21 @@ import numpy as np
 from quill.evaluation.features import dimensionless_jerk
 from quill.messages.trajectory import Trajectory
 
+__all__ = [
+    "SWEEP_SIGN",
+    "CUSP",
+    "COARSE",
+    "arc_length",
+    "by_arc_length",
+    "turning",
+    "rotation_deg",
+    "direction_change_deg",
+    "jerk",
+    "stroke_gap",
+    "height",
+    "measure",
+]
+
 # Direction in which benchmarks and tests sweep each kind. Curvature is swept toward "too
 # straight": making arcs curlier does not raise the path's total turning monotonically once
 # overlapping components fold (measured on UNIPEN 'a'), straightening does.

@@ -38,6 +38,37 @@ from scipy.special import ndtr
 from quill import lognormal as lgn
 from quill.blas import one_blas_thread
 
+__all__ = [
+    "SNR_TARGET_DB",
+    "K_MAX",
+    "MIN_POINTS",
+    "MIN_SNR_DB",
+    "SIGMA_BOUNDS",
+    "SIGMA_DEFAULT",
+    "D_MAX",
+    "TURN_MAX",
+    "T3_RANGE",
+    "MU_RANGE",
+    "PEAK_FRACTION",
+    "PEAK_PROMINENCE",
+    "FLAT_SPEED",
+    "EDGE_FRACTION",
+    "SPEED_SMOOTH",
+    "PEAK_SEARCH",
+    "POSITION_WEIGHT",
+    "LENGTH_SLACK",
+    "LENGTH_WEIGHT",
+    "GREEDY_TRIES",
+    "MIN_GAIN_DB",
+    "MAX_NFEV",
+    "TOL",
+    "Fit",
+    "extract",
+    "snr_db",
+    "lognormal_from_points",
+    "refit",
+]
+
 SNR_TARGET_DB = 25.0
 K_MAX = 10
 MIN_POINTS = 8

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+__all__ = ["LOG_2PI", "LowRankGaussian"]
+
 LOG_2PI = float(np.log(2 * np.pi))
 
 

@@ -10,6 +10,29 @@ import re
 
 from quill.errors import QuillError
 
+__all__ = [
+    "ROOT",
+    "ALL",
+    "SYNTH",
+    "RECORDER_CONTROL",
+    "SYNTH_MODELS",
+    "LEARNER_MODELS",
+    "ALIVE_ALL",
+    "EVENTS_ALL",
+    "CONTROLLER_TOPICS",
+    "KeyExprError",
+    "char_segment",
+    "char_of",
+    "model",
+    "synth",
+    "demo",
+    "controller",
+    "alive",
+    "service_of_alive",
+    "event",
+    "validate",
+]
+
 ROOT = "quill"
 ALL = f"{ROOT}/**"
 SYNTH = f"{ROOT}/synth"

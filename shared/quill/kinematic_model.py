@@ -35,6 +35,23 @@ from quill.extraction import Fit, extract, refit
 from quill.lognormal import PHASE_GRID, position_jacobian, positions
 from quill.preprocessing import stroke_points
 
+__all__ = [
+    "N_GRID",
+    "MAX_FACTOR_RANK",
+    "WARM_ACCEPT_DB",
+    "JACOBIAN_RIDGE",
+    "RESIDUAL_TIMING",
+    "RESIDUAL_RANK",
+    "StrokeKinematics",
+    "push_forward",
+    "timing_scale",
+    "residual_factor",
+    "leaf_fits",
+    "LeafKinematics",
+    "fit_leaf",
+    "fit_kinematics",
+]
+
 N_GRID = len(PHASE_GRID)
 MAX_FACTOR_RANK = 32  # leading directions of a leaf's spread kept for the push-forward
 WARM_ACCEPT_DB = 20.0  # a warm refit this good is kept; below it the leaf is extracted afresh

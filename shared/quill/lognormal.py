@@ -23,6 +23,26 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.special import ndtr
 
+__all__ = [
+    "N_PARAMS",
+    "PHASE_GRID",
+    "STRAIGHT_EPS",
+    "SIGMA_MIN",
+    "progress",
+    "speed",
+    "direction",
+    "velocity",
+    "positions",
+    "pad",
+    "characteristic_times",
+    "characteristic_offsets",
+    "to_real_time",
+    "to_phase",
+    "curvature",
+    "position_jacobian",
+    "velocity_jacobian",
+]
+
 D, T0, MU, SIGMA, THETA_S, THETA_E = range(6)
 N_PARAMS = 6
 PHASE_GRID = np.arange(0.0, 1.0, 0.01)  # z_i = 0, 0.01, ..., 0.99 (N = 100)

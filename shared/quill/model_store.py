@@ -15,6 +15,16 @@ from quill.character_model import CharacterModel
 from quill.signing import Verifier
 from quill.snapshot import Snapshot, SnapshotError, data_fingerprint, decode, encode, write_atomic
 
+__all__ = [
+    "snapshot_name",
+    "LoadedModel",
+    "to_bytes",
+    "from_bytes",
+    "save",
+    "load_file",
+    "load_dir",
+]
+
 
 def snapshot_name(char: str) -> str:
     """File name for a character, safe on case-insensitive file systems: `char-0061.json`."""

@@ -12,6 +12,8 @@ from __future__ import annotations
 import numpy as np
 from sklearn.ensemble import RandomTreesEmbedding
 
+__all__ = ["random_tree_leaves", "entropy_tree_leaves", "partition"]
+
 
 def random_tree_leaves(
     X: np.ndarray, n_trees: int, max_depth: int, min_samples_leaf: int, seed: int

@@ -6,6 +6,8 @@ import numpy as np
 
 from quill.messages.trajectory import Trajectory
 
+__all__ = ["PEN_UP_GAP_S", "place"]
+
 PEN_UP_GAP_S = 0.25  # time between strokes when the source gives none
 
 

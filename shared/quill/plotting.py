@@ -14,6 +14,8 @@ import numpy as np  # noqa: E402
 from quill.messages.trajectory import Trajectory  # noqa: E402
 from quill.samples import Sample  # noqa: E402
 
+__all__ = ["INK", "trajectory_xy", "sample_xy", "grid", "speed_overlay"]
+
 INK = "#1b2a49"
 
 

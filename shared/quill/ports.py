@@ -5,6 +5,8 @@ from __future__ import annotations
 import random
 import socket
 
+__all__ = ["free_port_range"]
+
 
 def free_port_range(n: int, low: int = 20000, high: int = 60000) -> int:
     """A random base port with n consecutive ports free on 127.0.0.1 right now."""

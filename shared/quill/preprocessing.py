@@ -16,6 +16,24 @@ from scipy.ndimage import gaussian_filter1d
 
 from quill.samples import Sample
 
+__all__ = [
+    "N_POINTS",
+    "SMOOTH_SIGMA",
+    "MIN_STROKE_POINTS",
+    "ASSUMED_RATE_HZ",
+    "Normalization",
+    "Prepared",
+    "normalization",
+    "smooth",
+    "resample",
+    "stroke_vector",
+    "stroke_points",
+    "prepare",
+    "prepare_all",
+    "group_by_stroke_count",
+    "writer_split",
+]
+
 N_POINTS = 100
 SMOOTH_SIGMA = 3.0  # samples
 MIN_STROKE_POINTS = 8  # reference passes <= 3 through raw and breaks the layout; we drop < 8

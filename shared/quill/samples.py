@@ -10,6 +10,8 @@ import numpy as np
 
 from quill.errors import QuillError
 
+__all__ = ["DataFormatError", "Stroke", "Sample", "Skip", "LoadResult"]
+
 
 class DataFormatError(QuillError, ValueError):
     """A source file is malformed; names the file and the 1-based line."""

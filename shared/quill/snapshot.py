@@ -29,6 +29,24 @@ import numpy as np
 from quill.errors import QuillError
 from quill.signing import ALGORITHM, Signer, Verifier
 
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "MAX_SNAPSHOT_BYTES",
+    "SnapshotError",
+    "SignatureError",
+    "Snapshot",
+    "canonical",
+    "data_fingerprint",
+    "encode",
+    "sign",
+    "is_signed",
+    "verify",
+    "parse",
+    "decode",
+    "write_atomic",
+]
+
 FORMAT = "quill.snapshot"
 FORMAT_VERSION = 1
 MAX_SNAPSHOT_BYTES = 64 * 1024 * 1024

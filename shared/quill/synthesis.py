@@ -45,6 +45,25 @@ from quill.messages.trajectory import Trajectory
 from quill.placement import place
 from quill.preprocessing import stroke_points
 
+__all__ = [
+    "N_GRID",
+    "PHASE_END",
+    "SIGMA_RANGE",
+    "D_MIN",
+    "LOG_SIGMA",
+    "TIMING_NOISE",
+    "STYLE_NOISE",
+    "NOISE",
+    "TRIG_DTYPE",
+    "Draw",
+    "StrokeBatch",
+    "sample_features",
+    "draw",
+    "draw_from_anchors",
+    "usable_anchors",
+    "synthesize",
+]
+
 N_GRID = 100
 PHASE_END = 0.99
 SIGMA_RANGE = (0.02, 1.5)

@@ -21,6 +21,8 @@ from quill.model_store import to_bytes
 from quill.preprocessing import Prepared, prepare_all
 from quill.samples import Sample
 
+__all__ = ["DEFAULT_PARAMS", "TrainResult", "select", "by_char", "train_prepared", "train"]
+
 DEFAULT_PARAMS = {
     "estimator": "ensemble",
     "n_estimators": 30,

@@ -11,6 +11,16 @@ from quill.datasets.uji import is_uji_v1, is_uji_v2, load_uji_v1, load_uji_v2
 from quill.errors import QuillError
 from quill.samples import DataFormatError, LoadResult, Skip
 
+__all__ = [
+    "PROJECT_ROOT",
+    "DATA_HINT",
+    "NoDataError",
+    "default_data_paths",
+    "resolve_paths",
+    "load_path",
+    "load_paths",
+]
+
 
 def _project_root() -> Path:
     """The checkout that holds this library (shared/quill/datasets/..), else the working folder."""

@@ -27,6 +27,18 @@ from quill.config import env_value
 from quill.errors import QuillError
 from quill.samples import LoadResult, Sample, Skip, Stroke
 
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "CacheError",
+    "cache_dir",
+    "file_digest",
+    "cache_key",
+    "cached",
+    "write_entry",
+    "read_entry",
+]
+
 FORMAT = "quill-loadresult"
 FORMAT_VERSION = 1
 _ARRAYS = ("x", "y", "t", "pressure", "timed", "pressed", "stroke_end", "sample_end", "meta")

@@ -14,6 +14,16 @@ import numpy as np
 
 from quill.samples import DataFormatError, LoadResult, Sample, Skip, Stroke
 
+__all__ = [
+    "UJI_MM_PER_UNIT",
+    "MIN_POINTS",
+    "out_source",
+    "is_uji_v1",
+    "load_uji_v1",
+    "is_uji_v2",
+    "load_uji_v2",
+]
+
 UJI_MM_PER_UNIT = 0.01
 MIN_POINTS = 8  # per sample, all strokes together
 _POINT = re.compile(r"^\s*(-?\d+(?:\.\d+)?)\s+(-?\d+(?:\.\d+)?)\s*$")

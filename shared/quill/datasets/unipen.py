@@ -44,6 +44,24 @@ from quill.datasets.cache import cached
 from quill.errors import QuillError
 from quill.samples import DataFormatError, LoadResult, Sample, Skip, Stroke
 
+__all__ = [
+    "LOADER_NAME",
+    "LOADER_VERSION",
+    "SOURCE",
+    "MIN_POINTS",
+    "PLAUSIBLE_RATE_HZ",
+    "MAX_EXTENT_MM",
+    "Y_AXIS",
+    "BadRange",
+    "PenData",
+    "PenFiles",
+    "parse_range",
+    "data_files",
+    "source_files",
+    "parse_unipen",
+    "load_unipen",
+]
+
 LOADER_NAME = "unipen"
 LOADER_VERSION = 1  # bump whenever the output for the same input files changes
 SOURCE = "unipen"

@@ -17,6 +17,17 @@ from scipy.spatial.distance import cdist
 
 from quill.evaluation.features import N_SHAPE
 
+__all__ = [
+    "MEMORIZATION_PERCENTILE",
+    "distances",
+    "nearest",
+    "knn_radii",
+    "coverage",
+    "precision_recall",
+    "mean_pairwise",
+    "memorization_share",
+]
+
 MEMORIZATION_PERCENTILE = 5.0
 
 

@@ -55,6 +55,33 @@ from scipy.interpolate import CubicSpline
 
 from quill.preprocessing import Prepared, stroke_points
 
+__all__ = [
+    "N_SHAPE",
+    "N_PROFILE",
+    "N_TRAJ",
+    "N_REL",
+    "N_REL_COLS",
+    "GAP_FLOOR",
+    "DT",
+    "LAGS",
+    "resample_index",
+    "path",
+    "shape_vector",
+    "shape_matrix",
+    "stroke_velocity",
+    "turning",
+    "speed_peaks",
+    "dimensionless_jerk",
+    "time_resample",
+    "features",
+    "feature_names",
+    "feature_matrix",
+    "FEATURE_GROUPS",
+    "TRAJECTORY_PREFIXES",
+    "columns",
+    "feature_groups",
+]
+
 N_SHAPE = 32
 N_PROFILE = 16
 N_TRAJ = 24

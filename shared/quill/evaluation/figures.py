@@ -15,6 +15,23 @@ import numpy as np  # noqa: E402
 from quill.evaluation.kinematics import METRICS  # noqa: E402
 from quill.preprocessing import Prepared, stroke_points  # noqa: E402
 
+__all__ = [
+    "INK",
+    "HUMAN",
+    "QUILL",
+    "png",
+    "draw_letter",
+    "letter_grid",
+    "char_grids",
+    "blind_grid",
+    "deformity_curves",
+    "score_histogram",
+    "bars",
+    "histograms",
+    "safe_name",
+    "report_figures",
+]
+
 if TYPE_CHECKING:
     from quill.evaluation.folds import FoldData
     from quill.evaluation.pooling import KinematicTables

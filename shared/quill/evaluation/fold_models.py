@@ -17,6 +17,8 @@ from quill.character_model import CharacterModel
 from quill.preprocessing import Prepared
 from quill.training import train_prepared
 
+__all__ = ["Job", "train_one", "train_folds"]
+
 Job = tuple[int, str, list[Prepared]]  # (fold, char, training instances)
 
 

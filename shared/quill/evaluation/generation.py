@@ -19,6 +19,18 @@ from quill.placement import place
 from quill.preprocessing import Prepared, prepare, prepare_all, stroke_points
 from quill.samples import Sample, Stroke
 
+__all__ = [
+    "SYNTH_SOURCE",
+    "SynthesizeFn",
+    "default_synthesize",
+    "trajectory_sample",
+    "synthesize_prepared",
+    "supports_deform",
+    "copy_prepared",
+    "render",
+    "render_all",
+]
+
 SYNTH_SOURCE = "synthesized"
 
 SynthesizeFn = Callable[..., list[Trajectory]]

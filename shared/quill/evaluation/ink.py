@@ -33,6 +33,17 @@ import numpy as np
 
 from quill.preprocessing import Prepared, stroke_points
 
+__all__ = [
+    "Ink",
+    "stack",
+    "from_points",
+    "stroke_summary",
+    "blur_pool_matrix",
+    "splat",
+    "ink_maps",
+    "arc_path",
+]
+
 _EPS = 1e-9
 
 

@@ -61,6 +61,33 @@ from quill.evaluation.features import TRAJECTORY_PREFIXES, feature_matrix, featu
 from quill.evaluation.features import columns as feature_columns
 from quill.preprocessing import Prepared
 
+__all__ = [
+    "PANEL",
+    "JUDGES",
+    "N_DECOYS",
+    "SHRINK",
+    "N_INNER",
+    "BOOST_GRID",
+    "BOOST_STAGES",
+    "KNN_GRID",
+    "LOGISTIC_GRID",
+    "DENSITY_GRID",
+    "DENSITY_PREFIXES",
+    "make_judge",
+    "CharStandardizer",
+    "StrokeCountStandardizer",
+    "fold_ids",
+    "cross_fit_scores",
+    "Trials",
+    "five_choice",
+    "c2st",
+    "participants",
+    "concat",
+    "JudgeResult",
+    "judge_panel",
+    "best_judge",
+]
+
 PANEL = ("boosting", "knn", "logistic", "density")
 JUDGES = PANEL
 N_DECOYS = 4

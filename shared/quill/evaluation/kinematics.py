@@ -20,6 +20,19 @@ from quill.evaluation.features import dimensionless_jerk, speed_peaks, stroke_ve
 from quill.extraction import extract
 from quill.preprocessing import Prepared, stroke_points
 
+__all__ = [
+    "METRICS",
+    "EDGE",
+    "MIN_SPEED_SHARE",
+    "MIN_LOG_KAPPA_RANGE",
+    "Extractor",
+    "default_extractor",
+    "power_law_beta",
+    "stroke_kinematics",
+    "kinematics_table",
+    "compare",
+]
+
 METRICS = ("snr_db", "n_components", "fit_ok", "duration", "speed_peaks", "log_jerk", "beta")
 EDGE = 5  # points dropped at each end for the power law (onset and stop are not steady)
 MIN_SPEED_SHARE = 0.05  # ... and points slower than this share of the peak speed

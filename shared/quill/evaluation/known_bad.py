@@ -28,6 +28,21 @@ import numpy as np
 from quill.evaluation.generation import SYNTH_SOURCE, render_all
 from quill.preprocessing import Normalization, Prepared, smooth, stroke_points, stroke_vector
 
+__all__ = [
+    "DISPLACE",
+    "NARROW",
+    "SMOOTH_SIGMA",
+    "Generator",
+    "source_writers",
+    "identity",
+    "blend",
+    "displaced",
+    "narrow",
+    "constant_speed",
+    "smoothed",
+    "GENERATORS",
+]
+
 DISPLACE = 0.2
 NARROW = 0.8
 SMOOTH_SIGMA = 2.0

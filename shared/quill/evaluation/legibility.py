@@ -74,6 +74,20 @@ from sklearn.preprocessing import StandardScaler
 from quill.evaluation import ink
 from quill.preprocessing import Prepared
 
+__all__ = [
+    "LETTERS",
+    "InkFeatures",
+    "featurize",
+    "cap_per_char",
+    "Recognizer",
+    "decide",
+    "fit_recognizer",
+    "Reading",
+    "read",
+    "concat",
+    "worst_decile",
+]
+
 # what quill models, the recognizer's default vocabulary (a set: `c in LETTERS` is exact)
 LETTERS: frozenset[str] = frozenset(string.ascii_letters)
 

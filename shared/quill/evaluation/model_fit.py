@@ -13,6 +13,8 @@ import numpy as np
 from quill.character_model import CharacterModel, make_estimator
 from quill.preprocessing import Prepared
 
+__all__ = ["BASELINES", "BASELINE_PARAMS", "heldout_nll", "compare_estimators", "summarize"]
+
 BASELINES = ("single", "gmm")
 BASELINE_PARAMS = {"gmm": {"max_components": 4}}
 

@@ -13,6 +13,17 @@ from dataclasses import asdict, dataclass
 
 from scipy import stats
 
+__all__ = [
+    "CHANCE_5AFC",
+    "PAPER_ITEMS",
+    "paper_delta",
+    "wilson_interval",
+    "clopper_pearson",
+    "Tost",
+    "tost_t",
+    "tost_binomial",
+]
+
 CHANCE_5AFC = 0.2
 PAPER_ITEMS = 20
 

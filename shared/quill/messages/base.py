@@ -9,6 +9,17 @@ from pydantic_core import PydanticCustomError
 
 from quill.errors import QuillError
 
+__all__ = [
+    "MAX_PAYLOAD_BYTES",
+    "MAX_SNAPSHOT_MESSAGE_BYTES",
+    "LIMIT_CODES",
+    "limit_error",
+    "errors_text",
+    "error_code",
+    "MessageError",
+    "Message",
+]
+
 MAX_PAYLOAD_BYTES = 8 * 1024 * 1024  # hard cap for a JSON message we decode (see MAX_BYTES)
 MAX_SNAPSHOT_MESSAGE_BYTES = 48 * 1024 * 1024  # model snapshots of thousands of demos: ~10 MB
 

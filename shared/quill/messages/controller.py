@@ -13,6 +13,17 @@ from pydantic import BaseModel, ConfigDict, Field
 from quill.messages.base import Message
 from quill.messages.trajectory import MAX_POINTS_PER_STROKE, StrokeMsg, Trajectory
 
+__all__ = [
+    "StiffnessMode",
+    "MAX_SERIES",
+    "Placement",
+    "WriteRequest",
+    "WriteResult",
+    "PenState",
+    "JointState",
+    "InkChunk",
+]
+
 StiffnessMode = Literal["learned", "fixed"]
 MAX_SERIES = 20_000
 

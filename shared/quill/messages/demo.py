@@ -10,6 +10,18 @@ from quill.messages.base import Message
 from quill.messages.synth import check_char
 from quill.messages.trajectory import StrokeMsg
 
+__all__ = [
+    "MAX_DEMO_STROKES",
+    "MAX_DEMO_BYTES",
+    "NAME_PATTERN",
+    "SOURCE_PATTERN",
+    "REQUEST_ID_PATTERN",
+    "Demonstration",
+    "DemoAck",
+    "DemoRejected",
+    "DemoSummary",
+]
+
 MAX_DEMO_STROKES = 16
 MAX_DEMO_BYTES = 1024 * 1024  # a demonstration payload larger than this is refused unread
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9 ._@:+-]{0,63}$"

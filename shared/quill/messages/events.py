@@ -8,6 +8,8 @@ from pydantic import Field
 
 from quill.messages.base import Message
 
+__all__ = ["ErrorReply", "Event", "ServiceFault", "ServiceStatus", "Liveliness"]
+
 
 class ErrorReply(Message):
     """A request failed: a stable `code` and a `message` a person can act on."""

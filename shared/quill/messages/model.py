@@ -18,6 +18,17 @@ from quill.keys import SYNTH_MODELS as SYNTH_MODELS_KEY  # noqa: F401 (re-export
 from quill.messages.base import MAX_SNAPSHOT_MESSAGE_BYTES, Message
 from quill.messages.synth import check_char
 
+__all__ = [
+    "MAX_MODELS",
+    "HASH_PATTERN",
+    "ModelSnapshot",
+    "ModelInfo",
+    "ModelsQuery",
+    "ModelsReply",
+    "SnapshotStatus",
+    "RetrainReport",
+]
+
 MAX_MODELS = 4096
 HASH_PATTERN = r"^[0-9a-f]{64}$"
 

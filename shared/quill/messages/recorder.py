@@ -8,6 +8,8 @@ from pydantic import Field
 
 from quill.messages.base import Message
 
+__all__ = ["HEALTH_OK", "HEALTH_WRITE_ERROR", "RecorderControl", "RecorderStatus", "RecorderProbe"]
+
 HEALTH_OK = 0
 HEALTH_WRITE_ERROR = 1
 

@@ -21,6 +21,23 @@ from quill.keys import char_segment
 from quill.messages.base import Message, limit_error
 from quill.messages.trajectory import Trajectory
 
+__all__ = [
+    "MAX_COUNT",
+    "MAX_DEFORMITIES",
+    "MAX_SEED",
+    "MIN_HEIGHT_MM",
+    "MAX_HEIGHT_MM",
+    "MIN_SPEED",
+    "MAX_SPEED",
+    "DEFORMITY_KINDS",
+    "TWO_SIDED_KINDS",
+    "check_char",
+    "check_deformity",
+    "DeformSpec",
+    "SynthRequest",
+    "SynthReply",
+]
+
 MAX_COUNT = 64  # letters per request: bounds the work and the reply size
 MAX_DEFORMITIES = 16
 MAX_SEED = 2**63 - 1

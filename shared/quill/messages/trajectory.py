@@ -14,6 +14,17 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from quill.messages.base import Message, limit_error
 
+__all__ = [
+    "MAX_POINTS_PER_STROKE",
+    "MAX_STROKES",
+    "MAX_POINTS_PER_LETTER",
+    "MAX_LETTER_S",
+    "StrokeMsg",
+    "letter_span_s",
+    "check_letter_bounds",
+    "Trajectory",
+]
+
 MAX_POINTS_PER_STROKE = 20_000
 MAX_STROKES = 64
 MAX_POINTS_PER_LETTER = 20_000
