@@ -182,7 +182,18 @@ def test_a_command_help_imports_only_what_it_needs():
 def test_shell_completion_script_and_completions():
     import os
 
-    script = quill("--show-completion", "bash").stdout
+    # typer detects the shell from the process tree (none when the tests run detached, e.g.
+    # under nohup); its switch for tests takes the shell from the argument instead
+    env = {**os.environ, "_TYPER_COMPLETE_TEST_DISABLE_SHELL_DETECTION": "1"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "quill.cli", "--show-completion", "bash"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 0, proc.stderr
+    script = proc.stdout
     assert "_QUILL_COMPLETE=complete_bash" in script and "complete " in script
     env = {**os.environ, "_QUILL_COMPLETE": "complete_bash"}
     for words, expected in (("quill rec", {"recorder", "recordings"}), ("quill bench ", {"eval"})):

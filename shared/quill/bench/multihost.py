@@ -317,7 +317,10 @@ class Deployment:
 
     def start_synthesizer(self, name: str, host: str) -> Node:
         args = ["-m", "quill_services.synthesizer", "--name", name]
-        return self.start(name, host, "synthesizer", args)
+        # the learner's public key (it creates the pair in its model folder on first start);
+        # a copy on each synthesizer host in a real deployment
+        trusted = str(self.model_dir / ".keys" / "learner.pub")
+        return self.start(name, host, "synthesizer", args, QUILL_SNAPSHOT_TRUSTED_KEY=trusted)
 
     def services(self) -> set[str]:
         """Names of the running service nodes (the router excluded)."""

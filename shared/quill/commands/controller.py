@@ -200,7 +200,7 @@ def _write_and_report(req: WriteRequest, stem: str, out_dir: Path, force: bool) 
                 "ok": outcome.ok,
                 "fault": outcome.fault,
                 "detail": outcome.fault_detail,
-                **{k: m.get(k) for k in SUMMARY},
+                **{k: getattr(m, k) for k in SUMMARY},
                 "result": str(result_path),
                 "pictures": [str(p) for p in pictures],
                 "warnings": outcome.warnings,
