@@ -16,10 +16,8 @@ DIRECT_READ = re.compile(
     r"""(os\.environ\.get|os\.getenv|environ\.get)\(\s*["'](QUILL_\w+)"""
     r"""|os\.environ\[\s*["'](QUILL_\w+)["']\s*\](?!\s*=[^=])"""
 )
-# Still read directly in the app layer that another part of issue 12 rewrites (the CLI):
-# QUILL_TRACEBACK in quill/cli.py, QUILL_MODEL_DIR in quill/commands/demo.py. Remove an entry
-# once its file reads through `config.env_value`.
-PENDING = {"shared/quill/cli.py", "shared/quill/commands/demo.py"}
+# Files allowed to read a QUILL_* variable directly (none: every read goes through config).
+PENDING: set[str] = set()
 
 
 def test_env_value_reads_only_declared_variables():

@@ -13,7 +13,6 @@ error) one line and its exit code; anything unexpected one line and exit 70
 
 from __future__ import annotations
 
-import os
 import sys
 from importlib import metadata
 from typing import Annotated
@@ -162,7 +161,9 @@ def main(argv: list[str] | None = None) -> int:
         if _is_config_error(exc):
             error(_command_name(state), str(exc))
             return 2
-        if os.environ.get("QUILL_TRACEBACK"):
+        from quill.config import env_value  # only here: `quill --help` loads no pydantic
+
+        if env_value("QUILL_TRACEBACK"):
             raise
         error(_command_name(state), f"{type(exc).__name__}: {exc}", kind="internal error")
         return 70

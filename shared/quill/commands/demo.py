@@ -18,7 +18,7 @@ import typer
 from mcap.reader import make_reader
 
 from quill import keys, model_store
-from quill.client import QuillClient
+from quill.client import QuillClient, new_request_id
 from quill.commands.lazy import command_app
 from quill.commands.options import (
     CharsOption,
@@ -114,7 +114,7 @@ def _wait_models(client, chars: str, timeout: float = 60.0) -> dict:
 
 def _write(client, traj, slot: int):
     place = Placement(x_mm=12.0 + 50.0 * (slot % 4), y_mm=88.0 - 70.0 * (slot // 4 % 2))
-    req = WriteRequest(request_id=f"demo-{slot}", trajectory=traj, placement=place)
+    req = WriteRequest(request_id=new_request_id(), trajectory=traj, placement=place)
     return request(client.session, keys.controller("write"), req, WriteResult, timeout=300.0)
 
 
