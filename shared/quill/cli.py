@@ -64,6 +64,10 @@ COMMANDS: dict[str, LazyCommand] = {
     "export": LazyCommand(_C + "recorder", "draw the letters and ink of a recording"),
     "router": LazyCommand(_C + "router", "run a zenoh router (where no zenohd exists)"),
     "bench": LazyCommand(_C + "bench", "measure figures; prints JSON lines with --json"),
+    "keys": LazyCommand(_C + "keys", "create the learner's snapshot signing key pair"),
+    "access": LazyCommand(
+        _C + "access", "roles and the router's access control: config, certificates, passwords"
+    ),
 }
 
 
