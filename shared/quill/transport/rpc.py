@@ -19,11 +19,13 @@ With `work=WorkQueue(...)` steps 1-4 run off the zenoh thread, and a full queue 
 a request carrying a non-empty `request_id` that was seen among the last N is not handled
 again: it gets the first outcome (`Outcome.repeat`, `Event.repeat`; quill.transport.recent).
 
-`request(session, key, message, reply_type, timeout)` sends one query and decodes the reply,
-raising `RequestError` (`.code`: the server's code; `no_service` when no queryable matched the
-key within the timeout, so nothing was sent; `no_reply` when the query went out and nothing
-came back). A query that reached a queryable is never sent again (the server may have acted
-on it: a write, a demonstration); only `resend=True` (reads) re-sends after an empty answer.
+`request(session, key, message, reply_type, timeout)` sends one query and decodes the first
+good reply (replicas answer the same key: an error reply of one does not hide a good one of
+another), raising `RequestError` (`.code`: the first server's code when none answered well;
+`no_service` when no queryable matched the key within the timeout, so nothing was sent;
+`no_reply` when the query went out and nothing came back). A query that reached a queryable
+is never sent again (the server may have acted on it: a write, a demonstration); only
+`resend=True` (reads) re-sends after an empty answer.
 """
 
 from __future__ import annotations
@@ -284,16 +286,35 @@ def serve(
     return endpoint.declare(key)[0]
 
 
+def _reply_error(reply: Any) -> RequestError:
+    """The RequestError of an error reply (the server's code and message)."""
+    raw = reply.err.payload.to_bytes()
+    try:
+        err = ErrorReply.from_json(raw)
+    except MessageError:
+        return RequestError("error", raw.decode(errors="replace"))
+    return RequestError(err.code, err.message)
+
+
 def _first_reply(replies: Any, reply_type: type[M]) -> M | None:
+    """The first good reply decoded as `reply_type`; None if no reply came at all.
+
+    Replicas answering the same key (two synthesizers) may disagree: one still loading says
+    `no_model` while the other answers. So an error reply (or one that does not decode) does
+    not end the wait: the first good reply wins, and only when the last reply is in without
+    one is the first error raised."""
+    first_error: RequestError | None = None
     for reply in replies:
         if reply.ok is not None:
-            return reply_type.from_json(reply.ok.payload.to_bytes())
-        raw = reply.err.payload.to_bytes()
-        try:
-            err = ErrorReply.from_json(raw)
-        except MessageError:
-            raise RequestError("error", raw.decode(errors="replace")) from None
-        raise RequestError(err.code, err.message)
+            try:
+                return reply_type.from_json(reply.ok.payload.to_bytes())
+            except MessageError as exc:
+                error = RequestError(exc.code or "invalid", f"a reply did not decode: {exc}")
+        else:
+            error = _reply_error(reply)
+        first_error = first_error or error
+    if first_error is not None:
+        raise first_error
     return None
 
 
@@ -317,8 +338,9 @@ def request(
     *,
     resend: bool = False,
 ) -> M:
-    """Query `key` (a key expression, optionally `?parameters`); return the first reply
-    decoded as `reply_type`, or raise RequestError.
+    """Query `key` (a key expression, optionally `?parameters`); return the first good reply
+    decoded as `reply_type`, or raise RequestError (the first error reply, when every server
+    that answered refused: replicas of one service answer the same key).
 
     While no queryable matches `key` (a service still starting, or its declaration not yet
     arrived) nothing is sent; once one matches, the query is sent once. If it then gets no
@@ -331,7 +353,11 @@ def request(
     deadline = time.monotonic() + timeout
     sent = False
     while (left := deadline - time.monotonic()) > 0:
-        querier = session.declare_querier(key_expr, timeout=left)
+        # No consolidation: each replica's reply as it comes, so the first good one is taken
+        # without waiting for the slowest (or a dying) replica.
+        querier = session.declare_querier(
+            key_expr, timeout=left, consolidation=zenoh.ConsolidationMode.NONE
+        )
         try:
             if not _wait_matching(querier, deadline):
                 break
