@@ -6,6 +6,7 @@ row gets `"bench": NAME` in front. The modules are imported only when their benc
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import json
 from typing import Annotated
@@ -23,6 +24,7 @@ BENCHES = {
     "synth": "quill.bench.synth",
     "eval": "quill.bench.eval",
     "services": "quill.bench.services",
+    "trust": "quill.bench.trust",
     "controller": "quill_services.controller.bench",
     "recorder": "quill_services.recorder.bench",
 }
@@ -34,6 +36,16 @@ def _name(value: str) -> str:
     if value not in BENCHES:
         raise typer.BadParameter(f"unknown benchmark {value!r}; choose one of {', '.join(BENCHES)}")
     return value
+
+
+def _quiet_zenoh_log() -> None:
+    """zenoh's own log (Rust) goes to stdout: with --json it would break the JSON lines, so
+    this process's zenoh sessions log nothing unless RUST_LOG asks for it (service children
+    keep their logs: their stdout is not ours)."""
+    import zenoh
+
+    with contextlib.suppress(Exception):  # a logger is already installed: keep it
+        zenoh.init_log_from_env_or("off")
 
 
 @app.command()
@@ -52,6 +64,8 @@ def bench(
     quick: QuickOption = False,
 ) -> None:
     """Measure figures (speed, accuracy, losses) and print one row per figure."""
+    if as_json:
+        _quiet_zenoh_log()
     module = importlib.import_module(BENCHES[name])
     options = BenchOptions(
         name=name, data=[str(p) for p in data] if data else None, json=as_json, quick=quick
