@@ -43,6 +43,7 @@ from typing import Any
 from quill import keys
 from quill.access import Pki, make_pki
 from quill.config import Settings, load_settings
+from quill.signing import keygen
 
 __all__ = [
     "Deployment",
@@ -244,6 +245,9 @@ class Deployment:
         users = self.folder / "users.txt"
         users.write_text("".join(f"{u}:{p}\n" for u, p in self.passwords.items()))
         users.chmod(0o600)
+        # The learner signs snapshots, every synthesizer verifies them (quill.signing): the
+        # hosts share no model folder, so the pair is made here and each side given its file.
+        self.signing_key, self.trusted_key = keygen(self.folder / "keys", force=True)
         self.config = self.folder / "quill.yaml"
         zenoh = {"transport/link/tx/lease": LEASE_MS, "transport/link/tx/keep_alive": 4}
         self.config.write_text(json.dumps({"zenoh": zenoh}))
@@ -305,7 +309,7 @@ class Deployment:
         data = os.pathsep.join(map(str, self.data))
         self.start(
             "learner", "learner", "learner", ["-m", "quill_services.learner", *model],
-            QUILL_DATA=data,
+            QUILL_DATA=data, QUILL_SNAPSHOT_KEY=str(self.signing_key),
         )  # fmt: skip
         for i in (1, 2):
             self.start_synthesizer(f"synthesizer-{i}", f"synth{i}")
@@ -317,7 +321,9 @@ class Deployment:
 
     def start_synthesizer(self, name: str, host: str) -> Node:
         args = ["-m", "quill_services.synthesizer", "--name", name]
-        return self.start(name, host, "synthesizer", args)
+        return self.start(
+            name, host, "synthesizer", args, QUILL_SNAPSHOT_TRUSTED_KEY=str(self.trusted_key)
+        )
 
     def services(self) -> set[str]:
         """Names of the running service nodes (the router excluded)."""

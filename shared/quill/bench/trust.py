@@ -279,7 +279,10 @@ def _multihost(trained: Path, data: list[Path], tmp: Path, quick: bool) -> Itera
         if reason is not None:
             yield unmeasured(metric, reason, unit)
         else:
-            yield row(metric, figures[metric], unit, where="multihost")
+            extra = {"where": "multihost"}
+            if metric == "failover_failed_queries":
+                extra["n"] = figures.get("details", {}).get("failover", {}).get("queries")
+            yield row(metric, figures[metric], unit, **extra)
 
 
 # --- the benchmark -----------------------------------------------------------------------
