@@ -13,7 +13,6 @@ error) one line and its exit code; anything unexpected one line and exit 70
 
 from __future__ import annotations
 
-import os
 import sys
 from importlib import metadata
 from typing import Annotated
@@ -65,6 +64,10 @@ COMMANDS: dict[str, LazyCommand] = {
     "export": LazyCommand(_C + "recorder", "draw the letters and ink of a recording"),
     "router": LazyCommand(_C + "router", "run a zenoh router (where no zenohd exists)"),
     "bench": LazyCommand(_C + "bench", "measure figures; prints JSON lines with --json"),
+    "keys": LazyCommand(_C + "keys", "create the learner's snapshot signing key pair"),
+    "access": LazyCommand(
+        _C + "access", "roles and the router's access control: config, certificates, passwords"
+    ),
 }
 
 
@@ -162,7 +165,9 @@ def main(argv: list[str] | None = None) -> int:
         if _is_config_error(exc):
             error(_command_name(state), str(exc))
             return 2
-        if os.environ.get("QUILL_TRACEBACK"):
+        from quill.config import env_value  # only here: `quill --help` loads no pydantic
+
+        if env_value("QUILL_TRACEBACK"):
             raise
         error(_command_name(state), f"{type(exc).__name__}: {exc}", kind="internal error")
         return 70
