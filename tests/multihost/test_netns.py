@@ -10,6 +10,7 @@ a late synthesizer gets the latest models, and a cut link heals. Root and `ip ne
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 import zenoh
@@ -32,7 +33,9 @@ def dep(tmp_path_factory, trained_models, uji_v1_dir):
     from quill.client import QuillClient
 
     folder = tmp_path_factory.mktemp("lab")
-    deployment = multihost.build(folder, trained_models, [uji_v1_dir])
+    models = folder / "models"  # a private copy: the learner writes into its folder
+    shutil.copytree(trained_models, models)
+    deployment = multihost.build(folder, models, [uji_v1_dir])
     try:
         deployment.start_router()
         deployment.start_services()
