@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import copy
 import time
+from collections import defaultdict
 from collections.abc import Iterator
+from dataclasses import replace
 
 import numpy as np
 from scipy import stats
@@ -13,6 +16,7 @@ from quill.character_model import CharacterModel
 from quill.deformities import KINDS, Deformity
 from quill.deformity_measures import SWEEP_SIGN, measure
 from quill.ensemble import EnsembleIOC
+from quill.guard import guard_models
 from quill.preprocessing import prepare_all
 from quill.synthesis import draw, synthesize
 
@@ -24,6 +28,17 @@ def _demos(data: dict, char: str, n: int):
     prepared, _ = prepare_all([s for s in pool if s.char == char][: 2 * n])
     S = max({p.n_strokes for p in prepared}, key=[p.n_strokes for p in prepared].count)
     return [p for p in prepared if p.n_strokes == S][:n]
+
+
+def _reader_letters(data: dict, per_char: int):
+    """The first per_char letters of every character of the pool, prepared (the guard's
+    reader learns from them)."""
+    pool = data.get("unipen") or data.get("uji-v1") or data.get("uji-v2") or []
+    by_char: dict[str, list] = defaultdict(list)
+    for s in pool:
+        if len(by_char[s.char]) < per_char:
+            by_char[s.char].append(s)
+    return prepare_all([s for group in by_char.values() for s in group])[0]
 
 
 def _spearman(model: CharacterModel, kind: str, seeds) -> tuple[float, float]:
@@ -65,20 +80,40 @@ def run(args: BenchOptions) -> Iterator[dict]:
         paper_s=381.7,
     )
 
-    # Synthesis (Algorithm 2 up to the closed-form trajectory) and with the mm/message stage.
-    draw(model, 1, 0)
-    n1 = 300
-    t_single = best_time(lambda: [draw(model, 1, i) for i in range(n1)]) / n1
-    nb = 5000
-    t_batch = best_time(lambda: draw(model, nb, 1)) / nb
+    # Synthesis (Algorithm 2 up to the closed-form trajectory) and with the mm/message stage,
+    # from the guarded model (quill.guard: anchors weighed at training time, so no redraws at
+    # synthesis time), with the same model unguarded as the in-run baseline.
+    t0 = time.perf_counter()
+    guarding = guard_models({"a": model}, _reader_letters(data, 40 if quick else 150))
+    t_guard = time.perf_counter() - t0
+    unguarded = copy.deepcopy(model)
+    for S, anchors in unguarded.anchors_.items():
+        unguarded.anchors_[S] = replace(anchors, weight=None)
+    n1, nb = 300, 5000
+    times = {}
+    for name, m in (("guarded", model), ("unguarded", unguarded)):
+        draw(m, 1, 0)
+        single = best_time(lambda m=m: [draw(m, 1, i) for i in range(n1)]) / n1
+        times[name] = (single, best_time(lambda m=m: draw(m, nb, 1)) / nb)
+    (t_single, t_batch), (u_single, u_batch) = times["guarded"], times["unguarded"]
     t_msg = best_time(lambda: synthesize(model, 200, 2), repeat=1) / 200
-    yield row("synth_single_ms", t_single * 1e3, "ms", n=n1, paper_ms=0.64)
+    guard_info = {"guard": guarding.summary(), "guard_fit_s": round(t_guard, 2), "redraws": 0}
+    yield row(
+        "synth_single_ms",
+        t_single * 1e3,
+        "ms",
+        n=n1,
+        paper_ms=0.64,
+        unguarded_ms=round(u_single * 1e3, 4),
+        **guard_info,
+    )
     yield row(
         "synth_batch_us_per_sample",
         t_batch * 1e6,
         "us",
         n=nb,
         ratio_single_over_batch=round(t_single / t_batch, 1),
+        unguarded_us=round(u_batch * 1e6, 2),
     )
     yield row("synth_with_message_us_per_sample", t_msg * 1e6, "us", n=200)
 
