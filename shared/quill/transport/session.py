@@ -32,7 +32,9 @@ log = logging.getLogger("quill.transport")
 
 # zenoh reports a taken port only as text (a ZError has no kind); these are its two wordings.
 _BIND_ERRORS = ("Address already in use", "Can not create a new TCP listener")
-_QUIET = "zenoh::net::runtime::orchestrator=error"  # slot probing warns on every taken port
+# slot probing warns on every taken port; a query left once its first good reply came (rpc:
+# replicas) warns when the others' final answers arrive
+_QUIET = "zenoh::net::runtime::orchestrator=error,zenoh::api::session=error"
 _log_started = False
 
 
