@@ -147,15 +147,17 @@ class Guarding:
 
 def guard_models(
     models: Mapping[str, CharacterModel],
-    reader_items: Sequence[Prepared],
+    reader_items: Sequence[Prepared] = (),
     random_state: int | None = 0,
+    reader: Reader | None = None,
 ) -> Guarding:
-    """Vet every kinematic model with one recognizer fitted on `reader_items`, if that
-    recognizer reads at least MIN_ACCURACY of held-out writers' letters (a weaker one would
-    rule out good anchors: measured on UJI's 6-writer folds, it cost legibility)."""
+    """Vet every kinematic model with one recognizer (`reader`, else fitted on
+    `reader_items`), if it reads at least MIN_ACCURACY of held-out writers' letters (a weaker
+    one would rule out good anchors: measured on UJI's 6-writer folds, it cost legibility)."""
     if not any(m.anchors_ for m in models.values()):
         return Guarding(None, {})
-    reader = fit_reader(reader_items, random_state=random_state)
+    if reader is None:
+        reader = fit_reader(reader_items, random_state=random_state)
     if reader is None or reader.accuracy < MIN_ACCURACY:
         return Guarding(None if reader is None else reader.accuracy, {})
     reports = {c: vet(m, reader.recognizer, random_state=random_state) for c, m in models.items()}

@@ -16,12 +16,20 @@ import numpy as np
 from rich.progress import Progress
 
 from quill.character_model import CharacterModel
-from quill.guard import READER_PER_CHAR, Guarding, guard_models
+from quill.guard import READER_PER_CHAR, Guarding, Reader, guard_models
 from quill.model_store import to_bytes
 from quill.preprocessing import Prepared, prepare_all
 from quill.samples import Sample
 
-__all__ = ["DEFAULT_PARAMS", "TrainResult", "select", "by_char", "train_prepared", "train"]
+__all__ = [
+    "DEFAULT_PARAMS",
+    "TrainResult",
+    "by_char",
+    "per_char",
+    "select",
+    "train",
+    "train_prepared",
+]
 
 DEFAULT_PARAMS = {
     "estimator": "ensemble",
@@ -65,9 +73,11 @@ def train_prepared(
     version: int = 1,
     progress: bool = True,
     reader_items: Sequence[Prepared] | None = None,
+    reader: Reader | None = None,
 ) -> TrainResult:
     """Fit, guard and encode a model per character; a character that cannot be fitted is
-    reported."""
+    reported. The guard uses `reader` when given (a learner fits one and keeps it for its
+    retrains), else one fitted on `reader_items` (default: the letters being trained)."""
     params = {**DEFAULT_PARAMS, **(params or {})}
     result = TrainResult()
     with Progress(disable=not progress, transient=True) as bar:
@@ -82,7 +92,7 @@ def train_prepared(
         if params["guard"] and params.get("kinematics"):
             bar.update(task, description="legibility guard: reading every anchor's letters")
             readers = reader_items if reader_items is not None else _all(groups)
-            result.guard = guard_models(result.models, readers, params["random_state"])
+            result.guard = guard_models(result.models, readers, params["random_state"], reader)
         bar.advance(task)
     for char, model in result.models.items():
         result.snapshots[char] = to_bytes(model, version, params, [p.strokes for p in groups[char]])
@@ -105,11 +115,11 @@ def train(
     prepared, _ = prepare_all(samples)
     readers = None
     if reader_samples is not None:
-        readers = prepare_all(_per_char(list(reader_samples), READER_PER_CHAR))[0]
+        readers = prepare_all(per_char(list(reader_samples), READER_PER_CHAR))[0]
     return train_prepared(by_char(prepared), params, version, progress, readers)
 
 
-def _per_char(samples: list[Sample], n: int, seed: int = 0) -> list[Sample]:
+def per_char(samples: list[Sample], n: int, seed: int = 0) -> list[Sample]:
     """At most n samples of each character, a seeded choice, in their order."""
     rng = np.random.default_rng(seed)
     chars = np.array([s.char for s in samples])

@@ -58,6 +58,7 @@ import zenoh.ext as zext
 from quill import keys
 from quill.config import Settings, load_settings
 from quill.errors import QuillError, one_line
+from quill.guard import READER_PER_CHAR, Reader, fit_reader
 from quill.messages.base import Message
 from quill.messages.demo import MAX_DEMO_BYTES, DemoAck, Demonstration, DemoRejected, DemoSummary
 from quill.messages.events import ErrorReply, ServiceFault, ServiceStatus
@@ -69,9 +70,11 @@ from quill.messages.model import (
     RetrainReport,
 )
 from quill.model_store import LoadedModel, from_bytes, save, snapshot_name
+from quill.preprocessing import prepare_all
 from quill.samples import Sample
 from quill.signing import Signer, SigningKeyError, learner_key_path
 from quill.snapshot import SnapshotError, is_signed, parse, sign, write_atomic
+from quill.training import DEFAULT_PARAMS, per_char, train_prepared
 from quill.transport import Call, Endpoint, Outcome, ServiceRunner, WorkQueue, serve
 from quill.wire import model_info
 
@@ -107,6 +110,9 @@ class OriginalData:
         self.error: str | None = None
         self._by_char: dict[str, list[Sample]] | None = None
         self._lock = threading.Lock()
+        self._reader: Reader | None = None
+        self._reader_done = False
+        self._reader_lock = threading.Lock()
 
     def ensure(self) -> bool:
         """Load if not loaded yet; False (and `error` set) when the data cannot be read."""
@@ -133,6 +139,18 @@ class OriginalData:
         if not self.ensure():
             raise RuntimeError(f"no original data to train on: {self.error}")
         return list((self._by_char or {}).get(char, []))
+
+    def reader(self) -> Reader | None:
+        """The legibility guard's recognizer (quill.guard), fitted once on every character of
+        the data and kept for all trainings and retrains; None without data or when it cannot
+        be fitted (too few characters or writers)."""
+        with self._reader_lock:
+            if not self._reader_done and self.ensure():
+                every = [s for group in (self._by_char or {}).values() for s in group]
+                letters, _ = prepare_all(per_char(every, READER_PER_CHAR))
+                self._reader = fit_reader(letters)
+                self._reader_done = True
+            return self._reader
 
 
 # --- which demonstrations each model holds -----------------------------------------------
@@ -175,15 +193,15 @@ class LearnerState:
             write_atomic(self.path, json.dumps(doc, sort_keys=True).encode())
 
 
-def fit_snapshot(char: str, samples: list[Sample], params: dict, version: int) -> bytes:
-    """Train one character's model and encode it as snapshot bytes (ValueError if it cannot)."""
-    from quill.preprocessing import prepare_all
-    from quill.training import train_prepared
-
+def fit_snapshot(
+    char: str, samples: list[Sample], params: dict, version: int, reader: Reader | None = None
+) -> bytes:
+    """Train one character's model (guarded by `reader`, see quill.guard) and encode it as
+    snapshot bytes (ValueError if it cannot)."""
     prepared, _ = prepare_all(s for s in samples if s.char == char)
     if not prepared:
         raise ValueError(f"no usable samples of {char!r}")
-    result = train_prepared({char: prepared}, params, version, progress=False)
+    result = train_prepared({char: prepared}, params, version, progress=False, reader=reader)
     if char not in result.snapshots:
         raise ValueError(result.failed.get(char, f"training {char!r} failed"))
     return result.snapshots[char]
@@ -416,7 +434,6 @@ class Learner:
         return [] if self.models else self.data.chars()
 
     def _train_missing(self, todo: list[str], stopping: threading.Event) -> int:
-        from quill.training import DEFAULT_PARAMS
         from rich.console import Console
         from rich.progress import Progress
 
@@ -431,7 +448,9 @@ class Learner:
                 try:
                     samples = self.data.samples(char) + self.store.samples(char)
                     version = self.state.version_floor(char) + 1
-                    payload = self._sign(fit_snapshot(char, samples, params, version))
+                    payload = self._sign(
+                        fit_snapshot(char, samples, params, version, self.data.reader())
+                    )
                     loaded = from_bytes(payload)
                     self._persist(char, loaded, payload, self.store.ids(char))
                 except (ValueError, RuntimeError) as exc:
@@ -487,7 +506,9 @@ class Learner:
             raise RetryLater(f"cannot read the demonstrations of {char!r}: {exc}") from None
         try:
             params = dict(current.snapshot.params)
-            payload = fit_snapshot(char, samples, params, current.snapshot.version + 1)
+            payload = fit_snapshot(
+                char, samples, params, current.snapshot.version + 1, self.data.reader()
+            )
             payload = self._sign(payload)
             loaded = from_bytes(payload)
         except (ValueError, RuntimeError) as exc:
