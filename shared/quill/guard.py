@@ -27,6 +27,7 @@ from quill.evaluation import legibility
 from quill.evaluation.generation import render_all, trajectory_sample
 from quill.placement import place
 from quill.preprocessing import Prepared, prepare_all
+from quill.samples import per_char as cap_per_char
 from quill.synthesis import draw_from_anchors, usable_anchors
 
 __all__ = ["GuardReport", "Guarding", "Reader", "fit_reader", "guard_models", "vet"]
@@ -71,16 +72,10 @@ def fit_reader(
         return None
     rng = np.random.default_rng(0 if random_state is None else random_state)
     held = set(rng.permutation(writers)[: max(1, round(HOLD_OUT * len(writers)))].tolist())
-    train = _per_char([p for p in letters if p.writer not in held], per_char, rng)
-    test = _per_char([p for p in letters if p.writer in held], per_char, rng)
+    train = cap_per_char([p for p in letters if p.writer not in held], per_char, rng)
+    test = cap_per_char([p for p in letters if p.writer in held], per_char, rng)
     recognizer = legibility.fit_recognizer(render_all(train), random_state)
     return Reader(recognizer, legibility.read(recognizer, render_all(test)).accuracy(True))
-
-
-def _per_char(items: list[Prepared], n: int, rng: np.random.Generator) -> list[Prepared]:
-    chars = np.array([p.char for p in items])
-    keep = [rng.permutation(np.flatnonzero(chars == c))[:n] for c in np.unique(chars)]
-    return [items[i] for i in np.sort(np.concatenate(keep))] if keep else []
 
 
 def vet(

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol, TypeVar
 
 import numpy as np
 
 from quill.errors import QuillError
 
-__all__ = ["DataFormatError", "Stroke", "Sample", "Skip", "LoadResult"]
+__all__ = ["DataFormatError", "Stroke", "Sample", "Skip", "LoadResult", "per_char"]
 
 
 class DataFormatError(QuillError, ValueError):
@@ -89,3 +91,18 @@ class LoadResult:
 
     def skip_counts(self) -> Counter[str]:
         return Counter(s.reason for s in self.skipped)
+
+
+class _HasChar(Protocol):
+    char: str
+
+
+C = TypeVar("C", bound=_HasChar)
+
+
+def per_char(items: Sequence[C], n: int, rng: np.random.Generator | int = 0) -> list[C]:
+    """At most n of `items` of each character (a seeded choice), in their order."""
+    rng = np.random.default_rng(rng)
+    chars = np.array([it.char for it in items])
+    keep = [rng.permutation(np.flatnonzero(chars == c))[:n] for c in np.unique(chars)]
+    return [items[i] for i in np.sort(np.concatenate(keep))] if keep else []

@@ -12,20 +12,18 @@ from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
-import numpy as np
 from rich.progress import Progress
 
 from quill.character_model import CharacterModel
 from quill.guard import READER_PER_CHAR, Guarding, Reader, guard_models
 from quill.model_store import to_bytes
 from quill.preprocessing import Prepared, prepare_all
-from quill.samples import Sample
+from quill.samples import Sample, per_char
 
 __all__ = [
     "DEFAULT_PARAMS",
     "TrainResult",
     "by_char",
-    "per_char",
     "select",
     "train",
     "train_prepared",
@@ -115,13 +113,6 @@ def train(
     prepared, _ = prepare_all(samples)
     readers = None
     if reader_samples is not None:
-        readers = prepare_all(per_char(list(reader_samples), READER_PER_CHAR))[0]
+        chosen = per_char(list(reader_samples), READER_PER_CHAR)
+        readers = prepare_all(chosen)[0]
     return train_prepared(by_char(prepared), params, version, progress, readers)
-
-
-def per_char(samples: list[Sample], n: int, seed: int = 0) -> list[Sample]:
-    """At most n samples of each character, a seeded choice, in their order."""
-    rng = np.random.default_rng(seed)
-    chars = np.array([s.char for s in samples])
-    keep = [rng.permutation(np.flatnonzero(chars == c))[:n] for c in np.unique(chars)]
-    return [samples[i] for i in np.sort(np.concatenate(keep))] if keep else []

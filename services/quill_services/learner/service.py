@@ -71,10 +71,10 @@ from quill.messages.model import (
 )
 from quill.model_store import LoadedModel, from_bytes, save, snapshot_name
 from quill.preprocessing import prepare_all
-from quill.samples import Sample
+from quill.samples import Sample, per_char
 from quill.signing import Signer, SigningKeyError, learner_key_path
 from quill.snapshot import SnapshotError, is_signed, parse, sign, write_atomic
-from quill.training import DEFAULT_PARAMS, per_char, train_prepared
+from quill.training import DEFAULT_PARAMS, train_prepared
 from quill.transport import Call, Endpoint, Outcome, ServiceRunner, WorkQueue, serve
 from quill.wire import model_info
 

@@ -23,9 +23,13 @@ from quill.synthesis import draw, synthesize
 AMOUNTS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
 
 
+def _pool(data: dict) -> list:
+    """The samples of the first source present: UNIPEN, else UJI v1, else UJI v2."""
+    return data.get("unipen") or data.get("uji-v1") or data.get("uji-v2") or []
+
+
 def _demos(data: dict, char: str, n: int):
-    pool = data.get("unipen") or data.get("uji-v1") or data.get("uji-v2") or []
-    prepared, _ = prepare_all([s for s in pool if s.char == char][: 2 * n])
+    prepared, _ = prepare_all([s for s in _pool(data) if s.char == char][: 2 * n])
     S = max({p.n_strokes for p in prepared}, key=[p.n_strokes for p in prepared].count)
     return [p for p in prepared if p.n_strokes == S][:n]
 
@@ -33,9 +37,8 @@ def _demos(data: dict, char: str, n: int):
 def _reader_letters(data: dict, per_char: int):
     """The first per_char letters of every character of the pool, prepared (the guard's
     reader learns from them)."""
-    pool = data.get("unipen") or data.get("uji-v1") or data.get("uji-v2") or []
     by_char: dict[str, list] = defaultdict(list)
-    for s in pool:
+    for s in _pool(data):
         if len(by_char[s.char]) < per_char:
             by_char[s.char].append(s)
     return prepare_all([s for group in by_char.values() for s in group])[0]
