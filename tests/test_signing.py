@@ -60,23 +60,28 @@ def test_key_files_that_are_not_keys_are_one_line_errors(tmp_path):
         Verifier.load(junk)
 
 
-def test_keygen_command(tmp_path):
-    out = subprocess.run(
-        [sys.executable, "-m", "quill.signing", "keygen", "--out", str(tmp_path)],
+def _keys(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "quill.cli", "keys", *map(str, args)],
         capture_output=True,
         text=True,
         timeout=60,
     )
+
+
+def test_keygen_command(tmp_path):
+    out = _keys("--out", tmp_path)
     assert out.returncode == 0, out.stderr
     assert (tmp_path / PRIVATE_NAME).exists() and "learner.pub" in out.stdout
-    again = subprocess.run(
-        [sys.executable, "-m", "quill.signing", "keygen", "--out", str(tmp_path)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    again = _keys("--out", tmp_path)
     assert again.returncode == 1 and "Traceback" not in again.stderr
     assert again.stderr.count("\n") == 1 and "exists" in again.stderr
+    tablet = _keys("--out", tmp_path, "--name", "tablet")
+    assert tablet.returncode == 0 and "QUILL_DEMO_TRUSTED_KEYS" in tablet.stdout
+    assert (tmp_path / "tablet.key").stat().st_mode & 0o777 == 0o600
+    Verifier.load(tmp_path / "tablet.pub")
+    bad = _keys("--out", tmp_path, "--name", "../etc")
+    assert bad.returncode != 0 and "--name" in bad.stderr and "Traceback" not in bad.stderr
 
 
 def test_signed_snapshots_verify_and_nothing_else_does(payload):

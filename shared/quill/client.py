@@ -10,6 +10,8 @@ nothing serves the key, `no_reply` when a request went out and no reply came) wh
 service refuses or does not answer. Reads (synthesis, listings) are re-sent while no reply
 comes; a demonstration is sent once, with a fresh `request_id` (a uuid) the learner uses to
 answer a repeat with its first outcome: it is never re-sent after it reached the learner.
+With a source key (`Settings.demo_key`, `QUILL_DEMO_KEY`; `quill keys --name tablet`) every
+demonstration is signed, so a learner that trusts source keys knows who sent it.
 Settings (mode, endpoints, TLS) come from `quill.config.load_settings()` unless given.
 """
 
@@ -28,7 +30,7 @@ from quill import keys
 from quill.config import Settings, load_settings
 from quill.deformities import Deformity, normalize
 from quill.messages.base import Message, error_code
-from quill.messages.demo import DemoAck, Demonstration
+from quill.messages.demo import DemoAck, Demonstration, DemoSignature
 from quill.messages.model import (
     LEARNER_MODELS_KEY,
     SYNTH_MODELS_KEY,
@@ -38,6 +40,7 @@ from quill.messages.model import (
 )
 from quill.messages.synth import DeformSpec, SynthReply, SynthRequest
 from quill.messages.trajectory import StrokeMsg, Trajectory
+from quill.signing import ALGORITHM, Signer
 from quill.transport import RequestError, alive_services, open_session, request, wait_until
 from quill.wire import deform_spec_of, deformity_of
 
@@ -108,6 +111,7 @@ class QuillClient:
         self.settings = settings or load_settings()
         self.timeout = timeout
         self._session: zenoh.Session | None = None
+        self._demo_signer: Signer | None = None
 
     def __enter__(self) -> QuillClient:
         self.open()
@@ -221,7 +225,22 @@ class QuillClient:
         again gets the first ack and stores nothing new)."""
         if not demo.request_id:
             demo = demo.model_copy(update={"request_id": new_request_id()})
+        if self.settings.demo_key is not None and demo.signature is None:
+            demo = self.sign_demo(demo)
         return self.call(keys.demo(demo.char), demo, DemoAck, timeout, resend=False)
+
+    def sign_demo(self, demo: Demonstration) -> Demonstration:
+        """`demo` signed with this client's source key (`Settings.demo_key`; SigningKeyError
+        naming the file when it cannot be read)."""
+        if self._demo_signer is None:
+            if self.settings.demo_key is None:
+                raise RequestError("invalid", "no source key: set QUILL_DEMO_KEY")
+            self._demo_signer = Signer.load(self.settings.demo_key)
+        signer = self._demo_signer
+        signature = DemoSignature(
+            alg=ALGORITHM, key=signer.key_id, value=signer.sign(demo.signed_bytes())
+        )
+        return demo.model_copy(update={"signature": signature})
 
     # -- listings --
 

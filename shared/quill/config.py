@@ -70,6 +70,10 @@ ENV_VARS: dict[str, str] = {
     "e.g. from `quill train` (default true; false: skip them)",
     "QUILL_DEMO_RATE": "learner: demonstrations per second one source may send (default 2)",
     "QUILL_DEMO_BURST": "learner: demonstrations one source may send at once (default 30)",
+    "QUILL_DEMO_KEY": "client: private key that signs its demonstrations "
+    "(`quill keys --name SOURCE`)",
+    "QUILL_DEMO_TRUSTED_KEYS": "learner: folder of SOURCE.pub keys; then only demonstrations "
+    "signed by their source's key are taken",
 }
 
 # Settings whose name (any segment of a `zenoh:` override path too) matches one of these are
@@ -133,6 +137,8 @@ class Settings(BaseModel):
     adopt_unsigned: bool = True
     demo_rate_per_s: float = Field(default=2.0, gt=0.0, le=1e6)
     demo_burst: int = Field(default=30, ge=1, le=1_000_000)
+    demo_key: Path | None = None  # client: signs its demonstrations (quill.signing)
+    demo_trusted_keys: Path | None = None  # learner: SOURCE.pub per source; None: unsigned ok
     recorder: RecorderSettings = Field(default_factory=RecorderSettings)
     zenoh: dict[str, Any] = Field(default_factory=dict)
 
@@ -200,6 +206,8 @@ def _from_env(env: Mapping[str, str]) -> dict[str, Any]:
         "QUILL_SNAPSHOT_TRUSTED_KEY": "snapshot_trusted_key",
         "QUILL_DEMO_RATE": "demo_rate_per_s",
         "QUILL_DEMO_BURST": "demo_burst",
+        "QUILL_DEMO_KEY": "demo_key",
+        "QUILL_DEMO_TRUSTED_KEYS": "demo_trusted_keys",
     }
     out: dict[str, Any] = {field: env[name] for name, field in scalar.items() if env.get(name)}
     for name, field in (("QUILL_CONNECT", "connect"), ("QUILL_LISTEN", "listen")):

@@ -19,16 +19,18 @@ Where the keys are (quill.config.Settings):
 Private key files are written with mode 0600; key values never go into settings dumps, logs
 or recordings (only paths, and those are redacted by quill.config.redact as `*key*` names).
 
-`python -m quill.signing keygen --out DIR` writes `DIR/learner.key` and `DIR/learner.pub`.
+Demonstration sources (a tablet, a dialogue manager) have key pairs of their own, made the
+same way under their source name (`quill keys --name tablet` writes `tablet.key` and
+`tablet.pub`): the client signs its demonstrations with `demo_key` (`QUILL_DEMO_KEY`), and a
+learner given `demo_trusted_keys` (`QUILL_DEMO_TRUSTED_KEYS`, a folder of `SOURCE.pub` files)
+takes only demonstrations signed by the key of the source they name.
 """
 
 from __future__ import annotations
 
-import argparse
 import base64
 import hashlib
 import os
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -52,6 +54,7 @@ __all__ = [
     "generate",
     "key_id",
     "keygen",
+    "source_key_path",
     "learner_key_path",
     "trusted_key_path",
     "load_private_key",
@@ -221,40 +224,19 @@ def trusted_key_path(trusted_key: Path | None, model_dir: Path) -> Path:
     return Path(trusted_key) if trusted_key else default_key_dir(model_dir) / PUBLIC_NAME
 
 
-def keygen(out: Path, *, force: bool = False) -> tuple[Path, Path]:
-    """Write a new pair `out/learner.key` (0600) and `out/learner.pub`; refuses to overwrite
-    an existing private key unless `force` (SigningKeyError)."""
+def source_key_path(trusted_dir: Path, source: str) -> Path:
+    """The public key of demonstration source `source` in a learner's trusted-keys folder."""
+    return Path(trusted_dir) / f"{source}.pub"
+
+
+def keygen(out: Path, *, name: str = "learner", force: bool = False) -> tuple[Path, Path]:
+    """Write a new pair `out/<name>.key` (0600) and `out/<name>.pub` (the learner's by
+    default); refuses to overwrite an existing private key unless `force` (SigningKeyError)."""
     out = Path(out)
-    private, public = out / PRIVATE_NAME, out / PUBLIC_NAME
+    private, public = out / f"{name}.key", out / f"{name}.pub"
     if private.exists() and not force:
         raise SigningKeyError(f"{private} exists; keep it, or pass --force to replace it")
     key = generate()
     save_public_key(public, key.public_key())
     save_private_key(private, key)
     return private, public
-
-
-def main(argv: list[str] | None = None) -> int:
-    """`python -m quill.signing keygen --out DIR [--force]` (also `quill keys`)."""
-    parser = argparse.ArgumentParser(prog="python -m quill.signing")
-    sub = parser.add_subparsers(dest="command", required=True)
-    gen = sub.add_parser("keygen", help="create the learner's snapshot signing key pair")
-    gen.add_argument("--out", required=True, help="folder for learner.key and learner.pub")
-    gen.add_argument("--force", action="store_true", help="replace an existing key pair")
-    args = parser.parse_args(argv)
-    try:
-        private, public = keygen(Path(args.out), force=args.force)
-    except SigningKeyError as exc:
-        print(f"quill keys: {exc}", file=sys.stderr)
-        return 1
-    except OSError as exc:
-        print(f"quill keys: cannot write {args.out}: {exc.strerror}", file=sys.stderr)
-        return 1
-    verifier = Verifier.load(public)
-    print(f"private key {private} (keep it on the learner's host; mode 0600)")
-    print(f"public key  {public} (give it to every synthesizer; id {verifier.key_id})")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -165,3 +165,50 @@ def test_a_retrain_that_cannot_save_is_reported_and_retried(spawn, env, client):
     assert target.is_file()
     retrained = events.of(keys.event("learner", "retrained"))
     assert [(e["version"], e["ok"]) for e in retrained] == [(2, True)]
+
+
+def test_only_demonstrations_signed_by_their_source_key_are_taken(spawn, env, tmp_path, uji_v1):
+    """With trusted source keys the learner takes a demonstration only when the key of the
+    source it names signed it: unsigned, another key under the same name, an untrusted source
+    and a letter changed after signing are all `unauthorized`, and none is stored; the
+    changed copy, sent first under the genuine request id, does not claim that id."""
+    from quill.client import QuillClient, strokes_of
+    from quill.config import load_settings
+    from quill.signing import keygen
+
+    trusted, rogue = tmp_path / "sources", tmp_path / "rogue"
+    keygen(trusted, name="tablet")
+    keygen(rogue, name="tablet")
+    env = {**env, "QUILL_DEMO_TRUSTED_KEYS": str(trusted)}
+    start_learner(spawn, env)
+    letter = next(s for s in uji_v1.samples if s.char == "a")
+
+    def client_with(key: Path | None) -> QuillClient:
+        extra = {"QUILL_DEMO_KEY": str(key)} if key else {}
+        return QuillClient(load_settings({**env, **extra}), timeout=15.0)
+
+    refused = {}
+    for name, key, source in (
+        ("unsigned", None, "tablet"),
+        ("another key", rogue / "tablet.key", "tablet"),
+        ("untrusted source", trusted / "tablet.key", "dialogue"),
+    ):
+        with client_with(key) as quill, pytest.raises(RequestError) as info:
+            quill.teach("a", letter.strokes, source=source)
+        refused[name] = (info.value.code, info.value.message)
+    with client_with(trusted / "tablet.key") as quill:
+        signed = quill.sign_demo(
+            Demonstration(char="a", strokes=strokes_of(letter.strokes), request_id="r-1")
+        )
+        with pytest.raises(RequestError) as info:
+            quill.send_demo(signed.model_copy(update={"writer": "someone-else"}))
+        refused["changed after signing"] = (info.value.code, info.value.message)
+        assert quill.learner_models().by_char()["a"].n_demos == 0
+        ack = quill.send_demo(signed)
+    print(refused)
+    assert {code for code, _ in refused.values()} == {"unauthorized"}
+    assert "sign them" in refused["unsigned"][1]
+    assert "not by source 'tablet'" in refused["another key"][1]
+    assert "not trusted" in refused["untrusted source"][1]
+    assert "does not verify" in refused["changed after signing"][1]
+    assert ack.status == "accepted" and ack.n_demos == 1

@@ -3,9 +3,10 @@
 Each source (the `source` of a `Demonstration`: tablet, dialogue, ...) may send `burst`
 demonstrations at once and `rate` per second on average after that; over it, the learner
 answers `rate_limited` (and says when to try again) before it checks or stores anything.
-Every attempt counts, accepted or not, so junk costs the sender its own budget only. The
-source is what the sender claims; with the router's ACL (issue 14, item 2) only the tablet and
-dialogue-manager identities can put demonstrations at all. At most `max_sources` buckets are
+Every attempt counts, accepted or not, so junk costs the sender its own budget only. With
+trusted source keys (sources.py) the source is authenticated by its signature; without them
+it is what the sender claims. With the router's ACL only the tablet and dialogue-manager
+identities can put demonstrations at all. At most `max_sources` buckets are
 kept (the least recently used go first).
 """
 

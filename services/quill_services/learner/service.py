@@ -32,9 +32,11 @@ back-off (0.5 s doubling to 30 s) until it can. A retrain whose result cannot be
 that cannot be stored is answered `storage_error` (nothing acknowledged).
 
 Demonstrations: each carries a `request_id` (the client sets a uuid); a repeated id gets the
-first outcome again and stores nothing (quill.transport.recent, last 1024 ids). Each source
-is rate-limited (`Settings.demo_rate_per_s`, `demo_burst`; rate_limit.py): over the limit the
-answer is `rate_limited`. Events name a demonstration by request id, character and source
+first outcome again and stores nothing (quill.transport.recent, last 1024 ids). With trusted
+source keys (`Settings.demo_trusted_keys`; sources.py) only demonstrations signed by the key
+of the source they name are taken (`unauthorized` otherwise). Each source is rate-limited
+(`Settings.demo_rate_per_s`, `demo_burst`; rate_limit.py): over the limit the answer is
+`rate_limited`. Events name a demonstration by request id, character and source
 (`DemoSummary`, `DemoAck`, `DemoRejected`), never with its strokes or the writer's name.
 
 Readiness: the liveliness token `quill/alive/learner` appears once the storage check passed,
@@ -82,6 +84,7 @@ from quill_services.learner.demonstrations import DemoError, DemoStore, check
 from quill_services.learner.options import LearnerOptions
 from quill_services.learner.rate_limit import RateLimiter
 from quill_services.learner.retrain import Retrainer, RetryLater
+from quill_services.learner.sources import SourceKeys
 
 log = logging.getLogger("quill.learner")
 SERVICE = "learner"
@@ -222,6 +225,7 @@ class Learner:
         self.adopt_unsigned = settings.adopt_unsigned
         self.signer: Signer | None = None  # set by open_storage()
         self.limiter = RateLimiter(settings.demo_rate_per_s, settings.demo_burst)
+        self.sources = SourceKeys(settings.demo_trusted_keys)
         self.data = OriginalData(options.data or settings.data or None)
         self.store = DemoStore(
             self.model_dir / "demonstrations", max_per_char=options.max_demos_per_char
@@ -560,6 +564,7 @@ class Learner:
     def accept(self, demo: Demonstration, key: str) -> DemoAck:
         """Check, store and queue a retrain; raise DemoError (nothing changed) if refused."""
         char = demo.char
+        self.sources.authenticate(demo)  # before the source's budget: a forged one costs none
         wait = self.limiter.take(demo.source)
         if wait > 0:
             raise DemoError(

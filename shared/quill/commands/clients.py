@@ -23,6 +23,8 @@ from quill.commands.options import (
     refuse_overwrite,
 )
 from quill.commands.output import emit, fail, say
+from quill.config import load_settings
+from quill.errors import QuillError
 from quill.messages.demo import Demonstration
 from quill.plotting import grid, trajectory_xy
 
@@ -123,6 +125,15 @@ def teach(
         "unknown"
     ),
     source: Annotated[str, typer.Option("--source", help="where it came from")] = "file",
+    key: Annotated[
+        Path | None,
+        typer.Option(
+            "--key",
+            metavar="FILE",
+            help="the source's private key to sign it with (default QUILL_DEMO_KEY; "
+            "`quill keys --name SOURCE` makes one)",
+        ),
+    ] = None,
     timeout: TimeoutOption = 15.0,
 ) -> None:
     """Send a demonstration to the running learner (it retrains that character)."""
@@ -131,8 +142,13 @@ def teach(
     except (OSError, ValueError, TypeError) as exc:
         fail(f"cannot read {file}: {exc}")
     try:
-        with QuillClient(timeout=timeout) as quill:
+        settings = load_settings()
+        if key is not None:
+            settings = settings.model_copy(update={"demo_key": key})
+        with QuillClient(settings, timeout=timeout) as quill:
             ack = quill.send_demo(demo)
-    except (RequestError, ConnectionError) as exc:
-        fail(f"{getattr(exc, 'code', 'no_connection')}: {exc}")
+    except QuillError as exc:
+        fail(f"{exc.code}: {exc.message}")
+    except ConnectionError as exc:
+        fail(f"no_connection: {exc}")
     emit(json.dumps(ack.to_dict()))

@@ -1,7 +1,14 @@
-"""New demonstrations on `quill/demo/<char>` (put or query), their acks and rejections."""
+"""New demonstrations on `quill/demo/<char>` (put or query), their acks and rejections.
+
+A demonstration may carry its source's Ed25519 `signature` (quill.signing) over
+`signed_bytes()`, the canonical JSON of every other field: a learner that trusts source keys
+(`QUILL_DEMO_TRUSTED_KEYS`) takes only demonstrations signed by the key of the source they
+name, so the source (and the rate limit kept per source) is authenticated, not claimed.
+"""
 
 from __future__ import annotations
 
+import json
 from typing import Literal
 
 from pydantic import Field, field_validator
@@ -16,6 +23,7 @@ __all__ = [
     "NAME_PATTERN",
     "SOURCE_PATTERN",
     "REQUEST_ID_PATTERN",
+    "DemoSignature",
     "Demonstration",
     "DemoAck",
     "DemoRejected",
@@ -27,6 +35,15 @@ MAX_DEMO_BYTES = 1024 * 1024  # a demonstration payload larger than this is refu
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9 ._@:+-]{0,63}$"
 SOURCE_PATTERN = r"^[a-z][a-z0-9_-]{0,31}$"
 REQUEST_ID_PATTERN = r"^[A-Za-z0-9._:-]{0,64}$"
+
+
+class DemoSignature(Message):
+    """Ed25519 signature of a demonstration by its source's key (`key`: the key's id)."""
+
+    SCHEMA = "quill.DemoSignature"
+    alg: Literal["ed25519"] = "ed25519"
+    key: str = Field(pattern=r"^[0-9a-f]{16}$")
+    value: str = Field(min_length=1, max_length=128)
 
 
 class Demonstration(Message):
@@ -43,11 +60,17 @@ class Demonstration(Message):
     # Set by the client (a uuid) for exactly-once delivery: the learner answers a repeated id
     # with the first outcome and stores nothing new. Empty: no such guarantee.
     request_id: str = Field(default="", pattern=REQUEST_ID_PATTERN)
+    signature: DemoSignature | None = None  # by the source's key (see the module docstring)
 
     @field_validator("char")
     @classmethod
     def _char(cls, value: str) -> str:
         return check_char(value)
+
+    def signed_bytes(self) -> bytes:
+        """What the signature covers: canonical JSON of every field but `signature`."""
+        body = self.model_dump(mode="json", by_alias=True, exclude={"signature"})
+        return json.dumps(body, sort_keys=True, separators=(",", ":")).encode()
 
 
 class DemoAck(Message):

@@ -4,7 +4,8 @@ A server that must act at most once per request (a controller write, a stored de
 keeps the outcome of the last `capacity` request ids (least recently used dropped first). A
 request whose id is being handled right now waits for that first outcome instead of running
 again. Outcomes with a transient error code (`busy`, `rate_limited`, `storage_error`) are not
-kept: a retry of those should be tried again. The memory is per process (a restarted server
+kept: a retry of those should be tried again. Nor is `unauthorized`: a forged request that
+reuses someone's id must not claim it (the genuine request, sent after, is still handled). The memory is per process (a restarted server
 forgets); the client's part of exactly-once is never to re-send a request that reached a
 server (quill.transport.rpc.request).
 """
@@ -19,7 +20,7 @@ from typing import Generic, TypeVar
 __all__ = ["DEFAULT_CAPACITY", "TRANSIENT_CODES", "RecentOutcomes"]
 
 DEFAULT_CAPACITY = 1024
-TRANSIENT_CODES = frozenset({"busy", "rate_limited", "storage_error"})
+TRANSIENT_CODES = frozenset({"busy", "rate_limited", "storage_error", "unauthorized"})
 
 T = TypeVar("T")
 
