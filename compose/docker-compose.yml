@@ -1,11 +1,11 @@
 # quill deployed: one Zenoh router (zenohd) and one container per service in client mode, with
 # TLS, user/password and the router's role access control (quill.access). First make the secrets:
-#   uv run python -m quill.access pki compose/secrets --host router --host localhost --host 127.0.0.1
-#   uv run python -m quill.access users compose/secrets
+#   uv run quill access pki compose/secrets --host router --host localhost --host 127.0.0.1
+#   uv run quill access users compose/secrets
 #   QUILL_LISTEN='tls/[::]:7447' QUILL_TLS_ROOT_CA=/secrets/ca.pem \
 #     QUILL_TLS_CERT=/secrets/router.pem QUILL_TLS_KEY=/secrets/router-key.pem \
 #     QUILL_AUTH_DICTIONARY=/secrets/users.txt \
-#     uv run python -m quill.access router-config --out compose/secrets/router.json
+#     uv run quill access router-config --out compose/secrets/router.json
 #   docker compose -f compose/docker-compose.yml up --build
 # Data: DATA_DIR on the host (default ../../shared/data, i.e. ../shared/data beside the project) is
 # mounted read-only at /data. Models and recordings live in named volumes. See README.md.
@@ -34,7 +34,7 @@ x-quill-service: &quill-service
 services:
   router:
     image: eclipse/zenoh:1.10.2  # keep in step with eclipse-zenoh in uv.lock
-    # router.json: listen on TLS, users.txt, access_control (python -m quill.access router-config)
+    # router.json: listen on TLS, users.txt, access_control (quill access router-config)
     command: ["-c", "/secrets/router.json", "--listen", "tls/[::]:7447", "--no-multicast-scouting"]
     restart: unless-stopped
     init: true

@@ -21,17 +21,14 @@ own name only (synthesizer replicas: any name starting with `synthesizer`).
 Identities: `RoleMap` (from a YAML file `role: {usernames: [...], cert_common_names: [...]}`;
 by default each role's user name is the role name). `access_control(roles)` is the zenoh
 config section; `router_config(settings)` the whole zenohd config (listen, TLS, users, ACL).
-`python -m quill.access router-config [--out FILE]` writes it for a zenohd router (compose/);
+`quill access router-config [--out FILE]` writes it for a zenohd router (compose/);
 `python -m quill.transport.router` applies the same section itself when `QUILL_ACL` is set.
-`python -m quill.access pki DIR --host router` makes a CA and router certificate and
-`python -m quill.access users DIR` the user table with one env file per role.
+`quill access pki DIR --host router` makes a CA and router certificate and
+`quill access users DIR` the user table with one env file per role.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,8 +36,7 @@ from typing import Any
 import yaml
 
 from quill import keys
-from quill.config import ConfigError, Settings, load_settings
-from quill.errors import QuillError
+from quill.config import ConfigError, Settings
 
 __all__ = [
     "GRANTS",
@@ -51,7 +47,6 @@ __all__ = [
     "RoleMap",
     "access_control",
     "load_roles",
-    "main",
     "make_pki",
     "make_users",
     "router_config",
@@ -360,49 +355,3 @@ def make_users(folder: Path, users: tuple[str, ...] = ROLES) -> Path:
         env.touch(mode=0o600)
         env.write_text(f"QUILL_USER={user}\nQUILL_PASSWORD={password}\n", encoding="utf-8")
     return table
-
-
-def main(argv: list[str] | None = None) -> int:
-    """`python -m quill.access router-config [--out FILE]`: the router's config as JSON."""
-    parser = argparse.ArgumentParser(
-        prog="python -m quill.access", description=__doc__.split("\n")[0]
-    )
-    sub = parser.add_subparsers(dest="command", required=True)
-    rc = sub.add_parser("router-config", help="zenohd config (listen, TLS, users, ACL) as JSON")
-    rc.add_argument("--out", type=Path, help="write here instead of stdout")
-    sub.add_parser("acl", help="only the access_control section, as JSON")
-    pki = sub.add_parser("pki", help="a new CA and router certificate (PEM) in a folder")
-    pki.add_argument("folder", type=Path)
-    pki.add_argument("--host", action="append", required=True, help="router name or IP")
-    users = sub.add_parser("users", help="users.txt and <user>.env with random passwords")
-    users.add_argument("folder", type=Path)
-    users.add_argument("--user", action="append", help=f"user names (default: {ROLES})")
-    args = parser.parse_args(argv)
-    try:
-        if args.command == "pki":
-            made = make_pki(args.folder, args.host)
-            print(f"wrote {made.ca}, {made.cert}, {made.key}")
-            return 0
-        if args.command == "users":
-            table = make_users(args.folder, tuple(args.user or ROLES))
-            print(f"wrote {table} and one .env file per user in {args.folder}")
-            return 0
-        settings = load_settings()
-        if args.command == "acl":
-            doc = {"access_control": access_control(load_roles(settings.acl_roles))}
-        else:
-            doc = router_config(settings.model_copy(update={"acl": True}))
-    except QuillError as exc:
-        print(f"error: {exc.message}", file=sys.stderr)
-        return 2
-    text = json.dumps(doc, indent=2) + "\n"
-    if getattr(args, "out", None):
-        args.out.write_text(text, encoding="utf-8")
-        print(f"wrote {args.out}")
-    else:
-        sys.stdout.write(text)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -5,9 +5,9 @@ keeps the outcome of the last `capacity` request ids (least recently used droppe
 request whose id is being handled right now waits for that first outcome instead of running
 again. Outcomes with a transient error code (`busy`, `rate_limited`, `storage_error`) are not
 kept: a retry of those should be tried again. Nor is `unauthorized`: a forged request that
-reuses someone's id must not claim it (the genuine request, sent after, is still handled). The memory is per process (a restarted server
-forgets); the client's part of exactly-once is never to re-send a request that reached a
-server (quill.transport.rpc.request).
+reuses someone's id must not claim it (the genuine request, sent after, is still handled).
+The memory is per process (a restarted server forgets); the client's part of exactly-once
+is never to re-send a request that reached a server (quill.transport.rpc.request).
 """
 
 from __future__ import annotations
