@@ -120,6 +120,19 @@ def test_plan_over_its_duration_limit_is_refused():
     assert MAX_PLAN_ALLOC_MB < 50
 
 
+def test_the_worst_plan_the_limits_let_through_stays_under_its_memory_bound():
+    """The largest letter (MAX_POINTS_PER_LETTER over MAX_LETTER_S) slowed to just under the
+    plan's duration limit: its peak memory while planning stays under MAX_PLAN_ALLOC_MB."""
+    from quill.bench.trust import _plan_alloc
+    from quill_services.controller.writing_plan import MAX_PLAN_ALLOC_MB
+
+    (got,) = _plan_alloc()
+    print(got)
+    assert got["outcomes"]["1.9"].startswith("planned 119")  # as long as a plan may be
+    assert got["outcomes"]["10.0"] == "too_long"
+    assert 0.5 * MAX_PLAN_ALLOC_MB < got["value"] <= MAX_PLAN_ALLOC_MB
+
+
 def test_plan_duration_estimate_matches_the_plan():
     from quill.messages.controller import Placement
     from quill_services.controller.writing_plan import (

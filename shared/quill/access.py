@@ -10,9 +10,9 @@ once, on the link it came in by.
 |---|---|
 | learner | publish `quill/model/*` (and its history), answer demos and `quill/learner/models` |
 | synthesizer | answer `quill/synth`, `quill/synth/<c>`, `quill/synthesizer/models` |
-| controller | answer and take `quill/controller/write`; publish its state, pen, ink, result |
+| controller | answer `quill/controller/write` and `.../cancel`; publish state, pen, ink, result |
 | recorder | answer `quill/recorder/control` |
-| tablet, dialogue | send demos, ask `quill/controller/write` and `quill/recorder/control` |
+| tablet, dialogue | send demos; ask `quill/controller/{write,cancel}`, `quill/recorder/control` |
 | anyone else | read: subscribe to anything, query synthesis and the model listings |
 
 Each service also announces `quill/alive/<name>` and publishes `quill/events/<name>/...` for its
@@ -76,6 +76,7 @@ MODELS = f"{keys.ROOT}/model/*"
 MODELS_ADV = f"{MODELS}/@adv/**"
 DEMOS = f"{keys.ROOT}/demo/*"
 WRITE = keys.controller("write")
+CANCEL = keys.controller("cancel")
 SYNTH_CHAR = f"{keys.SYNTH}/*"
 
 
@@ -95,7 +96,7 @@ def _service(name: str) -> tuple[Grant, ...]:
     )
 
 
-_SENDER = Grant((PUT, QUERY), (DEMOS, WRITE, keys.RECORDER_CONTROL))
+_SENDER = Grant((PUT, QUERY), (DEMOS, WRITE, CANCEL, keys.RECORDER_CONTROL))
 
 # Role -> what it may send (ingress at the router). "*" is everyone, authenticated or not.
 GRANTS: dict[str, tuple[Grant, ...]] = {
@@ -114,7 +115,7 @@ GRANTS: dict[str, tuple[Grant, ...]] = {
         *_service("synthesizer$*"),
     ),
     "controller": (
-        Grant((QUERYABLE, REPLY), (WRITE,)),
+        Grant((QUERYABLE, REPLY), (WRITE, CANCEL)),
         Grant((PUT,), tuple(keys.controller(t) for t in ("state", "pen", "ink", "result"))),
         *_service("controller"),
     ),

@@ -30,6 +30,7 @@ from quill import keys
 from quill.config import Settings, load_settings
 from quill.deformities import Deformity, normalize
 from quill.messages.base import Message, error_code
+from quill.messages.controller import CancelReply, CancelRequest
 from quill.messages.demo import DemoAck, Demonstration, DemoSignature
 from quill.messages.model import (
     LEARNER_MODELS_KEY,
@@ -241,6 +242,15 @@ class QuillClient:
             alg=ALGORITHM, key=signer.key_id, value=signer.sign(demo.signed_bytes())
         )
         return demo.model_copy(update={"signature": signature})
+
+    # -- the arm --
+
+    def cancel_write(self, request_id: str = "", timeout: float | None = None) -> CancelReply:
+        """Cancel the write `request_id` (in progress or still to come), or with no id the
+        write in progress; the write's result then has fault `cancelled`."""
+        return self.call(
+            keys.controller("cancel"), CancelRequest(request_id=request_id), CancelReply, timeout
+        )
 
     # -- listings --
 

@@ -41,7 +41,7 @@ SYNTH_MODELS = f"{ROOT}/synthesizer/models"
 LEARNER_MODELS = f"{ROOT}/learner/models"
 ALIVE_ALL = f"{ROOT}/alive/*"
 EVENTS_ALL = f"{ROOT}/events/**"
-CONTROLLER_TOPICS = ("write", "state", "pen", "ink", "result")
+CONTROLLER_TOPICS = ("write", "cancel", "state", "pen", "ink", "result")
 
 _RESERVED = "/*$#?%"
 _NAME = re.compile(r"^[a-z][a-z0-9_-]{0,63}$")
@@ -97,7 +97,7 @@ def demo(char: str) -> str:
 
 
 def controller(topic: str) -> str:
-    """`quill/controller/{write,state,pen,ink,result}`."""
+    """`quill/controller/{write,cancel,state,pen,ink,result}`."""
     if topic not in CONTROLLER_TOPICS:
         known = ", ".join(CONTROLLER_TOPICS)
         raise KeyExprError(f"controller topic {topic!r} unknown; one of {known}")

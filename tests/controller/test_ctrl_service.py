@@ -213,6 +213,50 @@ def test_a_second_write_waits_its_turn_and_a_flood_is_told_busy(service):
     assert busy  # more than the queue holds
 
 
+def test_a_write_can_be_cancelled_in_progress_or_before_its_turn(service):
+    """A cancel stops the write in progress (pen lifted, fault `cancelled`, well before its
+    end); a write cancelled by id while it waits never moves the arm."""
+    from quill.messages.controller import CancelReply, CancelRequest
+    from quill.transport import request
+
+    _, session, inbox = service
+    n = 401
+    t = [20.0 * i / (n - 1) for i in range(n)]  # 20 s: seconds of wall time to cancel it in
+    x = [40.0 * i / (n - 1) for i in range(n)]
+    slow = Trajectory(char="-", strokes=[StrokeMsg(t=t, x=x, y=[0.0] * n)])
+    results: dict[str, WriteResult] = {}
+
+    def write(rid: str, traj: Trajectory) -> None:
+        req = WriteRequest(request_id=rid, trajectory=traj, placement=Placement(x_mm=80, y_mm=60))
+        results[rid] = request(session, keys.controller("write"), req, WriteResult, timeout=180)
+
+    def cancel(rid: str = "") -> CancelReply:
+        req = CancelRequest(request_id=rid)
+        return request(session, keys.controller("cancel"), req, CancelReply, timeout=30)
+
+    assert cancel().state == "idle"
+    first = threading.Thread(target=write, args=("slow-1", slow))
+    first.start()
+    pen = keys.controller("pen")
+    assert _wait(lambda: any(r["request_id"] == "slow-1" for r in inbox.get(pen)), 60)
+    second = threading.Thread(target=write, args=("queued-1", _line()))
+    second.start()
+    assert cancel("queued-1").state == "pending"
+    assert cancel().model_dump(include={"request_id", "state"}) == {
+        "request_id": "slow-1",
+        "state": "running",
+    }
+    first.join(120)
+    second.join(120)
+    stopped, skipped = results["slow-1"], results["queued-1"]
+    assert stopped.fault == "cancelled" and not stopped.ok and stopped.duration_s < 15.0
+    assert "pen lifted" in stopped.fault_detail
+    assert skipped.fault == "cancelled" and skipped.duration_s == 0.0 and not skipped.ink
+    assert not any(r["request_id"] == "queued-1" for r in inbox.get(pen))  # never moved
+    write("after-1", _line())  # the arm writes on
+    assert results["after-1"].ok
+
+
 def test_put_writes_too_and_sigterm_stops_cleanly(service):
     proc, session, inbox = service
     req = WriteRequest(request_id="put-1", trajectory=_line(), stiffness="learned")

@@ -26,6 +26,7 @@ class Fault(StrEnum):
     EXCESSIVE_FORCE = "excessive_force"
     TRACKING_ERROR = "tracking_error"
     ABORTED = "aborted"  # stopped on request (service shutting down)
+    CANCELLED = "cancelled"  # stopped by a CancelRequest (quill/controller/cancel)
 
 
 # Faults that refuse a request before anything moved (the service answers an ErrorReply).

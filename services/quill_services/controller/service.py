@@ -3,6 +3,9 @@
 - `quill/controller/write`: queryable (WriteRequest → WriteResult; bad input → ErrorReply) and
   subscriber (a put of a WriteRequest is written too; its result is only published), both
   through the request/reply helper of quill.transport.rpc (an `Event` per write).
+- `quill/controller/cancel`: queryable (CancelRequest → CancelReply): the write in progress
+  lifts the pen and ends with fault `cancelled`; a write named by its request id that is
+  still waiting (or not yet sent) is answered `cancelled` when its turn comes, unmoved.
 - `quill/controller/state` (JointState), `quill/controller/pen` (PenState) every 10 ms of
   simulated time (100 Hz), `quill/controller/ink` (InkChunk) when new ink was laid,
   `quill/controller/result` (WriteResult) after every write.
@@ -25,21 +28,31 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import OrderedDict
 
 import zenoh
 from quill import keys
 from quill.config import Settings, load_settings
 from quill.messages.base import MessageError
-from quill.messages.controller import InkChunk, JointState, PenState, WriteRequest, WriteResult
+from quill.messages.controller import (
+    CancelReply,
+    CancelRequest,
+    InkChunk,
+    JointState,
+    PenState,
+    WriteRequest,
+    WriteResult,
+)
 from quill.transport import Endpoint, Outcome, ServiceRunner, WorkQueue
 
-from quill_services.controller.faults import REFUSALS
+from quill_services.controller.faults import REFUSALS, Fault
 from quill_services.controller.simulation import StepView
 from quill_services.controller.writer import Writer
 
 SERVICE = "controller"
 WRITE_QUEUE = 4  # writes waiting behind the one in progress; more are refused `busy`
 REMEMBERED_WRITES = 1024  # request ids answered again with their first result
+REMEMBERED_CANCELS = 1024  # ids of writes cancelled before their turn
 log = logging.getLogger("quill.controller")
 
 
@@ -53,8 +66,10 @@ class StatePublisher:
         request_id: str,
         stopping: threading.Event,
         realtime: bool = False,
+        cancel: threading.Event | None = None,
     ) -> None:
         self.session, self.request_id, self.stopping = session, request_id, stopping
+        self.cancel = cancel or threading.Event()
         self.names = list(writer.robot.joint_names)
         self.realtime = realtime
         self._sent: dict[int, int] = {}  # ink stroke index -> points already published
@@ -94,8 +109,8 @@ class StatePublisher:
         if self.realtime:
             ahead = view.t - (time.monotonic() - self._t0)
             if ahead > 0:
-                self.stopping.wait(ahead)
-        return self.stopping.is_set()
+                self.cancel.wait(ahead)
+        return self.stopping.is_set() or self.cancel.is_set()
 
     def _publish_ink(self, view: StepView) -> None:
         for idx, stroke in enumerate(view.ink.strokes):
@@ -128,14 +143,45 @@ class ControllerService:
         self.realtime = realtime
         self._lock = threading.Lock()  # one arm: one write at a time
         self._k_result = keys.controller("result")
+        self._state = threading.Lock()  # guards the three fields below
+        self._current: str | None = None  # request id of the write in progress
+        self._cancel = threading.Event()  # set: stop the write in progress
+        self._cancelled: OrderedDict[str, None] = OrderedDict()  # ids cancelled before their turn
 
     def write(self, request: WriteRequest) -> WriteResult:
         """Run one write, streaming state; publish and return the result."""
         with self._lock:
-            observer = StatePublisher(
-                self.session, self.writer, request.request_id, self.stopping, self.realtime
-            )
-            result = self.writer.handle(request, observer=observer)
+            rid = request.request_id
+            with self._state:
+                early = bool(rid) and rid in self._cancelled
+                if early:
+                    del self._cancelled[rid]
+                self._current, cancel = rid, self._cancel
+                cancel.clear()
+            try:
+                if early:
+                    result = WriteResult(
+                        request_id=rid,
+                        char=request.trajectory.char,
+                        ok=False,
+                        fault=Fault.CANCELLED,
+                        fault_detail="cancelled before its turn; the arm did not move",
+                        stiffness=request.stiffness,
+                        target_force_n=request.target_force_n,
+                    )
+                else:
+                    observer = StatePublisher(
+                        self.session, self.writer, rid, self.stopping, self.realtime, cancel
+                    )
+                    result = self.writer.handle(request, observer=observer)
+                    if cancel.is_set() and result.fault == Fault.ABORTED:
+                        detail = "cancelled on request (quill/controller/cancel); pen lifted"
+                        result = result.model_copy(
+                            update={"fault": Fault.CANCELLED, "fault_detail": detail}
+                        )
+            finally:
+                with self._state:
+                    self._current = None
         if result.fault in REFUSALS:  # nothing moved: an error reply with the fault's code
             raise MessageError(str(result.fault), result.fault_detail)
         self.session.put(self._k_result, result.to_json())
@@ -149,6 +195,21 @@ class ControllerService:
 
     def on_query(self, request: WriteRequest, _key: str) -> WriteResult:
         return self.write(request)
+
+    def on_cancel(self, request: CancelRequest, _key: str) -> CancelReply:
+        """Stop the write in progress (or the one named, now or when its turn comes)."""
+        rid = request.request_id
+        with self._state:
+            if self._current is not None and (not rid or rid == self._current):
+                self._cancel.set()
+                return CancelReply(request_id=self._current, state="running")
+            if not rid:
+                return CancelReply(state="idle")
+            self._cancelled[rid] = None
+            self._cancelled.move_to_end(rid)
+            while len(self._cancelled) > REMEMBERED_CANCELS:
+                self._cancelled.popitem(last=False)
+        return CancelReply(request_id=rid, state="pending")
 
     def log_outcome(self, outcome: Outcome) -> None:
         """Log refusals too: a put has no reply to carry them."""
@@ -176,7 +237,8 @@ def run(settings: Settings | None = None, *, realtime: bool = False) -> int:
             on_outcome=svc.log_outcome,
             remember=REMEMBERED_WRITES,
         )
-        entities = writes.declare(key, puts=True)
+        cancels = Endpoint(session, SERVICE, "cancel", svc.on_cancel, request_type=CancelRequest)
+        entities = [*writes.declare(key, puts=True), *cancels.declare(keys.controller("cancel"))]
 
         def close() -> None:
             for entity in entities:

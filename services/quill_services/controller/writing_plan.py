@@ -12,7 +12,10 @@ uniformly (all stroke clocks stretched by the same factor; a warning says so).
 Bounds, checked before any sample is allocated: the letter itself within
 quill.messages.trajectory's MAX_LETTER_S / MAX_POINTS_PER_LETTER, and the whole plan (moves,
 strokes after slowing down) within `max_duration_s` (PlanError `too_long`): at most
-`max_duration_s / dt` rows of about PLAN_ROW_BYTES each (MAX_PLAN_ALLOC_MB).
+`max_duration_s / dt` rows of PLAN_ROW_BYTES each. MAX_PLAN_ALLOC_MB bounds the peak memory of
+building a plan: those rows twice (the parts, then their concatenation) and the splines of
+the largest letter the messages allow (LETTER_SPLINES_MB; `quill bench trust` measures the
+peak as `max_plan_alloc_mb` with tracemalloc, tests/test_bounds.py holds it under the bound).
 Strokes are cubic splines through their points, evaluated at a warped time τ(u): over the
 first and last `ramp_s` the clock speed w = dτ/du rises from 0 to 1 (and falls back) as a
 quintic smoothstep, so the pen starts and stops at rest on the path without changing it;
@@ -79,7 +82,10 @@ class PlanParams:
 
 
 PLAN_ROW_BYTES = 8 * (1 + 3 * 4 + 1) + 4 + 8  # t, pos/vel/acc/stiffness, var; flags, stroke
-MAX_PLAN_ALLOC_MB = PlanParams.max_duration_s / PlanParams.dt * PLAN_ROW_BYTES / 2**20
+LETTER_SPLINES_MB = 8.0  # splines and clocks of a MAX_POINTS_PER_LETTER letter (5.6 measured)
+MAX_PLAN_ALLOC_MB = (
+    2 * PlanParams.max_duration_s / PlanParams.dt * PLAN_ROW_BYTES / 2**20 + LETTER_SPLINES_MB
+)
 
 
 @dataclass

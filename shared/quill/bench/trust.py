@@ -6,6 +6,11 @@ Rows (value 0 is the goal for the counts; `router_restart_recover_s` <= 5):
   the forgeries of `quill.trust_probes.forge` put on `quill/model/<c>`, counted as loaded;
 - `duplicate_writes`: a controller child killed mid-letter and restarted within the client's
   timeout; how often the letter was started again (`quill.trust_probes`);
+- `max_plan_alloc_mb`: the peak memory (tracemalloc) of the controller's plan for the
+  worst requests the message limits let through: a letter as long as quill.messages allows
+  (MAX_LETTER_S), written at the slowest time scale the controller accepts, and slower
+  still (refused `too_long` before anything is sampled); the documented bound is
+  `writing_plan.MAX_PLAN_ALLOC_MB` (PlanParams.max_duration_s at 1 kHz);
 - `cli_tracebacks`: the fixed bad inputs of issue 14 (defect 6) and deterministic cuts, flips
   and noise of a UJI file and a snapshot, fed to `quill.cli.main` in this process; the runs
   that ended in a traceback or an internal error (the hypothesis fuzzing lives in
@@ -27,15 +32,19 @@ import os
 import shutil
 import signal
 import tempfile
+import tracemalloc
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from quill_services.controller.writer import Writer
+from quill_services.controller.writing_plan import MAX_PLAN_ALLOC_MB, PlanError
 
 from quill.bench.services import Child, _env, _start_pair, _train, _uji_v1
 from quill.benchmark import BenchOptions, row
 from quill.errors import one_line
+from quill.messages.trajectory import MAX_LETTER_S, MAX_POINTS_PER_LETTER, StrokeMsg, Trajectory
 from quill.ports import free_port_range
 
 log = logging.getLogger("quill.bench.trust")
@@ -157,6 +166,34 @@ def _duplicate_writes(tmp: Path) -> Iterator[dict]:
 
 
 # --- tracebacks of the command line --------------------------------------------------------
+
+
+def _plan_alloc() -> Iterator[dict]:
+    n = MAX_POINTS_PER_LETTER
+    t = np.linspace(0.0, MAX_LETTER_S, n)
+    x = 40.0 * np.sin(np.linspace(0.0, 8 * np.pi, n)) ** 2  # back and forth: no short cut
+    longest = Trajectory(char="-", strokes=[StrokeMsg.from_arrays(t, x, np.zeros(n))])
+    writer = Writer()
+    peaks, outcomes = {}, {}
+    for time_scale in (1.0, 1.9, 10.0):  # 1.9: just under the plan limit; 10: far over it
+        tracemalloc.start()
+        try:
+            plan = writer.plan(longest, None, "learned", 2.0, time_scale=time_scale)
+            outcomes[time_scale] = f"planned {plan.t[-1]:.1f} s"
+            del plan
+        except PlanError as exc:
+            outcomes[time_scale] = exc.code
+        finally:
+            peaks[time_scale] = tracemalloc.get_traced_memory()[1] / 2**20
+            tracemalloc.stop()
+    yield row(
+        "max_plan_alloc_mb",
+        round(max(peaks.values()), 1),
+        "MB",
+        limit_mb=round(MAX_PLAN_ALLOC_MB, 1),
+        by_time_scale={str(k): round(v, 1) for k, v in peaks.items()},
+        outcomes={str(k): v for k, v in outcomes.items()},
+    )
 
 
 def _cli_run(args: list[str]) -> bool:
@@ -297,6 +334,7 @@ def run(args: BenchOptions) -> Iterator[dict]:
         _train(data, CHARS, trained)
         yield from _guarded("forged_snapshots_accepted", lambda: _forged(trained, data, tmp))
         yield from _guarded("duplicate_writes", lambda: _duplicate_writes(tmp))
+        yield from _guarded("max_plan_alloc_mb", _plan_alloc, "MB")
         yield from _guarded(
             "cli_tracebacks", lambda: _cli_tracebacks(tmp / "cli", trained, data, quick)
         )

@@ -19,6 +19,8 @@ __all__ = [
     "Placement",
     "WriteRequest",
     "WriteResult",
+    "CancelRequest",
+    "CancelReply",
     "PenState",
     "JointState",
     "InkChunk",
@@ -82,6 +84,24 @@ class WriteResult(Message):
     rtf: float = 0.0  # simulated / wall time
     step_us: float = 0.0  # wall time per 1 ms step
     warnings: list[str] = Field(default_factory=list)
+
+
+class CancelRequest(Message):
+    """Cancel a write on `quill/controller/cancel`: the one with `request_id` (in progress or
+    still waiting its turn), or with no id the write in progress. A cancelled write lifts the
+    pen and ends with fault `cancelled`; one cancelled before its turn never moves the arm."""
+
+    SCHEMA = "quill.controller.CancelRequest"
+    request_id: str = Field(default="", max_length=128)
+
+
+class CancelReply(Message):
+    """`running`: the write in progress is being stopped; `pending`: a write with that id will
+    not be written when its turn comes (if it ever arrives); `idle`: nothing to cancel."""
+
+    SCHEMA = "quill.controller.CancelReply"
+    request_id: str = Field(default="", max_length=128)
+    state: Literal["running", "pending", "idle"]
 
 
 class PenState(Message):
