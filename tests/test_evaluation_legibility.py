@@ -184,3 +184,22 @@ def test_fit_is_deterministic(unipen_letters, uji_letters):
     a = legibility.read(legibility.fit_recognizer(few, random_state=4), uji_letters)
     b = legibility.read(legibility.fit_recognizer(few, random_state=4), uji_letters)
     np.testing.assert_array_equal(a.read, b.read)
+
+
+def test_halves_worst_decile_ratio_is_the_noise_floor_of_the_measure():
+    """Two halves of the same letters: 1 without reading errors; below 1 by sampling noise
+    alone, more so with fewer letters per character (why legibility reads n_legible)."""
+    from quill.evaluation.pooling import halves_worst_decile_ratio
+
+    rng = np.random.default_rng(0)
+
+    def reading(per_char: int, share: float) -> legibility.Reading:
+        chars = np.repeat(np.array(list("abcdefghijklmnopqrst")), per_char)
+        return legibility.Reading(chars, np.where(rng.random(len(chars)) < share, chars, "?"))
+
+    assert halves_worst_decile_ratio(reading(50, 1.0)) == 1.0
+    many, few = (
+        halves_worst_decile_ratio(reading(2000, 0.8)),
+        halves_worst_decile_ratio(reading(30, 0.8)),
+    )
+    assert 0.95 < many < 1.0 and few < 0.85, (many, few)

@@ -166,6 +166,7 @@ def _rows(r: Report, source: str) -> Iterator[dict]:
         "",
         real=_r(leg.real_worst_decile),
         synth=_r(leg.synth_worst_decile),
+        real_halves=_r(leg.real_halves_worst_decile_ratio),
     )
     yield row("recognizer_real_accuracy", leg.real_accuracy_casefold, "", n=leg.n_real)
     yield row(

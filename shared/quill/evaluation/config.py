@@ -30,6 +30,9 @@ class EvalConfig:
     min_test_writers: int = 4  # = the decoys of a 5-choice trial, each from its own writer
     max_folds: int | None = None  # run only the first few folds
     n_synth: int = 12  # synthesized letters per character and fold (= 5-choice trials)
+    # synthesized letters per character and fold the recognizer reads (the n_synth above and
+    # more: the worst decile of characters is a minimum over noisy shares, biased low when few)
+    n_legible: int = 60
     judges: tuple[str, ...] = PANEL  # the headline is the best of them
     judge_folds: int | None = None  # cross-fitting folds over test writers (None: one per
     # writer, at most 5)
@@ -57,6 +60,7 @@ class EvalConfig:
             chars=QUICK_CHARS,
             max_folds=1,
             n_synth=8,
+            n_legible=8,
             n_participants=30,
             kin_strokes=12,
             deform_amounts=(0.0, 0.5, 1.0),

@@ -143,6 +143,19 @@ def spread(values: Sequence[float]) -> Spread:
     )
 
 
+def halves_worst_decile_ratio(reading: legibility.Reading, seed: int = 0) -> float:
+    """Worst-decile ratio of one seeded random half of `reading` to the other, per character
+    (the calibration of `worst_decile_ratio`: no generator, only sampling noise)."""
+    rng = np.random.default_rng(seed)
+    half = np.zeros(len(reading.chars), dtype=bool)
+    for c in np.unique(reading.chars):
+        idx = rng.permutation(np.flatnonzero(reading.chars == c))
+        half[idx[: len(idx) // 2]] = True
+    a = legibility.Reading(reading.chars[half], reading.read[half]).per_char(True)
+    b = legibility.Reading(reading.chars[~half], reading.read[~half]).per_char(True)
+    return legibility.worst_decile({c: a[c] / b[c] for c in a if b.get(c)})
+
+
 def legibility_summary(folds: Sequence[FoldData], recognizer_note: str) -> LegibilityReport:
     """Readings of the other-corpus recognizer, case-folded (the headline) and exact; per
     character and the worst decile of characters by synthesized / human accuracy."""
@@ -161,6 +174,7 @@ def legibility_summary(folds: Sequence[FoldData], recognizer_note: str) -> Legib
         worst_decile_ratio=legibility.worst_decile(ratios),
         real_worst_decile=legibility.worst_decile(pr),
         synth_worst_decile=legibility.worst_decile(ps),
+        real_halves_worst_decile_ratio=halves_worst_decile_ratio(real),
         n_real=len(real.chars),
         n_synth=len(synth.chars),
         per_char={

@@ -194,6 +194,7 @@ def _legibility(doc: Report) -> str:
         ["quill", g.n_synth, g.synth_accuracy, g.synth_accuracy_casefold],
         ["ratio quill / human", "", g.ratio_exact_case, g.ratio],
         ["worst decile of characters (ratio)", "", "", g.worst_decile_ratio],
+        ["the same, two halves of people's letters", "", "", g.real_halves_worst_decile_ratio],
     ]
     per = [[c, v.real, v.synth, v.ratio] for c, v in g.per_char.items()]
     return (

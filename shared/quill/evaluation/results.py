@@ -211,6 +211,9 @@ class LegibilityReport(_Model):
     worst_decile_ratio: Metric
     real_worst_decile: Metric
     synth_worst_decile: Metric
+    # the worst-decile ratio between two seeded random halves of people's letters: what the
+    # measure gives with no difference at all at these sample sizes (its noise floor)
+    real_halves_worst_decile_ratio: Metric = None
     n_real: int
     n_synth: int
     per_char: dict[str, CharReading]

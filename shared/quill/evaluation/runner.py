@@ -97,7 +97,9 @@ def _run_fold(
     with stages.step("judge", label):
         measure.fold_judges(fd, test, synth, sets.replay, sets.train_p, cfg, seed)
     with stages.step("legibility", label):
-        measure.fold_legibility(fd, test, synth, recognizer)
+        more = cfg.n_legible - cfg.n_synth
+        extra = synthesize_prepared(models, more, seed + 500, None, synthesize) if more > 0 else []
+        measure.fold_legibility(fd, test, [*synth, *extra], recognizer)
     with stages.step("diversity", label):
         measure.fold_diversity(fd, test, synth, sets.replay)
     with stages.step("model_fit", label):
