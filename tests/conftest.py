@@ -76,3 +76,22 @@ def trained_models(tmp_path_factory, uji_v1):
     for char, payload in result.snapshots.items():
         model_store.save(out, payload, char)
     return out
+
+
+@pytest.fixture(scope="session")
+def study_model(tmp_path_factory, uji_v1):
+    """20 characters of UJI writers 1-6 (no kinematics, 4 trees): the study tests' model."""
+    from study_helpers import train_study_model
+
+    return train_study_model(uji_v1, tmp_path_factory.mktemp("study-model"))
+
+
+@pytest.fixture(scope="session")
+def study_made(tmp_path_factory, study_model, uji_v1_dir):
+    """A study made from `study_model` by `quill study make` (copy it before answering)."""
+    from quill.cli import main
+
+    out = tmp_path_factory.mktemp("study-made") / "study"
+    args = ["study", "make", "--model", str(study_model), "--data", str(uji_v1_dir)]
+    assert main([*args, "--out", str(out)]) == 0
+    return out

@@ -65,6 +65,9 @@ COMMANDS: dict[str, LazyCommand] = {
     "router": LazyCommand(_C + "router", "run a zenoh router (where no zenohd exists)"),
     "bench": LazyCommand(_C + "bench", "measure figures; prints JSON lines with --json"),
     "keys": LazyCommand(_C + "keys", "create the learner's snapshot signing key pair"),
+    "study": LazyCommand(
+        _C + "study", "the paper's Turing-like study: build a questionnaire, analyze the answers"
+    ),
     "access": LazyCommand(
         _C + "access", "roles and the router's access control: config, certificates, passwords"
     ),

@@ -20,6 +20,7 @@ __all__ = [
     "ALIVE_ALL",
     "EVENTS_ALL",
     "CONTROLLER_TOPICS",
+    "STUDY_RESPONSE",
     "KeyExprError",
     "char_segment",
     "char_of",
@@ -42,6 +43,7 @@ LEARNER_MODELS = f"{ROOT}/learner/models"
 ALIVE_ALL = f"{ROOT}/alive/*"
 EVENTS_ALL = f"{ROOT}/events/**"
 CONTROLLER_TOPICS = ("write", "state", "pen", "ink", "result")
+STUDY_RESPONSE = f"{ROOT}/study/response"  # each stored answer of the study page
 
 _RESERVED = "/*$#?%"
 _NAME = re.compile(r"^[a-z][a-z0-9_-]{0,63}$")
