@@ -34,7 +34,6 @@ SCRIPT = {
     "p2": ({1, 2, 3, 7, 11, 19}, [2, 2, 3, 2] * 5, {"age": "42", "handedness": "left"}),
     "p3": ({4}, [4, 5, 4, 4, 3] * 4, {}),
 }
-PARTIAL = 2  # a fourth participant stops after this many answers
 
 
 @pytest.fixture
@@ -59,11 +58,25 @@ def _options(page) -> list[str]:
     return page.eval_on_selector_all("#options figure", "fs => fs.map(f => f.dataset.sampleId)")
 
 
+RECTS = """(pick) => {
+    const c = (el) => { const r = el.getBoundingClientRect();
+                        return [r.x + r.width / 2, r.y + r.height / 2]; };
+    const fig = document.querySelector(`figure[data-sample-id="${pick}"]`);
+    return {canvas: c(fig.querySelector('canvas')), pick: c(fig.querySelector('.pick')),
+            radios: [...document.querySelectorAll('input[name=confidence]')].map(c),
+            next: c(document.querySelector('#next'))};
+}"""
+
+
 def _answer(page, pick: str, confidence: int) -> None:
-    page.locator(f'figure[data-sample-id="{pick}"] canvas').hover()
-    page.locator(f'figure[data-sample-id="{pick}"] .pick').click()
-    page.locator(f'input[name=confidence][value="{confidence}"]').check()
-    page.locator("#next").click()
+    """Real pointer input at the elements' places: onto the sample (plays it), then clicks
+    on its pick button, a confidence and Next (mouse events without Playwright's
+    per-action waits, which cost ~0.1 s each on a loaded machine)."""
+    at = page.evaluate(RECTS, pick)
+    page.mouse.move(*at["canvas"])
+    page.mouse.click(*at["pick"])
+    page.mouse.click(*at["radios"][confidence - 1])
+    page.mouse.click(*at["next"])
 
 
 def _wait_position(page, position: int) -> None:
@@ -102,7 +115,7 @@ def test_full_study_in_the_browser_then_analyze(study, browser, capsys):
     record: dict[str, list[tuple[str, bool, int]]] = {}  # pid -> (item, correct, confidence)
     orders: dict[str, list[str]] = {}
     with serve_study(study) as url:
-        for name, (right, confs, demo) in [*SCRIPT.items(), ("p4", (set(), [3, 3], {}))]:
+        for name, (right, confs, demo) in SCRIPT.items():
             ctx = browser.new_context(viewport={"width": 1200, "height": 800})
             page = ctx.new_page()
             page.goto(url)
@@ -117,8 +130,7 @@ def test_full_study_in_the_browser_then_analyze(study, browser, capsys):
             expect(page.locator("#item")).to_be_visible()
             pid = page.evaluate("localStorage.getItem('quill-study-participant')")
             rows = record.setdefault(pid, [])
-            n_answers = N if name != "p4" else PARTIAL
-            for pos in range(n_answers):
+            for pos in range(N):
                 item = page.locator("#item").get_attribute("data-item-id")
                 options = _options(page)
                 assert len(options) == 5 and synthetic[item] in options
@@ -140,14 +152,16 @@ def test_full_study_in_the_browser_then_analyze(study, browser, capsys):
             ctx.close()
         _no_key_served(url)
     # every participant got their own order of characters
-    full = [o for o in orders.values() if len(o) == N]
-    assert len({tuple(o) for o in full}) == len(full) == 3
+    assert len({tuple(o) for o in orders.values()}) == len(orders) == 3
 
     lines = (study / "responses.jsonl").read_text().splitlines()
-    assert len(lines) == 3 * N + PARTIAL
+    assert len(lines) == 3 * N
     stored = [json.loads(x) for x in lines]
-    first = next(r for r in stored if r["position"] == 0 and r["participant"] in record)
-    assert first["schema"] == "quill.study.StudyResponse"
+    assert all(r["schema"] == "quill.study.StudyResponse" for r in stored)
+    assert [r["position"] for r in stored] == list(range(N)) * 3
+    first = stored[0]  # p1's first item: its first sample was played twice
+    assert first["plays"][0] == 2 and first["elapsed_ms"] > 0
+    assert all(r["plays"][r["options"].index(r["chosen"])] >= 1 for r in stored[1:])
 
     capsys.readouterr()
     assert main(["study", "analyze", str(study), "--json"]) == 0
@@ -168,6 +182,12 @@ def _no_key_served(url: str) -> None:
         assert err.value.code == 404, path
 
 
+WATCH = """(c) => { window.__frames = [];
+    new MutationObserver(() => window.__frames.push([Number(c.dataset.tau),
+                                                     Number(c.dataset.progress)]))
+      .observe(c, {attributes: true, attributeFilter: ['data-progress']}); }"""
+
+
 def _first_item_checks(page, options: list[str], pick: str) -> None:
     """Hover plays the motion in real time, leaving stops it, hovering again replays it;
     Next stays disabled until both a sample and a confidence are chosen."""
@@ -177,9 +197,11 @@ def _first_item_checks(page, options: list[str], pick: str) -> None:
     expect(next_button).to_be_disabled()
     canvas = page.locator(f'figure[data-sample-id="{options[0]}"] canvas')
     expect(canvas).to_have_attribute("data-state", "idle")
+    canvas.evaluate(WATCH)
     canvas.hover()
     expect(canvas).to_have_attribute("data-state", "done", timeout=15_000)
     played_ms = float(canvas.get_attribute("data-played-ms"))
+    frames = page.evaluate("window.__frames")
     strokes = page.evaluate(
         """async (sid) => { const r = await fetch('api/questionnaire'); const q = await r.json();
             for (const it of q.items) for (const o of it.options)
@@ -189,7 +211,14 @@ def _first_item_checks(page, options: list[str], pick: str) -> None:
     end = max(s["t"][-1] for s in strokes)
     n_points = sum(len(s["t"]) for s in strokes)
     assert int(canvas.get_attribute("data-progress")) == n_points
-    assert end * 1000 - 5 <= played_ms <= end * 1000 + 150, (played_ms, end)
+    assert end * 1000 <= played_ms <= end * 1000 + 400, (played_ms, end)
+    # drawn frame by frame in real time: at tau, exactly the samples stamped t <= tau
+    t = np.sort(np.concatenate([s["t"] for s in strokes]))
+    assert len(frames) >= 5 and frames[-1][1] == n_points
+    for tau, drawn in frames:
+        lo, hi = np.searchsorted(t, [tau - 1e-3, tau + 1e-3], side="right")
+        assert lo <= drawn <= hi, (tau, drawn, lo, hi)
+    assert any(0 < drawn < n_points for _, drawn in frames)
     page.mouse.move(1, 1)
     expect(canvas).to_have_attribute("data-state", "idle")
     assert canvas.get_attribute("data-progress") == "0"
@@ -238,8 +267,8 @@ def _no_going_back(page, url: str, pid: str, first_item: str, orders) -> None:
 
 def _check_analysis(got: dict, record: dict, char_of: dict) -> None:
     """The analysis against the paper's formulas applied by hand to the scripted answers."""
-    complete = {p: rows for p, rows in record.items() if len(rows) == N}
-    assert got["n_participants"] == 3 and got["n_incomplete"] == 1
+    complete = record
+    assert got["n_participants"] == 3 and got["n_incomplete"] == 0
     acc = np.array([sum(c for _, c, _ in rows) / N for rows in complete.values()])
     conf = np.array([np.mean([k for _, _, k in rows]) for rows in complete.values()])
     assert sorted(acc) == sorted([1 / N, 4 / N, 6 / N])

@@ -36,6 +36,7 @@ Publish = Callable[[str, bytes], None]
 
 log = logging.getLogger("quill.tablet.study")
 
+_NO_STORE = {"Cache-Control": "no-store"}  # progress changes with every answer
 _STATUS = {"not_started": 409, "answered": 409, "not_next": 409, "finished": 409}
 
 
@@ -68,7 +69,7 @@ def study_routes(study_dir: Path, publish: Publish | None = None) -> list[BaseRo
     public = questionnaire.to_json()
 
     async def page(request: Request) -> Response:
-        return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
+        return FileResponse(STATIC / "index.html", headers=_NO_STORE)
 
     async def get_questionnaire(request: Request) -> Response:
         return Response(public, media_type="application/json")
@@ -78,7 +79,7 @@ def study_routes(study_dir: Path, publish: Publish | None = None) -> list[BaseRo
         if not re.fullmatch(PARTICIPANT_PATTERN, pid):
             return _error(400, "invalid", "participant ids are 8-64 letters, digits or '-'")
         session = await run_in_threadpool(store.session, pid)
-        return Response(session.to_json(), media_type="application/json")
+        return Response(session.to_json(), media_type="application/json", headers=_NO_STORE)
 
     async def post_start(request: Request) -> Response:
         try:

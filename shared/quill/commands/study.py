@@ -58,8 +58,7 @@ def make_command(
     seed: SeedOption = 0,
     force: ForceOption = False,
 ) -> None:
-    """Build a questionnaire: per character one letter synthesized by the model and four real
-    letters of writers it never saw; the answer key is kept apart in key.json."""
+    """Build a questionnaire: per character one synthesized and four unseen writers' letters."""
     folder = model_dir(model)
     if not folder.is_dir():
         fail(f"--model {folder}: no such folder; train one with `quill train`")
@@ -120,8 +119,7 @@ def analyze_command(
     ] = None,
     json_out: JsonOption = False,
 ) -> None:
-    """The paper's analysis of the stored answers: accuracy and its interval, the two
-    one-sided tests of H1, the confidence t-test of H2, Pearson's r, per-character figure."""
+    """The paper's analysis of the answers: accuracy, H1 (TOST), H2, Pearson's r, per character."""
     if not study_dir.is_dir():
         fail(f"{study_dir}: no such study folder; build one with `quill study make`")
     try:

@@ -83,6 +83,10 @@ class Player {
   idle() {
     const g = this.canvas.getContext("2d");
     g.clearRect(0, 0, this.canvas.width, this.canvas.height);
+    g.fillStyle = "#8b8778";
+    g.font = `${Math.round(0.07 * this.canvas.width)}px system-ui, sans-serif`;
+    g.textAlign = "center";
+    g.fillText("▶ point here to play", this.canvas.width / 2, this.canvas.height / 2);
     this.canvas.dataset.state = "idle";
     this.canvas.dataset.progress = "0";
   }
@@ -140,7 +144,8 @@ class Player {
       g.arc(pen[0], pen[1], this.lw * 1.6, 0, 2 * Math.PI);
       g.fill();
     }
-    this.canvas.dataset.progress = String(drawn);
+    this.canvas.dataset.tau = tau.toFixed(4); // s since the play began (for tests)
+    this.canvas.dataset.progress = String(drawn); // samples with t <= tau, drawn
   }
 }
 
