@@ -77,6 +77,11 @@ def test_trained_writers_found_from_the_fingerprint(uji_v1):
     for chosen in ({"uji-w02", "uji-w05", "uji-w09"}, {"uji-w01"}, {p.writer for p in items}):
         fp = data_fingerprint([p.strokes for p in items if p.writer in chosen])
         assert trained_writers(fp, items) == chosen
+    # too many writers to search (say, UNIPEN's donors): the likely sets are still checked
+    rest = {p.writer for p in items} - set(HELD_OUT)
+    fp = data_fingerprint([p.strokes for p in items if p.writer in rest])
+    assert trained_writers(fp, items, max_writers=2) is None
+    assert trained_writers(fp, items, max_writers=2, candidates=[{"uji-w01"}, rest]) == rest
     shuffled = data_fingerprint([p.strokes for p in reversed(items)])
     assert trained_writers(shuffled, items) is None
     assert trained_writers("0" * 64, items) is None
@@ -322,3 +327,38 @@ def test_cli_errors_are_one_line(tmp_path, study_made, study_model, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 4 and "Traceback" not in "".join(err)
     assert "no such folder" in err[0] and "--force" in err[1] and "quill study make" in err[3]
+
+
+def test_tost_decides_both_ways(study_made):
+    """Calibration: participants near chance are equivalent to it; ones who find the robot
+    half the time are not (the same scoring path as real answers)."""
+    from quill.messages.study import StudyResponse
+    from quill.study import load_key, load_questionnaire, participant_order
+    from quill.study.analysis import analyze_responses
+
+    q, key = load_questionnaire(study_made), load_key(study_made)
+    synth = key.synthetic_of()
+
+    def responses(hits: list[int]) -> list[StudyResponse]:
+        out = []
+        for j, k in enumerate(hits):
+            pid = f"calibration-{j:04d}"
+            for pos, item in enumerate(participant_order(q, pid)):
+                ids = [o.sample_id for o in item.options]
+                right = synth[item.item_id]
+                out.append(
+                    StudyResponse(
+                        study_id=q.study_id, participant=pid, position=pos,
+                        item_id=item.item_id, char=item.char,
+                        chosen=right if pos < k else next(i for i in ids if i != right),
+                        confidence=1 + (pos + j) % 5, options=ids, plays=[1] * 5,
+                        elapsed_ms=900.0, answered_at=0.0,
+                    )
+                )  # fmt: skip
+        return out
+
+    near = analyze_responses(key, responses([3, 4, 5, 4, 4, 3, 5, 4, 4, 4, 3, 5]))
+    assert near.accuracy.mean == pytest.approx(0.2) and near.tost.equivalent is True
+    good = analyze_responses(key, responses([10, 9, 11, 10, 10, 12, 8, 10, 10, 11, 9, 10]))
+    assert good.accuracy.mean == pytest.approx(0.5) and good.tost.equivalent is False
+    assert good.tost.p_upper > 0.5 and good.tost_binomial.equivalent is False

@@ -2,8 +2,9 @@
 
 Which writers trained a model is read from its snapshot: `data_fingerprint` is the sha256 of
 the prepared training letters in load order, so the subset of the loaded writers whose letters
-hash to it is the training set (`trained_writers`, an exact search over the writers of one
-character, up to MAX_INFER_WRITERS of them). Real letters come only from the other writers;
+hash to it is the training set (`trained_writers`: first every loaded writer, and all but the
+named held-out ones, then an exact search over up to MAX_INFER_WRITERS writers of one
+character). Real letters come only from the other writers;
 when the fingerprint matches no subset (a model trained on other data, or improved by
 demonstrations), the caller must name the held-out writers and the key records that the
 check was `asserted`, not `fingerprint`.
@@ -19,7 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -125,13 +126,25 @@ def _blob(p: Prepared) -> bytes:
 
 
 def trained_writers(
-    fingerprint: str, items: Sequence[Prepared], max_writers: int = MAX_INFER_WRITERS
+    fingerprint: str,
+    items: Sequence[Prepared],
+    max_writers: int = MAX_INFER_WRITERS,
+    candidates: Iterable[Iterable[str]] = (),
 ) -> frozenset[str] | None:
     """The writers whose letters (`items`, one character, in load order) hash to a model's
-    `data_fingerprint`, or None if no non-empty subset does (or there are too many writers).
+    `data_fingerprint`, or None if no non-empty subset does.
 
-    A depth-first search deciding each writer at their first letter; the hash state is
-    copied only where it branches, so 9 writers cost at most 2^9 short digests."""
+    `candidates` (writer sets) are tried first, at one hash each; then, for at most
+    `max_writers` writers, an exact depth-first search deciding each writer at their first
+    letter, the hash state copied only where it branches (9 writers: at most 2^9 digests)."""
+    for cand in candidates:
+        chosen = frozenset(cand)
+        h = hashlib.sha256()
+        for p in items:
+            if p.writer in chosen:
+                h.update(_blob(p))
+        if chosen and h.hexdigest() == fingerprint:
+            return frozenset(p.writer for p in items if p.writer in chosen)
     writers = list(dict.fromkeys(p.writer for p in items))
     if not writers or len(writers) > max_writers:
         return None
@@ -226,7 +239,9 @@ def make(
     why_not: dict[str, str] = {}
     for char in sorted(models):
         items = by_char.get(char, [])
-        seen = trained_writers(models[char].snapshot.data_fingerprint, items)
+        everyone = {p.writer for p in items}
+        likely = [everyone] + ([everyone - asked] if asked else [])
+        seen = trained_writers(models[char].snapshot.data_fingerprint, items, candidates=likely)
         if seen is None and asked is None:
             why_not[char] = "its training writers are not among the loaded letters"
             continue
