@@ -324,9 +324,15 @@ def test_cli_errors_are_one_line(tmp_path, study_made, study_model, capsys):
     assert main(["study", "analyze", str(tmp_path / "none")]) == 2
     (tmp_path / "empty").mkdir()
     assert main(["study", "analyze", str(tmp_path / "empty")]) == 2
+    done = tmp_path / "done"
+    shutil.copytree(study_made, done)
+    (done / "report.html").write_text("an earlier report")
+    assert main(["study", "analyze", str(done)]) == 2  # never silently replaced
+    assert (done / "report.html").read_text() == "an earlier report"
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 4 and "Traceback" not in "".join(err)
+    assert len(err) == 5 and "Traceback" not in "".join(err)
     assert "no such folder" in err[0] and "--force" in err[1] and "quill study make" in err[3]
+    assert "report.html exists" in err[4]
 
 
 def test_tost_decides_both_ways(study_made):

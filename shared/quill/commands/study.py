@@ -118,15 +118,21 @@ def analyze_command(
         ),
     ] = None,
     json_out: JsonOption = False,
+    force: ForceOption = False,
 ) -> None:
     """The paper's analysis of the answers: accuracy, H1 (TOST), H2, Pearson's r, per character."""
     if not study_dir.is_dir():
         fail(f"{study_dir}: no such study folder; build one with `quill study make`")
+    target = out or study_dir / "report.html"
+    refuse_overwrite(target, target.with_suffix(".json"), force=force)
     try:
         result = analyze(study_dir)
     except StudyError as exc:
         fail(str(exc))
-    path = write(result, out or study_dir / "report.html")
+    try:
+        path = write(result, target)
+    except OSError as exc:
+        fail(f"--out {target}: cannot write the report ({exc.strerror or exc})")
     if json_out:
         emit(result.model_dump_json())
         return

@@ -19,6 +19,7 @@ options of an item are stored shuffled, so nothing in the questionnaire tells th
 from __future__ import annotations
 
 import hashlib
+import secrets
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -283,7 +284,7 @@ def make(
             f"{len(unverified)} models ({''.join(sorted(unverified))}) match no loaded writer set; "
             "their real letters are from --held-out as asserted, not checked"
         )
-    study_id = _token(rng, set())
+    study_id = secrets.token_hex(5)  # unique per build, even from the same seed
     taken: set[str] = set()
     q_items: list[StudyItem] = []
     k_items: list[KeyItem] = []
