@@ -60,9 +60,9 @@ async def _body(request: Request) -> bytes:
 
 def study_routes(study_dir: Path, publish: Publish | None = None) -> list[BaseRoute]:
     """The study page, its assets and its endpoints for the study in `study_dir` (made by
-    `quill study make`); answers go to its responses.jsonl. `publish(key, payload)`, when
-    given, puts each stored answer on the bus (a failure there is logged: the file is the
-    durable record)."""
+    `quill study make`); answers go to its responses.jsonl. `publish(key, payload)` (a zenoh
+    session's `put` will do), when given, puts each stored answer on the bus (a failure there
+    is logged: the file is the durable record)."""
     study_dir = Path(study_dir)
     questionnaire = load_questionnaire(study_dir)
     store = ResponseStore(study_dir, questionnaire)
