@@ -53,6 +53,8 @@ __all__ = [
     "MAX_EXTENT_MM",
     "Y_AXIS",
     "BadRange",
+    "SegmentLevel",
+    "CHARACTERS",
     "PenData",
     "PenFiles",
     "parse_range",
@@ -559,7 +561,11 @@ def _convert_group(pen: PenData, comps: list[int], u: _Units, flip: bool, out: _
 
 
 def _strokes(
-    pen: PenData, conv: _Converted, pieces: list[tuple[int, int, int]], counts: list[int]
+    pen: PenData,
+    conv: _Converted,
+    pieces: list[tuple[int, int, int]],
+    counts: list[int],
+    max_extent_mm: float = MAX_EXTENT_MM,
 ) -> list[Stroke]:
     """Pen-down pieces as strokes in mm (y up), t in s from the first pen-down point."""
     down = [p for p in pieces if pen.down[p[0]]]
@@ -578,7 +584,7 @@ def _strokes(
     ]
     x0, x1, y0, y1 = zip(*boxes, strict=True)
     extent = float(max(max(x1) - min(x0), max(y1) - min(y0)))
-    if extent > MAX_EXTENT_MM:
+    if extent > max_extent_mm:
         raise _SkipSample("implausible_size", f"{extent:.0f} mm across")
     return [
         Stroke(x, y, t) for (x, y, _), t in zip(parts, _clock(pen, conv, down, parts), strict=True)
@@ -621,13 +627,31 @@ class _DatContext:
     counts: list[int]
 
 
-def _sample(ctx: _DatContext, seg: _Segment) -> Sample:
-    """Build one Sample or raise _SkipSample."""
-    if seg.level.upper() != "CHARACTER":
-        raise _SkipSample("not_character", f"hierarchy level {seg.level}")
+@dataclass(frozen=True)
+class SegmentLevel:
+    """Which `.SEGMENT` lines a load keeps: the hierarchy level, which labels are usable, the
+    skip reasons for the others, and the largest plausible extent of one segment."""
+
+    level: str = "CHARACTER"
+    max_extent_mm: float = MAX_EXTENT_MM
+    other_level: str = "not_character"
+    bad_label: str = "unknown_character"
+
+    def usable(self, label: str) -> bool:
+        """One printable, non-space symbol (a character level label)."""
+        return len(label) == 1 and label.isprintable() and not label.isspace()
+
+
+CHARACTERS = SegmentLevel()
+
+
+def _sample(ctx: _DatContext, seg: _Segment, level: SegmentLevel = CHARACTERS) -> Sample:
+    """Build one Sample (its `char` the segment's label) or raise _SkipSample."""
+    if seg.level.upper() != level.level:
+        raise _SkipSample(level.other_level, f"hierarchy level {seg.level}")
     char = seg.label
-    if len(char) != 1 or not char.isprintable() or char.isspace():
-        raise _SkipSample("unknown_character", repr(char))
+    if not level.usable(char):
+        raise _SkipSample(level.bad_label, repr(char))
     if ctx.pen.missing:
         raise _SkipSample("missing_include", f"not found: {', '.join(ctx.pen.missing)}")
     if ctx.conv is None:  # built whenever the axis is known and no include is missing
@@ -637,7 +661,7 @@ def _sample(ctx: _DatContext, seg: _Segment) -> Sample:
     except BadRange as exc:
         raise _SkipSample("bad_range", f"{seg.range}: {exc}") from None
     try:
-        strokes = _strokes(ctx.pen, ctx.conv, pieces, ctx.counts)
+        strokes = _strokes(ctx.pen, ctx.conv, pieces, ctx.counts, level.max_extent_mm)
     except _SkipSample as exc:
         raise _SkipSample(exc.reason, f"{char!r}: {exc.detail}") from None
     writer = ctx.pen.units(pieces[0][0]).writer
@@ -646,7 +670,12 @@ def _sample(ctx: _DatContext, seg: _Segment) -> Sample:
 
 
 def _load_dat(
-    path: Path, root: Path, files: PenFiles, y_axis: Mapping[str, str], strict: bool
+    path: Path,
+    root: Path,
+    files: PenFiles,
+    y_axis: Mapping[str, str],
+    strict: bool,
+    level: SegmentLevel = CHARACTERS,
 ) -> LoadResult:
     """All samples of one data file; a malformed pen file raises (strict) or skips the file."""
     out = LoadResult()
@@ -670,7 +699,7 @@ def _load_dat(
             out.skipped.append(Skip(str(path), seg, "bad_segment", "unparseable .SEGMENT line"))
             continue
         try:
-            out.samples.append(_sample(ctx, seg))
+            out.samples.append(_sample(ctx, seg, level))
         except _SkipSample as exc:
             out.skipped.append(Skip(str(path), seg.line, exc.reason, exc.detail))
     return out
@@ -687,15 +716,22 @@ def source_files(root: Path) -> list[Path]:
 
 
 def parse_unipen(
-    root: Path, *, strict: bool = False, y_axis: Mapping[str, str] | None = None
+    root: Path,
+    *,
+    strict: bool = False,
+    y_axis: Mapping[str, str] | None = None,
+    level: SegmentLevel = CHARACTERS,
+    paths: list[Path] | None = None,
 ) -> LoadResult:
-    """Parse a train_r01_v07 tree without the cache (see load_unipen)."""
+    """Parse a train_r01_v07 tree without the cache (see load_unipen); `level` says which
+    segments to keep (quill.datasets.unipen_words keeps words), `paths` which data files to
+    read (default all)."""
     root = Path(root)
     axes = {**Y_AXIS, **(y_axis or {})}
     files = PenFiles(root / "include")
     out = LoadResult()
-    for path in data_files(root):
-        out.extend(_load_dat(path, root, files, axes, strict))
+    for path in data_files(root) if paths is None else paths:
+        out.extend(_load_dat(path, root, files, axes, strict, level))
     return out
 
 
