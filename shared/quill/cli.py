@@ -36,7 +36,10 @@ COMMANDS: dict[str, LazyCommand] = {
     ),
     "data": LazyCommand(_C + "data", "inspect or fetch handwriting data"),
     "train": LazyCommand(_C + "learn", "learn one model per character and save snapshots"),
-    "sample": LazyCommand(_C + "learn", "synthesize letters from a model folder"),
+    "sample": LazyCommand(_C + "learn", "synthesize letters or words from a model folder"),
+    "layout": LazyCommand(
+        _C + "learn", "learn the word layout (baseline, sizes, spacing, joins) from real words"
+    ),
     "eval": LazyCommand(
         _C + "eval",
         "measure human-likeness: 5-choice judge, C2ST, legibility, diversity, kinematics",
@@ -53,7 +56,8 @@ COMMANDS: dict[str, LazyCommand] = {
     "synth": LazyCommand(_C + "clients", "ask the running synthesizer for letters"),
     "teach": LazyCommand(_C + "clients", "send a demonstration to the running learner"),
     "write": LazyCommand(
-        _C + "controller", "synthesize a letter (optionally deformed) and have the arm write it"
+        _C + "controller",
+        "synthesize a letter or word (optionally deformed) and have the arm write it",
     ),
     "write-file": LazyCommand(
         _C + "controller",

@@ -2,6 +2,7 @@
 
     with QuillClient() as quill:
         letters = quill.synthesize("a", deform={"slant": 0.5}, count=3, seed=1)
+        word = quill.synthesize_word("cat", deform=[{"index": 2, "kind": "slant", "amount": 0.6}])
         ack = quill.teach("a", strokes, writer="child-07")
         held = quill.models()            # {"a": ModelInfo(version=.., hash=..), ...}
 
@@ -27,7 +28,7 @@ from pydantic import ValidationError
 from quill import keys
 from quill.config import Settings, load_settings
 from quill.deformities import Deformity, normalize
-from quill.messages.base import Message, error_code
+from quill.messages.base import Message, error_code, errors_text
 from quill.messages.demo import DemoAck, Demonstration
 from quill.messages.model import (
     LEARNER_MODELS_KEY,
@@ -60,6 +61,24 @@ def _deform_specs(deform: DeformArg) -> list[DeformSpec]:
             return items  # type: ignore[return-value]
         deform = [deformity_of(d) if isinstance(d, DeformSpec) else d for d in items]
     return [deform_spec_of(d) for d in normalize(deform)]
+
+
+WordDeformArg = Mapping[str, float] | Iterable[Mapping[str, Any] | DeformSpec | str] | None
+
+
+def _word_deform_specs(deform: WordDeformArg) -> list[DeformSpec]:
+    """DeformSpecs with letter `index` from dicts/DeformSpecs, or word-wide ones otherwise."""
+    if not deform or isinstance(deform, Mapping):
+        return _deform_specs(deform)
+    out = []
+    for d in deform:
+        if isinstance(d, DeformSpec):
+            out.append(d)
+        elif isinstance(d, Mapping):
+            out.append(DeformSpec.model_validate(dict(d), strict=False))
+        else:
+            out.extend(_deform_specs([d]))
+    return out
 
 
 def _stroke_fields(item: Any) -> StrokeMsg | dict:
@@ -187,6 +206,47 @@ class QuillClient:
     ) -> list[Trajectory]:
         """`count` letters `char` in mm, deformed as asked ({'slant': 0.5} or ['slant=0.5'])."""
         return self.synth(char, deform, count, seed, height_mm, speed).trajectories
+
+    def synth_word(
+        self,
+        word: str,
+        deform: WordDeformArg = None,
+        count: int = 1,
+        seed: int | None = None,
+        x_height_mm: float | None = None,
+        speed: float = 1.0,
+        join: bool = False,
+        timeout: float | None = None,
+    ) -> SynthReply:
+        """The whole reply for `count` words (`words[k].letters`: word k's letters alone)."""
+        try:
+            req = SynthRequest(
+                word=word,
+                join=join,
+                count=count,
+                seed=seed,
+                deform=_word_deform_specs(deform),
+                height_mm=None if x_height_mm is None else float(x_height_mm),
+                speed=float(speed),
+            )
+        except ValidationError as exc:
+            raise RequestError(error_code(exc), f"bad word request: {errors_text(exc)}") from None
+        except (ValueError, TypeError) as exc:
+            raise RequestError("invalid", f"bad word request: {exc}") from None
+        return self.call(keys.SYNTH, req, SynthReply, timeout)
+
+    def synthesize_word(
+        self,
+        word: str,
+        deform: WordDeformArg = None,
+        seed: int | None = None,
+        x_height_mm: float | None = None,
+        speed: float = 1.0,
+        join: bool = False,
+    ) -> Trajectory:
+        """One word in mm on a common baseline, in one style; `deform` per letter, e.g.
+        [{"index": 2, "kind": "slant", "amount": 0.6}] (no index: every letter)."""
+        return self.synth_word(word, deform, 1, seed, x_height_mm, speed, join).trajectories[0]
 
     # -- teaching --
 

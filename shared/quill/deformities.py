@@ -41,6 +41,7 @@ __all__ = [
     "CONTINUITY_DELAY",
     "PLACEMENT_MAX",
     "Deformity",
+    "LetterDeformity",
     "parse",
     "normalize",
     "apply_component",
@@ -66,6 +67,14 @@ class Deformity:
 
     def __post_init__(self) -> None:
         check_deformity(self.kind, self.amount, self.target)
+
+
+@dataclass(frozen=True)
+class LetterDeformity:
+    """A deformity of one letter of a word (`index` from 0), or of every letter (None)."""
+
+    deformity: Deformity
+    index: int | None = None
 
 
 def parse(text: str) -> Deformity:

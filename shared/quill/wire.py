@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from quill.deformities import Deformity
+from quill.deformities import Deformity, LetterDeformity
 from quill.messages.model import ModelInfo, ModelSnapshot
 from quill.messages.synth import DeformSpec
 from quill.snapshot import SnapshotError, canonical
@@ -18,7 +18,14 @@ from quill.snapshot import SnapshotError, canonical
 if TYPE_CHECKING:
     from quill.model_store import LoadedModel
 
-__all__ = ["deform_spec_of", "deformity_of", "load_snapshot", "model_info"]
+__all__ = [
+    "deform_spec_of",
+    "deformity_of",
+    "letter_deformity_of",
+    "letter_deform_spec_of",
+    "load_snapshot",
+    "model_info",
+]
 
 
 def deformity_of(spec: DeformSpec) -> Deformity:
@@ -29,6 +36,16 @@ def deformity_of(spec: DeformSpec) -> Deformity:
 def deform_spec_of(deformity: Deformity) -> DeformSpec:
     """The wire `DeformSpec` of a model `Deformity`."""
     return DeformSpec(kind=deformity.kind, amount=float(deformity.amount), target=deformity.target)
+
+
+def letter_deformity_of(spec: DeformSpec) -> LetterDeformity:
+    """A word's `LetterDeformity` (its letter `index`, None: every letter) from a DeformSpec."""
+    return LetterDeformity(deformity_of(spec), spec.index)
+
+
+def letter_deform_spec_of(d: LetterDeformity) -> DeformSpec:
+    """The wire `DeformSpec` (with `index`) of a word's `LetterDeformity`."""
+    return deform_spec_of(d.deformity).model_copy(update={"index": d.index})
 
 
 def load_snapshot(message: ModelSnapshot) -> LoadedModel:

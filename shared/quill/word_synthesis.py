@@ -37,7 +37,7 @@ import numpy as np
 
 from quill import lognormal as lgn
 from quill.character_model import CharacterModel
-from quill.deformities import Deformity, normalize
+from quill.deformities import Deformity, LetterDeformity, normalize
 from quill.errors import QuillError
 from quill.messages.trajectory import Trajectory
 from quill.placement import PEN_UP_GAP_S
@@ -71,14 +71,6 @@ class WordError(QuillError, ValueError):
 
     def __init__(self, message: str, code: str = "invalid") -> None:
         super().__init__(message, code=code)
-
-
-@dataclass(frozen=True)
-class LetterDeformity:
-    """A deformity of one letter of the word (`index` from 0), or of all (`index` None)."""
-
-    deformity: Deformity
-    index: int | None = None
 
 
 @dataclass(frozen=True)

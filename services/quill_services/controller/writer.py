@@ -35,7 +35,13 @@ from quill_services.controller.pen_plane import PenPlane, PlaneCheck, check_plan
 from quill_services.controller.robot_model import RobotModel, load_baxter_right_arm
 from quill_services.controller.simulation import Observer, SimOutcome, simulate
 from quill_services.controller.stiffness import StiffnessParams
-from quill_services.controller.writing_plan import PlanError, PlanParams, WritingPlan, build_plan
+from quill_services.controller.writing_plan import (
+    PlanError,
+    PlanParams,
+    Sheet,
+    WritingPlan,
+    build_plan,
+)
 
 
 @dataclass
@@ -189,6 +195,7 @@ class Writer:
             time_scale=time_scale,
             params=replace(cfg.plan, press_stiffness=cfg.gains.k_normal),
             stiffness_params=sp,
+            sheet=Sheet(self.plane.width_mm, self.plane.height_mm, cfg.sheet_margin_mm),
         )
 
     def write(
@@ -227,6 +234,8 @@ class Writer:
         except PlanError as exc:
             if exc.code in (Fault.TOO_LONG, Fault.TOO_LARGE):
                 return refused(Fault(exc.code), str(exc))
+            if exc.code == "off_sheet":
+                return refused(Fault.UNREACHABLE, str(exc))
             return refused(Fault.BAD_REQUEST, f"{exc.code}: {exc}")
         problem = self.check_reachable(plan)
         if problem:

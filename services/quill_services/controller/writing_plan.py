@@ -9,7 +9,9 @@ the next stroke → … → retreat to ready. Pen-up moves are minimum-jerk.
 
 A letter whose pen speed or acceleration would exceed `max_speed` / `max_acc` is slowed down
 uniformly (all stroke clocks stretched by the same factor; a warning says so).
-Bounds, checked before any sample is allocated: the letter itself within
+Bounds, checked before any sample is allocated: with `sheet` given, the placed letter (or word)
+inside the sheet's writable area (PlanError `off_sheet`, saying what would fit); the letter
+itself within
 quill.messages.trajectory's MAX_LETTER_S / MAX_POINTS_PER_LETTER, and the whole plan (moves,
 strokes after slowing down) within `max_duration_s` (PlanError `too_long`): at most
 `max_duration_s / dt` rows of about PLAN_ROW_BYTES each (MAX_PLAN_ALLOC_MB).
@@ -136,6 +138,44 @@ def placement_scale(traj: Trajectory, placement: Placement) -> float:
     if h <= 1e-9:
         raise PlanError("flat_letter", "the trajectory has zero height; give `scale` instead")
     return placement.height_mm / h
+
+
+@dataclass(frozen=True)
+class Sheet:
+    """The writable area: a `width_mm` x `height_mm` sheet less `margin_mm` at every edge."""
+
+    width_mm: float
+    height_mm: float
+    margin_mm: float = 0.0
+
+
+def check_on_sheet(traj: Trajectory, placement: Placement, sheet: Sheet) -> None:
+    """PlanError `off_sheet` unless every placed point lies in the writable area; the message
+    says how far it reaches and what would fit (a smaller size, or another origin)."""
+    scale = placement_scale(traj, placement)
+    xs = np.concatenate([s.x for s in traj.strokes])
+    ys = np.concatenate([s.y for s in traj.strokes])
+    x0, x1 = placement.x_mm + scale * xs.min(), placement.x_mm + scale * xs.max()
+    y0, y1 = placement.y_mm + scale * ys.min(), placement.y_mm + scale * ys.max()
+    m = sheet.margin_mm
+    lo_x, hi_x, lo_y, hi_y = m, sheet.width_mm - m, m, sheet.height_mm - m
+    if x0 >= lo_x and x1 <= hi_x and y0 >= lo_y and y1 <= hi_y:
+        return
+    what = f"the word {traj.char!r}" if len(traj.char) > 1 else f"the letter {traj.char!r}"
+    w, h = x1 - x0, y1 - y0
+    fit = min((hi_x - lo_x) / max(w, 1e-9), (hi_y - lo_y) / max(h, 1e-9))
+    hint = (
+        f"change the placement (it fits from x {lo_x:g} to {hi_x - w:.0f} mm, y {lo_y:g} to "
+        f"{hi_y - h:.0f} mm)"
+        if fit >= 1.0
+        else f"write it at most {fit:.2f} times this size (and change the placement to fit)"
+    )
+    raise PlanError(
+        "off_sheet",
+        f"{what} would span x {x0:.1f}..{x1:.1f} mm, y {y0:.1f}..{y1:.1f} mm ({w:.0f} x "
+        f"{h:.0f} mm) but the sheet's writable area is x {lo_x:g}..{hi_x:g}, y {lo_y:g}..{hi_y:g}"
+        f" mm; {hint}",
+    )
 
 
 def _min_jerk(p0: np.ndarray, p1: np.ndarray, duration: float, dt: float) -> tuple:
@@ -269,12 +309,15 @@ def build_plan(
     time_scale: float = 1.0,
     params: PlanParams | None = None,
     stiffness_params: StiffnessParams | None = None,
+    sheet: Sheet | None = None,
 ) -> WritingPlan:
     """Turn a Trajectory (mm, y up) into a 1 kHz reference on the sheet (module docstring)."""
     pp = params or PlanParams()
     sp = stiffness_params or StiffnessParams()
     dt = pp.dt
     check_letter(traj)
+    if sheet is not None:
+        check_on_sheet(traj, placement, sheet)
     scale = placement_scale(traj, placement)
     offset = np.array([placement.x_mm, placement.y_mm])
     warnings: list[str] = []

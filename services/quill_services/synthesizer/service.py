@@ -14,30 +14,37 @@ Queries on `quill/synth` (JSON `SynthRequest`) and `quill/synth/<char>?count=..&
 `out_of_range`, `too_long`, `unknown_char`, `no_model`, `busy`, `internal`; limits in
 quill.messages.synth), run on a small bounded WorkQueue through the request/reply helper of
 quill.transport.rpc, and each publishes an `Event` on `quill/events/<name>/synth`.
-`quill/synthesizer/models` lists what it holds. It keeps serving what it holds while the
-learner is down. It is ready when its liveliness token `quill/alive/<name>` is visible (every
-key above is declared by then).
+A `SynthRequest` with `word` is drawn by quill.word_synthesis from the held models of its
+letters and the word layout read at start from `<model_dir>/words-layout.json`
+(quill.word_layout): `unknown_char` names the letters it has no model of, `no_layout` says how
+to learn the layout. `quill/synthesizer/models` lists what it holds. It keeps serving what it
+holds while the learner is down. It is ready when its liveliness token `quill/alive/<name>`
+is visible (every key above is declared by then).
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import secrets
 import time
 
+import numpy as np
 import zenoh
 import zenoh.ext as zext
 from quill import keys
 from quill.config import Settings, load_settings
 from quill.messages.base import Message, MessageError
 from quill.messages.model import SYNTH_MODELS_KEY, ModelsQuery, ModelsReply, SnapshotStatus
-from quill.messages.synth import MAX_SEED, SynthReply, SynthRequest
+from quill.messages.synth import MAX_SEED, SynthReply, SynthRequest, WordLetters
 from quill.messages.trajectory import MAX_LETTER_S
 from quill.signing import trusted_key_path
 from quill.synthesis import synthesize
 from quill.transport import Endpoint, ServiceRunner, WorkQueue, serve
 from quill.transport.events import publish
-from quill.wire import deformity_of
+from quill.wire import deformity_of, letter_deformity_of
+from quill.word_layout import LayoutError, WordLayout, load_layout
+from quill.word_synthesis import WordError, synthesize_word
 
 from quill_services.synthesizer import requests
 from quill_services.synthesizer.model_cache import ModelCache, SnapshotTrust
@@ -50,8 +57,15 @@ SNAPSHOT_QUEUE = 256
 class Synthesizer:
     """Snapshot intake, synthesis queries and the models listing of one synthesizer."""
 
-    def __init__(self, session: zenoh.Session, options: SynthOptions, trust: SnapshotTrust) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        options: SynthOptions,
+        trust: SnapshotTrust,
+        layout: WordLayout | LayoutError | None = None,
+    ) -> None:
         self.session = session
+        self.layout = layout  # the word layout, or why there is none
         self.name = options.name
         self.cache = ModelCache(trust)
         self.work = WorkQueue(f"{self.name}-synth", maxsize=options.queue, workers=options.workers)
@@ -107,7 +121,10 @@ class Synthesizer:
         return self.handle(request)
 
     def handle(self, request: SynthRequest) -> SynthReply:
-        """Draw the letters of `request` with the held model of its character."""
+        """Draw the letters of `request` with the held model of its character (or the words
+        with the held models of their letters)."""
+        if request.word is not None:
+            return self.handle_word(request)
         loaded = self.cache.get(request.char)
         if loaded is None:
             if not len(self.cache):
@@ -144,6 +161,77 @@ class Synthesizer:
             compute_ms=(time.perf_counter() - started) * 1e3,
         )
 
+    def handle_word(self, request: SynthRequest) -> SynthReply:
+        """Draw `request.count` words `request.word` (quill.word_synthesis)."""
+        word = request.word or ""
+        if not isinstance(self.layout, WordLayout):
+            why = self.layout or "no word layout was given"
+            raise MessageError("no_layout", f"cannot write words: {why}")
+        held = {c: self.cache.get(c) for c in set(word)}
+        missing = sorted(c for c, lm in held.items() if lm is None)
+        if missing:
+            if not len(self.cache):
+                raise MessageError(
+                    "no_model", "no model has reached the synthesizer yet; is the learner up?"
+                )
+            have = "".join(self.cache.chars())
+            raise MessageError(
+                "unknown_char",
+                f"no model of {', '.join(map(repr, missing))} for the word {word!r} "
+                f"(has: {have}); train them with `quill train --chars {''.join(missing)}`",
+            )
+        models = {c: lm.model for c, lm in held.items()}
+        seed = request.seed if request.seed is not None else secrets.randbelow(MAX_SEED)
+        deform = [letter_deformity_of(d) for d in request.deform]
+        rng = np.random.default_rng(seed)
+        started = time.perf_counter()
+        words, trajectories = [], []
+        try:
+            for s in rng.integers(0, MAX_SEED, size=request.count).tolist():
+                res = synthesize_word(
+                    models,
+                    self.layout,
+                    word,
+                    s if request.count > 1 else seed,
+                    deform,
+                    request.height_mm,
+                    request.speed,
+                    request.join,
+                )
+                trajectories.append(res.word)
+                words.append(
+                    WordLetters(
+                        letters=res.letters(),
+                        joined=res.joined,
+                        baseline_mm=res.baseline_mm,
+                        x_height_mm=res.x_height_mm,
+                        model_versions={c: lm.snapshot.version for c, lm in held.items()},
+                    )
+                )
+        except WordError as exc:
+            raise MessageError(exc.code, str(exc)) from None
+        except ValueError as exc:
+            raise MessageError("invalid", str(exc)) from None
+        for traj in trajectories:
+            if traj.duration_s > MAX_LETTER_S:
+                raise MessageError(
+                    "too_long",
+                    f"{word!r} at speed {request.speed:g} would last {traj.duration_s:.3g} s; at "
+                    f"most {MAX_LETTER_S:g} s: ask a higher speed or a shorter word",
+                )
+        digest = hashlib.sha256("".join(held[c].snapshot.hash for c in sorted(held)).encode())
+        return SynthReply(
+            char="",
+            word=word,
+            model_version=max(lm.snapshot.version for lm in held.values()),
+            model_hash=digest.hexdigest(),
+            seed=seed,
+            deform=request.deform,
+            trajectories=trajectories,
+            words=words,
+            compute_ms=(time.perf_counter() - started) * 1e3,
+        )
+
     # -- listing and events --
 
     def _models(self, _request: ModelsQuery, _key: str) -> ModelsReply:
@@ -160,7 +248,12 @@ def run(options: SynthOptions | None = None, settings: Settings | None = None) -
     with ServiceRunner(options.name, settings, ready=False) as runner:
         key = trusted_key_path(settings.snapshot_trusted_key, settings.model_dir)
         trust = SnapshotTrust(key, insecure=settings.insecure_snapshots)
-        synth = Synthesizer(runner.session, options, trust)
+        try:
+            layout: WordLayout | LayoutError = load_layout(settings.model_dir)
+        except LayoutError as exc:
+            layout = exc
+            log.info("words off: %s", exc)
+        synth = Synthesizer(runner.session, options, trust, layout)
         runner.add_closer(synth.close)
         synth.declare()
         runner.ready()

@@ -1,4 +1,5 @@
-"""`quill controller` (the service), `quill write-file TRAJ.json` and `quill write CHAR`."""
+"""`quill controller` (the service), `quill write-file TRAJ.json` and `quill write CHAR` (or
+`quill write --word WORD`)."""
 
 from __future__ import annotations
 
@@ -14,17 +15,22 @@ from quill_services.controller.writer import Writer
 
 from quill import model_store
 from quill.commands.lazy import command_app
+from quill.commands.learn import load_word, word_or_fail
 from quill.commands.options import (
     DeformOption,
     ForceOption,
     HeightOption,
+    JoinOption,
+    LetterDeformOption,
     ModelOption,
     OutDirOption,
     SeedOption,
+    WordOption,
     model_dir,
     refuse_overwrite,
 )
 from quill.commands.output import emit, fail, service_logging
+from quill.deformities import LetterDeformity
 from quill.messages.base import MessageError
 from quill.messages.controller import Placement, WriteRequest
 from quill.messages.trajectory import Trajectory
@@ -75,7 +81,7 @@ def load_trajectory(path: Path, sample: int = 0) -> Trajectory:
         samples = doc["samples"]
         if not 0 <= sample < len(samples):
             raise MessageError("invalid", f"{path} has {len(samples)} samples; no sample {sample}")
-        body = {"char": doc.get("char", ""), **samples[sample]}
+        body = {"char": doc.get("char", ""), "strokes": samples[sample].get("strokes")}
         return Trajectory.from_json(json.dumps(body))
     return Trajectory.from_json(raw)
 
@@ -120,9 +126,28 @@ def write_file(
     _write_and_report(req, trajectory.stem, out, force)
 
 
+WORD_X_HEIGHT_MM = 12.0
+WORD_X_MM = 15.0
+
+
 @app.command()
 def write(
-    char: Annotated[str, typer.Argument(metavar="CHAR", help="the character to write, e.g. a")],
+    char: Annotated[
+        str | None,
+        typer.Argument(metavar="[CHAR]", show_default=False, help="the character to write, e.g. a"),
+    ] = None,
+    word: WordOption = None,
+    join: JoinOption = False,
+    x_height_mm: Annotated[
+        float | None,
+        typer.Option(
+            "--x-height-mm",
+            min=0.0,
+            show_default=False,
+            help=f"word: its x-height in mm (default {WORD_X_HEIGHT_MM:g})",
+        ),
+    ] = None,
+    deform_letter: LetterDeformOption = None,
     model: ModelOption = None,
     deform: DeformOption = None,
     seed: SeedOption = 0,
@@ -131,15 +156,41 @@ def write(
     height_mm: Annotated[
         float, typer.Option("--height-mm", min=0.0, help="letter height in mm")
     ] = 40.0,
-    x_mm: XOption = 80.0,
+    x_mm: Annotated[
+        float | None,
+        typer.Option(
+            "--x-mm", show_default=False, help=f"origin on the sheet, mm (80; word: {WORD_X_MM:g})"
+        ),
+    ] = None,
     y_mm: YOption = 50.0,
     out: OutDirOption = CONTROLLER_OUT,
     force: ForceOption = False,
 ) -> None:
-    """Synthesize a letter from the model folder (optionally deformed), then have the simulated
-    arm write it; save the result JSON and pictures in OUT; print a one-line JSON summary."""
+    """Synthesize a letter (or a word: letters on one baseline, pen lifts between them) from
+    the model folder, optionally deformed, then have the simulated arm write it; save the
+    result JSON and pictures in OUT; print a one-line JSON summary."""
     folder = model_dir(model)
     seed = 0 if seed is None else seed
+    if (char is None) == (word is None):
+        fail("give a CHAR or --word WORD (one of them)")
+    if word is not None:
+        every = [LetterDeformity(d) for d in deform or []] + list(deform_letter or [])
+        models, layout = load_word(folder, word)
+        xh = WORD_X_HEIGHT_MM if x_height_mm is None else x_height_mm
+        res = word_or_fail(models, layout, word, seed, every, xh, join)
+        req = WriteRequest(
+            request_id=f"{word}-{seed}",
+            trajectory=res.word,
+            stiffness=stiffness,
+            target_force_n=pen_force,
+            placement=Placement(x_mm=WORD_X_MM if x_mm is None else x_mm, y_mm=y_mm),
+        )
+        stem = f"write_word_{word}" + ("_deformed" if every else "")
+        _write_and_report(req, stem, out, force)
+        return
+    if deform_letter or x_height_mm is not None or join:
+        fail("--deform-letter, --x-height-mm and --join go with --word")
+    x_mm = 80.0 if x_mm is None else x_mm
     try:
         path = folder / model_store.snapshot_name(char)
         lm = model_store.load_file(path)

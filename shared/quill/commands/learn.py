@@ -1,4 +1,4 @@
-"""`quill train` and `quill sample`."""
+"""`quill train`, `quill layout` (the word layout) and `quill sample` (letters or words)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 from typing import Annotated, Literal
 
+import numpy as np
 import typer
 
 from quill import model_store
@@ -18,22 +19,28 @@ from quill.commands.options import (
     DeformOption,
     ForceOption,
     HeightOption,
+    JoinOption,
+    LetterDeformOption,
     ModelOption,
     NEstimatorsOption,
     NoKinematicsOption,
     OutFileOption,
     SeedOption,
+    WordOption,
+    XHeightOption,
     deform_text,
     model_dir,
     refuse_overwrite,
 )
 from quill.commands.output import emit, fail, say, warn
 from quill.datasets import NoDataError, load_paths
-from quill.deformities import KINDS, Deformity, normalize
+from quill.deformities import KINDS, Deformity, LetterDeformity, normalize
 from quill.plotting import grid, speed_overlay, trajectory_xy
 from quill.samples import DataFormatError
 from quill.synthesis import draw, synthesize
 from quill.training import select, train
+from quill.word_layout import LayoutError, WordLayout, fit_layout, load_layout, save_layout
+from quill.word_synthesis import MAX_WORD_LETTERS, WordError, WordResult, synthesize_word
 
 app = command_app()
 
@@ -112,6 +119,80 @@ def train_command(
         raise typer.Exit(1)
 
 
+@app.command("layout")
+def layout_command(
+    out: Annotated[
+        Path,
+        typer.Option("--out", "-o", metavar="DIR", help="model folder to write the layout into"),
+    ],
+    words: Annotated[
+        Path | None,
+        typer.Option(
+            "--words",
+            metavar="DIR",
+            show_default=False,
+            help="UNIPEN words tree (data/, include/); default ../shared/words/unipen",
+        ),
+    ] = None,
+    max_words: Annotated[
+        int, typer.Option("--max-words", min=50, help="words to learn from (a seeded choice)")
+    ] = 8000,
+    force: ForceOption = False,
+) -> None:
+    """Learn the word layout (baseline, x-height, letter sizes, spacing, joins) from real
+    words and save it beside the snapshots (words-layout.json)."""
+    from quill.datasets import PROJECT_ROOT
+    from quill.datasets.unipen_words import load_unipen_words
+    from quill.word_layout import layout_path
+
+    root = words or PROJECT_ROOT.parent / "shared" / "words" / "unipen"
+    refuse_overwrite(layout_path(out), force=force)
+    t0 = time.perf_counter()
+    try:
+        res = load_unipen_words(root)
+        say(f"loaded {len(res.samples)} words from {root}; learning the layout ...")
+        layout = fit_layout(res.samples, max_words=max_words)
+        path = save_layout(layout, out)
+    except (OSError, LayoutError) as exc:
+        fail(str(exc))
+    say(
+        f"word layout from {layout.n_words} words in {time.perf_counter() - t0:.1f} s -> "
+        f"{path} (gap {layout.gap:.2f} x-heights, {len(layout.letters)} letters measured)"
+    )
+
+
+def load_word(folder: Path, word: str) -> tuple[dict, WordLayout]:
+    """The models of a word's letters and the folder's word layout; one line saying how to
+    get whatever is missing."""
+    if not 1 <= len(word) <= MAX_WORD_LETTERS or not word.isalpha():
+        fail(f"--word {word!r}: give 1 to {MAX_WORD_LETTERS} letters")
+    if not folder.is_dir():
+        fail(f"--model {folder}: no such folder; train one with `quill train`")
+    missing = sorted({c for c in word if not (folder / model_store.snapshot_name(c)).exists()})
+    if missing:
+        m = "".join(missing)
+        fail(
+            f"no model of {', '.join(map(repr, missing))} in {folder} for {word!r}; train "
+            f"them with `quill train --chars {m} --out {folder}`"
+        )
+    try:
+        layout = load_layout(folder)
+        models = {c: load_model(folder, c).model for c in set(word)}
+    except LayoutError as exc:
+        fail(str(exc))
+    return models, layout
+
+
+def word_or_fail(
+    models: dict, layout: WordLayout, word: str, seed, deform, x_height_mm, join: bool
+) -> WordResult:
+    """synthesize_word, with a bad request as one line."""
+    try:
+        return synthesize_word(models, layout, word, seed, deform, x_height_mm, join=join)
+    except (WordError, ValueError) as exc:
+        fail(str(exc))
+
+
 def load_model(folder: Path, char: str) -> model_store.LoadedModel:
     """The snapshot of `char` in `folder`; a CommandError saying how to get it if missing."""
     try:
@@ -134,7 +215,14 @@ def load_model(folder: Path, char: str) -> model_store.LoadedModel:
 
 @app.command()
 def sample(
-    char: Annotated[str, typer.Option("--char", help="the character to synthesize, e.g. a")],
+    char: Annotated[
+        str | None,
+        typer.Option("--char", show_default=False, help="the character to synthesize, e.g. a"),
+    ] = None,
+    word: WordOption = None,
+    join: JoinOption = False,
+    x_height_mm: XHeightOption = None,
+    deform_letter: LetterDeformOption = None,
     model: ModelOption = None,
     count: CountOption = 1,
     seed: SeedOption = None,
@@ -159,11 +247,21 @@ def sample(
     out: OutFileOption = None,
     force: ForceOption = False,
 ) -> None:
-    """Synthesize letters from a model folder: JSON strokes or a picture (default CHAR.FORMAT)."""
+    """Synthesize letters (--char) or words (--word) from a model folder: JSON strokes or a
+    picture (default CHAR.FORMAT or WORD.FORMAT)."""
     try:
         deformities = normalize(deform or [])
     except ValueError as exc:
         fail(str(exc))
+    if (char is None) == (word is None):
+        fail("give --char CHAR or --word WORD (one of them)")
+    if word is not None:
+        every = [LetterDeformity(d) for d in deformities] + list(deform_letter or [])
+        models, layout = load_word(model_dir(model), word)
+        _sample_words(models, layout, word, count, seed, every, x_height_mm, join, fmt, out, force)
+        return
+    if deform_letter:
+        fail("--deform-letter goes with --word")
     lm = load_model(model_dir(model), char)
     if fmt == "json":
         _sample_json(lm, char, count, seed, deformities, height_mm, out, force)
@@ -172,6 +270,48 @@ def sample(
         refuse_overwrite(target, force=force)
         _sample_picture(lm, char, count, seed, deformities, height_mm, sweep, overlay, target)
         say(f"wrote {target}")
+
+
+def _sample_words(models, layout, word, count, seed, deform, x_height_mm, join, fmt, out, force):
+    """`count` words as JSON (the word's strokes, and each letter alone) or a picture."""
+    rng = np.random.default_rng(seed)
+    seeds = [seed] if count == 1 else rng.integers(0, 2**62, size=count).tolist()
+    results = [word_or_fail(models, layout, word, s, deform, x_height_mm, join) for s in seeds]
+    if fmt != "json":
+        target = (out or Path(f"{word}.{fmt}")).with_suffix(f".{fmt}")
+        refuse_overwrite(target, force=force)
+        grid([(word, [trajectory_xy(r.word) for r in results])], target, title=f"{word!r}")
+        say(f"wrote {target}")
+        return
+    if out is not None:
+        refuse_overwrite(out, force=force)
+
+    def strokes(tr):
+        return [{"t": s.t, "x": s.x, "y": s.y} for s in tr.strokes]
+
+    doc = {
+        "word": word,
+        "char": word,
+        "deform": [
+            {"index": d.index, "kind": d.deformity.kind, "amount": d.deformity.amount}
+            for d in deform
+        ],
+        "samples": [
+            {
+                "strokes": strokes(r.word),
+                "joined": r.joined,
+                "baseline_mm": r.baseline_mm,
+                "x_height_mm": r.x_height_mm,
+                "letters": [{"char": t.char, "strokes": strokes(t)} for t in r.letters()],
+            }
+            for r in results
+        ],
+    }
+    text = json.dumps(doc)
+    if out is not None:
+        out.write_text(text)
+    else:
+        emit(text)
 
 
 def _sample_json(lm, char, count, seed, deform, height_mm, out, force) -> None:

@@ -13,7 +13,7 @@ import typer
 
 from quill.commands.output import fail
 from quill.config import load_settings
-from quill.deformities import KINDS, Deformity, parse
+from quill.deformities import KINDS, Deformity, LetterDeformity, parse
 
 __all__ = [
     "CharsOption",
@@ -31,6 +31,11 @@ __all__ = [
     "QuickOption",
     "SeedOption",
     "TimeoutOption",
+    "WordOption",
+    "JoinOption",
+    "XHeightOption",
+    "LetterDeformOption",
+    "parse_letter_deform",
     "model_dir",
     "parse_deform",
     "refuse_overwrite",
@@ -45,6 +50,16 @@ def parse_deform(text: str) -> Deformity:
         return parse(text)
     except ValueError as exc:
         raise typer.BadParameter(f"{exc} (kinds: {', '.join(KINDS)})") from None
+
+
+def parse_letter_deform(text: str) -> LetterDeformity:
+    """`2:slant=0.6` (letter 2 of the word, from 0) -> LetterDeformity; bad: a usage error."""
+    if isinstance(text, LetterDeformity):
+        return text
+    index, sep, rest = text.partition(":")
+    if not sep or not index.strip().isdigit():
+        raise typer.BadParameter(f"{text!r}: write INDEX:KIND=AMOUNT, e.g. 2:slant=0.6")
+    return LetterDeformity(parse_deform(rest), int(index))
 
 
 def deform_text(deform: list[Deformity]) -> str:
@@ -142,6 +157,27 @@ NoKinematicsOption = Annotated[
     typer.Option("--no-kinematics", help="skip the sigma-lognormal stage (faster; no deformities)"),
 ]
 QuickOption = Annotated[bool, typer.Option("--quick", help="smaller sizes, for smoke tests")]
+WordOption = Annotated[
+    str | None,
+    typer.Option("--word", show_default=False, help="a word to write instead of one letter"),
+]
+JoinOption = Annotated[
+    bool, typer.Option("--join", help="word: join letters where people do (lognormal strokes)")
+]
+XHeightOption = Annotated[
+    float | None,
+    typer.Option("--x-height-mm", min=0.0, show_default=False, help="word: the x-height in mm"),
+]
+LetterDeformOption = Annotated[
+    list[LetterDeformity] | None,
+    typer.Option(
+        "--deform-letter",
+        metavar="INDEX:KIND=AMOUNT",
+        parser=parse_letter_deform,
+        show_default=False,
+        help="word: deform one letter (INDEX from 0), e.g. 2:slant=0.6; repeatable",
+    ),
+]
 TimeoutOption = Annotated[
     float, typer.Option("--timeout", min=0.0, help="seconds to wait for a reply")
 ]

@@ -6,6 +6,9 @@ Limits of a `SynthRequest` (reply codes in quill.messages.base):
   lasts 1/s of its natural time, so 0.1 makes a letter of about 10-30 s, never more than
   quill.messages.trajectory.MAX_LETTER_S (the synthesizer refuses it `too_long` otherwise);
 - `height_mm` MIN_HEIGHT_MM..MAX_HEIGHT_MM, the letter's bounding-box height (`out_of_range`);
+- a word (`word` instead of `char`): 1..MAX_WORD_LETTERS letters (`too_large` above), each a
+  letter; `height_mm` is then its x-height; a deformity's `index` names one of its letters
+  (from 0; none: every letter), only in a word request;
 - at most MAX_DEFORMITIES deformities, seeds 0..MAX_SEED; a deformity's kind is one of
   DEFORMITY_KINDS, its amount in [0, 1] ([-1, 1] for TWO_SIDED_KINDS) (`check_deformity`;
   quill.deformities builds on these, quill.wire converts a `DeformSpec` to its `Deformity`).
@@ -23,6 +26,7 @@ from quill.messages.trajectory import Trajectory
 
 __all__ = [
     "MAX_COUNT",
+    "MAX_WORD_LETTERS",
     "MAX_DEFORMITIES",
     "MAX_SEED",
     "MIN_HEIGHT_MM",
@@ -36,9 +40,11 @@ __all__ = [
     "DeformSpec",
     "SynthRequest",
     "SynthReply",
+    "WordLetters",
 ]
 
 MAX_COUNT = 64  # letters per request: bounds the work and the reply size
+MAX_WORD_LETTERS = 16  # letters of a word request
 MAX_DEFORMITIES = 16
 MAX_SEED = 2**63 - 1
 MIN_HEIGHT_MM = 1.0
@@ -77,12 +83,14 @@ def check_deformity(kind: str, amount: float, target: int | None) -> None:
 
 
 class DeformSpec(BaseModel):
-    """One named deformity: `kind` (DEFORMITY_KINDS), `amount`, optional `target`."""
+    """One named deformity: `kind` (DEFORMITY_KINDS), `amount`, optional `target`; in a word
+    request, optionally the `index` of the one letter it deforms."""
 
     model_config = ConfigDict(extra="forbid", strict=True)
     kind: str = Field(min_length=1, max_length=32)
     amount: float
     target: int | None = Field(default=None, ge=0, le=64)
+    index: int | None = Field(default=None, ge=0, lt=MAX_WORD_LETTERS)
 
     @model_validator(mode="after")
     def _check(self) -> DeformSpec:
@@ -91,11 +99,16 @@ class DeformSpec(BaseModel):
 
 
 class SynthRequest(Message):
-    """Ask for `count` letters `char`, optionally deformed, sized and seeded (reproducible)."""
+    """Ask for `count` letters `char` (or words `word`), optionally deformed, sized and seeded
+    (reproducible)."""
 
     SCHEMA = "quill.SynthRequest"
     model_config = ConfigDict(strict=True)
-    char: str = Field(min_length=1, max_length=1)
+    char: str = Field(default="", max_length=1)
+    word: str | None = Field(
+        default=None, min_length=1, description=f"a word of 1..{MAX_WORD_LETTERS} letters"
+    )
+    join: bool = Field(default=False, description="word: join letters where people do")
     count: int = Field(default=1, ge=1, le=MAX_COUNT)
     seed: int | None = Field(default=None, ge=0, le=MAX_SEED)
     deform: list[DeformSpec] = Field(default_factory=list, max_length=MAX_DEFORMITIES)
@@ -109,7 +122,39 @@ class SynthRequest(Message):
     @field_validator("char")
     @classmethod
     def _char(cls, value: str) -> str:
-        return check_char(value)
+        return check_char(value) if value else value
+
+    @field_validator("word")
+    @classmethod
+    def _word(cls, value: str | None) -> str | None:
+        if value is None:
+            return None
+        if len(value) > MAX_WORD_LETTERS:
+            raise limit_error(
+                "too_large", f"the word has {len(value)} letters; at most {MAX_WORD_LETTERS}"
+            )
+        bad = [c for c in value if not c.isalpha()]
+        if bad:
+            raise ValueError(f"a word is letters only; {bad[0]!r} in {value!r} is not a letter")
+        for c in value:
+            check_char(c)
+        return value
+
+    @model_validator(mode="after")
+    def _one_of(self) -> SynthRequest:
+        if bool(self.char) == (self.word is not None):
+            raise ValueError("give exactly one of `char` (a letter) or `word`")
+        for d in self.deform:
+            if d.index is None:
+                continue
+            if self.word is None:
+                raise ValueError("a deformity `index` names a letter of a `word` request")
+            if d.index >= len(self.word):
+                raise ValueError(
+                    f"deformity {d.kind} index {d.index} is outside {self.word!r} "
+                    f"({len(self.word)} letters, index 0..{len(self.word) - 1})"
+                )
+        return self
 
     @field_validator("height_mm", "speed")
     @classmethod
@@ -131,14 +176,29 @@ class SynthRequest(Message):
         return value
 
 
+class WordLetters(BaseModel):
+    """A synthesized word's letters: each alone in the word's frame (cut at the known letter
+    boundaries, no connecting strokes), which boundaries were joined, baseline and x-height."""
+
+    model_config = ConfigDict(extra="forbid")
+    letters: list[Trajectory] = Field(max_length=MAX_WORD_LETTERS)
+    joined: list[bool] = Field(default_factory=list, max_length=MAX_WORD_LETTERS)
+    baseline_mm: float = 0.0
+    x_height_mm: float = 0.0
+    model_versions: dict[str, int] = Field(default_factory=dict)
+
+
 class SynthReply(Message):
-    """The letters, and which model (version, content hash) drew them."""
+    """The letters (or words), and which model (version, content hash) drew them; for a word
+    `model_hash` is over its letters' hashes and `words` has one WordLetters per word."""
 
     SCHEMA = "quill.SynthReply"
     char: str
+    word: str | None = None
     model_version: int
     model_hash: str
     seed: int | None = None
     deform: list[DeformSpec] = Field(default_factory=list, max_length=MAX_DEFORMITIES)
     trajectories: list[Trajectory] = Field(max_length=MAX_COUNT)
+    words: list[WordLetters] = Field(default_factory=list, max_length=MAX_COUNT)
     compute_ms: float = 0.0
