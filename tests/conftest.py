@@ -76,3 +76,28 @@ def trained_models(tmp_path_factory, uji_v1):
     for char, payload in result.snapshots.items():
         model_store.save(out, payload, char)
     return out
+
+
+WORDS = DATA.parent / "words" / "unipen"
+LAYOUT_DONORS = ("kar",)  # 3,618 lowercase words of 32 writers
+
+
+@pytest.fixture(scope="session")
+def words_dir() -> Path:
+    return _need(WORDS)
+
+
+@pytest.fixture(scope="session")
+def real_words(words_dir):
+    """The words of one donor (quill.datasets.unipen_words)."""
+    from quill.datasets.unipen_words import load_unipen_words
+
+    return load_unipen_words(words_dir, donors=LAYOUT_DONORS)
+
+
+@pytest.fixture(scope="session")
+def word_layout(real_words):
+    """A word layout learned once per session from 1,000 of those words."""
+    from quill.word_layout import fit_layout
+
+    return fit_layout(real_words.samples, max_words=1000)

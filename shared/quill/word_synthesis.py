@@ -19,7 +19,8 @@ their letters alike; the same neatness (`noise`) and x-height for all of them. T
 With `join`, letter i is joined to letter i+1 where the layout says people join after
 that letter (j_c >= 0.5 in cursive words) and the next one is lowercase: one sigma-lognormal
 stroke (quill.lognormal; a circular arc of length D turning by JOIN_TURN, concave up, with
-sigma JOIN_SIGMA) carries the pen from the end of letter i's last stroke to the start of
+sigma JOIN_SIGMA, its speed peak early and its tail long, as in people's strokes) carries the
+pen from the end of letter i's last stroke to the start of
 letter i+1's first, timed by the learned pen speed (x-heights per second), and the three
 become one pen-down stroke. Elsewhere the pen lifts for the learned pen-up time.
 
@@ -61,6 +62,7 @@ JOIN_SIGMA = 0.3  # log-time spread of the connecting stroke's one lognormal
 JOIN_POINTS = 30
 DEFAULT_X_HEIGHT_MM = 10.0
 _JITTER_SHARE = 0.5
+_JOIN_TAIL = 4.75  # Phi(4.75) = 1 - 1e-6
 DOTTED = frozenset("ij")  # the layout measured their stems (a dot is too little ink to count)
 
 
@@ -117,11 +119,11 @@ def _connector(p0: np.ndarray, p1: np.ndarray, duration: float) -> np.ndarray:
     alpha = float(np.arctan2(chord[1], chord[0]))
     half = 0.5 * JOIN_TURN
     D = L * half / np.sin(half)  # arc length whose chord is L
-    mu = np.log(duration / 2.0)  # the speed peak near the middle of the span
+    mu = np.log(duration) - _JOIN_TAIL * JOIN_SIGMA  # done to 1 - 1e-6 of D by `duration`
     params = np.array([[D, 0.0, mu, JOIN_SIGMA, alpha - half, alpha + half]])
     t = np.linspace(0.0, duration, JOIN_POINTS)
     pts = lgn.positions(params, p0, t)
-    pts += (p1 - pts[-1]) * (t / duration)[:, None]  # the tail the lognormal leaves: closed
+    pts += (p1 - pts[-1]) * (t / duration)[:, None]  # the last 1e-6 of D: closed exactly
     return pts
 
 

@@ -131,7 +131,7 @@ def layout_command(
             "--words",
             metavar="DIR",
             show_default=False,
-            help="UNIPEN words tree (data/, include/); default ../shared/words/unipen",
+            help="UNIPEN words tree (data/, include/); default: words/unipen beside QUILL_DATA",
         ),
     ] = None,
     max_words: Annotated[
@@ -141,11 +141,10 @@ def layout_command(
 ) -> None:
     """Learn the word layout (baseline, x-height, letter sizes, spacing, joins) from real
     words and save it beside the snapshots (words-layout.json)."""
-    from quill.datasets import PROJECT_ROOT
-    from quill.datasets.unipen_words import load_unipen_words
+    from quill.datasets.unipen_words import default_words_root, load_unipen_words
     from quill.word_layout import layout_path
 
-    root = words or PROJECT_ROOT.parent / "shared" / "words" / "unipen"
+    root = words or default_words_root()
     refuse_overwrite(layout_path(out), force=force)
     t0 = time.perf_counter()
     try:

@@ -7,10 +7,14 @@ The same tree layout, pen files, ranges, units and clocks as the character loade
 levels). The letters inside a word are not segmented in this data (no `.SEGMENT CHARACTER`
 under the words): quill.word_layout estimates where each letter lies.
 
-y axis (WORD_Y_AXIS): none of these donors states it either. Decided from the data as for the
-characters: read as y up, in >= 90 % of each donor's capitalized words the first letter's top
-lies above the top of the rest of the word (tests/test_words.py recomputes the shares on the
-loaded output). Writers: `<donor>/<.WRITER_ID>`, else `<donor>/<data file stem>`.
+y axis (WORD_Y_AXIS): none of these donors states it either. Decided from the data, read as
+y up: in lowercase words with ascenders (b d f h k l t) and no descenders, the median of the
+ink lies below the middle of the word's height (the body low, the ascenders above) in 87-100 %
+of each donor's words (apc 96.5, apd 91.5, ape 90.6, kai 93.1, kar 90.5, pap 86.9, pcl 89.3,
+sie 99.7 %); rim writes capitals only: its words that start with a stem capital (B D E F H
+...) start in the upper half in 89 % (tests/test_words.py recomputes a share on the loaded
+output, so a wrong entry fails). Writers: `<donor>/<.WRITER_ID>`, else `<donor>/<data file
+stem>`.
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ __all__ = [
     "WORD_Y_AXIS",
     "WORDS",
     "word_files",
+    "default_words_root",
     "load_unipen_words",
 ]
 
@@ -82,6 +87,20 @@ def word_files(
         if (want_s is None or parts[0] in want_s) and (want_d is None or parts[1] in want_d):
             out.append(path)
     return out
+
+
+def default_words_root(data_paths: Iterable[str | Path] | None = None) -> Path:
+    """The words tree beside the data: `<data path>/../words/unipen` for the first data path
+    (QUILL_DATA when none is given) that has one, else `<project>/../shared/words/unipen`."""
+    from quill.datasets import PROJECT_ROOT, default_data_paths
+
+    paths = [Path(p) for p in data_paths] if data_paths else default_data_paths()
+    for p in paths:
+        for base in (p, p.parent):
+            cand = base.parent / "words" / "unipen"
+            if (cand / "data").is_dir():
+                return cand
+    return PROJECT_ROOT.parent / "shared" / "words" / "unipen"
 
 
 def load_unipen_words(
