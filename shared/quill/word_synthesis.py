@@ -85,13 +85,13 @@ class WordResult:
     joined: list[bool]
     baseline_mm: float
     x_height_mm: float
-    letter_rows: list[list[tuple]]  # per letter, its strokes' (t, x, y, cov) rows
+    letter_strokes: list[list[tuple]]  # per letter, its strokes' (t, points, covariances)
 
     def letters(self) -> list[Trajectory]:
         """Each letter alone (its own strokes, no connector), in the word's frame and clock."""
         return [
-            Trajectory.from_points(c, rows)
-            for c, rows in zip(self.word.char, self.letter_rows, strict=True)
+            Trajectory.from_points(c, [_row(t, p, C) for t, p, C in own])
+            for c, own in zip(self.word.char, self.letter_strokes, strict=True)
         ]
 
 
@@ -221,8 +221,7 @@ def _assemble(word, placed, joined, layout: WordLayout, xh: float, speed: float)
         letters.append(own)
         t0 = t0 - PEN_UP_GAP_S / speed + layout.pen_up_s / speed
     word_traj = Trajectory.from_points(word, [_row(t, p, C) for t, p, C in strokes])
-    rows = [[_row(t, p, C) for t, p, C in own] for own in letters]
-    return WordResult(word_traj, list(joined), float(-origin[1]), xh, rows)
+    return WordResult(word_traj, list(joined), float(-origin[1]), xh, letters)
 
 
 def _join(t_end, p0, p1, C0, C1, layout: WordLayout, xh: float, speed: float):
