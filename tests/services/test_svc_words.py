@@ -9,14 +9,24 @@ import pytest
 from quill import keys
 from quill.client import RequestError
 from quill.messages.events import ErrorReply
+from quill.messages.model import ModelSnapshot
+from quill.model_store import snapshot_name
+from quill.signing import PUBLIC_NAME, default_key_dir, save_public_key
+from quill.snapshot import sign
 from quill.word_layout import save_layout
-from svc_harness import start_learner, start_synthesizer
+from svc_harness import start_synthesizer
 
 
-def test_a_word_request_is_served_by_the_synthesizer(spawn, env, client, model_dir, word_layout):
+def test_a_word_request_is_served_by_the_synthesizer(
+    spawn, env, client, model_dir, word_layout, signer
+):
     save_layout(word_layout, model_dir)  # read by the synthesizer at start
+    save_public_key(default_key_dir(model_dir) / PUBLIC_NAME, signer.private.public_key())
     start_synthesizer(spawn, env)
-    start_learner(spawn, env)
+    # the snapshots as a learner publishes them (signed), without starting one
+    for c in "ab":
+        signed = sign((model_dir / snapshot_name(c)).read_bytes(), signer)
+        client.session.put(keys.model(c), ModelSnapshot.of(signed).to_json())
     client.wait_for_models("ab", timeout=60)
 
     slant = {"index": 2, "kind": "slant", "amount": 0.8}
