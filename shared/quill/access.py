@@ -127,7 +127,7 @@ GRANTS: dict[str, tuple[Grant, ...]] = {
         Grant((QUERYABLE, REPLY), (keys.RECORDER_CONTROL,)),
         *_service("recorder"),
     ),
-    "tablet": (_SENDER,),
+    "tablet": (_SENDER, *_service("tablet")),  # the gateway (quill_services.tablet)
     "dialogue": (_SENDER,),
 }
 

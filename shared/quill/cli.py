@@ -65,6 +65,12 @@ COMMANDS: dict[str, LazyCommand] = {
     "router": LazyCommand(_C + "router", "run a zenoh router (where no zenohd exists)"),
     "bench": LazyCommand(_C + "bench", "measure figures; prints JSON lines with --json"),
     "keys": LazyCommand(_C + "keys", "create the learner's snapshot signing key pair"),
+    "schema": LazyCommand(
+        _C + "schema", "JSON Schemas of every message, the Zenoh keys and an AsyncAPI document"
+    ),
+    "tablet": LazyCommand(
+        _C + "tablet", "run the tablet gateway: tutor and replay pages in the browser"
+    ),
     "access": LazyCommand(
         _C + "access", "roles and the router's access control: config, certificates, passwords"
     ),

@@ -70,6 +70,10 @@ ENV_VARS: dict[str, str] = {
     "e.g. from `quill train` (default true; false: skip them)",
     "QUILL_DEMO_RATE": "learner: demonstrations per second one source may send (default 2)",
     "QUILL_DEMO_BURST": "learner: demonstrations one source may send at once (default 30)",
+    "QUILL_TABLET_TOKEN": "tablet gateway: the token every page and client must present "
+    "(required beyond loopback)",
+    "QUILL_TABLET_CERT": "tablet gateway: PEM certificate for HTTPS (required beyond loopback)",
+    "QUILL_TABLET_KEY": "tablet gateway: PEM private key matching QUILL_TABLET_CERT",
 }
 
 # Settings whose name (any segment of a `zenoh:` override path too) matches one of these are
@@ -133,6 +137,9 @@ class Settings(BaseModel):
     adopt_unsigned: bool = True
     demo_rate_per_s: float = Field(default=2.0, gt=0.0, le=1e6)
     demo_burst: int = Field(default=30, ge=1, le=1_000_000)
+    tablet_token: str | None = None  # tablet gateway (quill_services.tablet)
+    tablet_cert: Path | None = None
+    tablet_key: Path | None = None
     recorder: RecorderSettings = Field(default_factory=RecorderSettings)
     zenoh: dict[str, Any] = Field(default_factory=dict)
 
@@ -200,6 +207,9 @@ def _from_env(env: Mapping[str, str]) -> dict[str, Any]:
         "QUILL_SNAPSHOT_TRUSTED_KEY": "snapshot_trusted_key",
         "QUILL_DEMO_RATE": "demo_rate_per_s",
         "QUILL_DEMO_BURST": "demo_burst",
+        "QUILL_TABLET_TOKEN": "tablet_token",
+        "QUILL_TABLET_CERT": "tablet_cert",
+        "QUILL_TABLET_KEY": "tablet_key",
     }
     out: dict[str, Any] = {field: env[name] for name, field in scalar.items() if env.get(name)}
     for name, field in (("QUILL_CONNECT", "connect"), ("QUILL_LISTEN", "listen")):

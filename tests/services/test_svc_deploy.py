@@ -15,7 +15,7 @@ from quill.transport import wait_until
 from svc_harness import ROOT, pid_gone, quill_env
 
 COMPOSE = ROOT / "compose"
-SERVICES = ("learner", "synthesizer", "controller", "recorder")
+SERVICES = ("learner", "synthesizer", "controller", "recorder", "tablet")
 
 
 @pytest.fixture(scope="module")
@@ -121,7 +121,7 @@ def test_quill_up_stops_every_service_on_sigint(spawn, env):
         m = up.expect(r"up: started (\w+) pid=(\d+)")
         pids[m.group(1)] = int(m.group(2))
     assert set(pids) == set(SERVICES)
-    up.expect(r"up: all 4 services alive", timeout=180)
+    up.expect(r"up: all 5 services alive", timeout=180)
     up.proc.send_signal(signal.SIGINT)
     assert up.wait(60) == 0, up.err[-20:]
     stopped = up.expect(r"up: stopped \((.*)\)").group(1)

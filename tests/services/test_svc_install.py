@@ -14,7 +14,7 @@ import pytest
 from quill.transport import wait_until
 from svc_harness import ROOT, quill_env
 
-SERVICES = ("learner", "synthesizer", "controller", "recorder")
+SERVICES = ("learner", "synthesizer", "controller", "recorder", "tablet")
 STRAY = """from pathlib import Path
 Path(__file__).resolve().parents[2].joinpath("STRAY-IMPORTED").write_text(__name__)
 raise SystemExit("stray package imported")
@@ -102,7 +102,7 @@ def test_quill_up_from_a_folder_with_stray_packages(installed, tmp_path, model_d
         )
     try:
         ready = wait_until(
-            lambda: "all 4 services alive" in log.read_text() or up.poll() is not None,
+            lambda: "all 5 services alive" in log.read_text() or up.poll() is not None,
             240,
             interval=0.2,
         )

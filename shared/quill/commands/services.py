@@ -1,7 +1,7 @@
 """`quill up`, `quill learner` and `quill synthesizer`: the services as processes.
 
 `quill up` starts every service module that exists (learner, synthesizer, controller,
-recorder) as its own OS process in embedded mode, waits until each one's liveliness token is
+recorder, tablet) as its own OS process in embedded mode, waits until each one's liveliness token is
 visible, and on Ctrl-C / SIGTERM stops them all (SIGTERM, then SIGKILL after a grace period),
 leaving no process behind; children also get SIGTERM if `quill up` itself dies (Linux).
 """
@@ -42,7 +42,7 @@ from quill.commands.output import fail, say, service_logging, warn
 from quill.config import load_settings
 from quill.transport import open_session, watch_alive
 
-UP_SERVICES = ("learner", "synthesizer", "controller", "recorder")
+UP_SERVICES = ("learner", "synthesizer", "controller", "recorder", "tablet")
 STOP_GRACE_S = 20.0
 
 app = command_app()

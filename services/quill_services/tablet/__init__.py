@@ -1,0 +1,1 @@
+"""the tablet gateway service: tutor and replay pages, a WebSocket bridge to the services."""
