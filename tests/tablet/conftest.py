@@ -2,12 +2,29 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
 import pytest
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
+
+
+def uji_subset(src: Path, dest: Path, chars: str) -> Path:
+    """UJI v1 files whose character segments are only those of `chars` (the pen data stays:
+    segments name strokes by index), so the learner's first retrain fits its legibility
+    guard on a few letters instead of all 62 symbols."""
+    dest.mkdir(parents=True, exist_ok=True)
+    for path in sorted(src.glob("UJIpenchars-*")):
+        lines = [
+            line
+            for line in path.read_text().splitlines()
+            if not (m := re.match(r'^\.SEGMENT CHARACTER \S+ \? "(.)"', line))
+            or m.group(1) in chars
+        ]
+        (dest / path.name).write_text("\n".join(lines) + "\n")
+    return dest
 
 
 @pytest.fixture(scope="package")
@@ -18,7 +35,8 @@ def stack(tmp_path_factory, trained_models, uji_v1_dir):
     work = tmp_path_factory.mktemp("tablet")
     models = work / "models"
     shutil.copytree(trained_models, models)
-    with TabletStack(models, work / "stack", env={"QUILL_DATA": str(uji_v1_dir)}) as running:
+    data = uji_subset(uji_v1_dir, work / "uji-ab", "ab")
+    with TabletStack(models, work / "stack", env={"QUILL_DATA": str(data)}) as running:
         yield running
 
 

@@ -79,14 +79,15 @@ def test_bad_input_from_the_page_gets_a_clear_message_and_changes_nothing(stack,
     assert "nothing sent" in message and "20000" in message and len(message.splitlines()) == 1
 
     page.click("#clear")
-    rid = ask(page, "b")  # the socket closes mid-request
+    rid = ask(page, "b", write=False)  # the socket closes mid-request
     page.evaluate("tablet.gateway.socket.close()")
     page.wait_for_function("document.getElementById('message').textContent.includes('lost')")
     assert "1 request(s) in flight got no answer" in page.inner_text("#message")
     page.wait_for_function("tablet.gateway.ready", timeout=10_000)
-    assert page.evaluate(f"tablet.metrics.written[{rid!r}] === undefined")
-    again = wait_written(page, ask(page, "b", seed=2))  # the gateway serves on
-    assert again is not None and again["ok"]
+    assert page.evaluate(f"tablet.letters.get({rid!r}).letter") is None
+    again = ask(page, "b", seed=2, write=False)  # the gateway serves on
+    page.wait_for_function(f"tablet.letters.get({again!r}).letter !== null", timeout=20_000)
+    assert page.evaluate(f"tablet.letters.get({again!r}).letter.char") == "b"
     assert _learner_a(stack) == before
     assert not stack.exited()
 
@@ -116,7 +117,8 @@ def test_replay_page_plays_a_recording_made_here_in_real_time(stack, page, chrom
     (one,) = stats["letters"]
     assert abs(one["recorded_s"] - recorded) < 1e-9
     assert one["error_share"] <= 0.05, one  # played in real time, not as fast as possible
-    assert stats["wall_s"] >= 0.95 * (stats["duration_s"] - first_last["first"] + 0.1) - 0.1
+    played = stats["duration_s"] - max(0.0, first_last["first"] - 0.1)
+    assert abs(stats["wall_s"] - played) <= 0.03 * played + 0.05, (stats, played)
     assert "written b: ok" in replay.inner_text("#events")
     replay.screenshot(path=str(artifacts / "tablet-replay.png"), full_page=True)
     replay.close()

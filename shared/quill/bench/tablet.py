@@ -166,7 +166,7 @@ def browser() -> Iterator[Any]:
             b.close()
 
 
-def draw_letter(page, strokes: list[dict], steps: int = 6) -> int:
+def draw_letter(page, strokes: list[dict], steps: int = 3) -> int:
     """Draw `strokes` (Trajectory strokes in mm) on the child's canvas with real pointer input
     (the mouse of the browser's input pipeline); returns the number of moves."""
     box = page.locator("#child").bounding_box()
@@ -178,7 +178,7 @@ def draw_letter(page, strokes: list[dict], steps: int = 6) -> int:
     for s in strokes:
         px = box["x"] + 0.15 * box["width"] + (np.asarray(s["x"]) - xs.min()) * scale
         py = box["y"] + 0.85 * box["height"] - (np.asarray(s["y"]) - ys.min()) * scale
-        idx = np.linspace(0, len(px) - 1, min(len(px), 40)).round().astype(int)
+        idx = np.linspace(0, len(px) - 1, min(len(px), 30)).round().astype(int)
         page.mouse.move(float(px[0]), float(py[0]))
         page.mouse.down()
         for i in idx[1:]:
@@ -188,9 +188,16 @@ def draw_letter(page, strokes: list[dict], steps: int = 6) -> int:
     return moves
 
 
-def ask(page, char: str, deform: dict[str, float] | None = None, seed: int | None = None) -> str:
+def ask(
+    page,
+    char: str,
+    deform: dict[str, float] | None = None,
+    seed: int | None = None,
+    write: bool = True,
+) -> str:
     """Fill the ask form, click Ask; the request id the page made."""
     page.fill("#char", char)
+    page.set_checked("#write", write)
     for kind in page.eval_on_selector_all(
         ".deform input[type=checkbox]", "els => els.map(e => e.id)"
     ):

@@ -177,7 +177,7 @@ function frame() {
     finish();
     return;
   }
-  requestAnimationFrame(frame);
+  setTimeout(frame, 4); // finer than animation frames: ink is drawn within ~4 ms of its time
 }
 
 function finish() {
@@ -200,7 +200,7 @@ function play() {
   S.wallStart = performance.now();
   S.posStart = S.position;
   delete document.body.dataset.finished;
-  requestAnimationFrame(frame);
+  setTimeout(frame, 0);
 }
 
 function pause() {

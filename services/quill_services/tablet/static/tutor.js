@@ -65,7 +65,7 @@ $("ask").onclick = () => {
     return;
   }
   const seed = $("seed").value === "" ? null : Number($("seed").value);
-  const msg = { schema: "quill.tablet.Ask", request_id: requestId(), char, deform: askedDeforms(), seed, write: true };
+  const msg = { schema: "quill.tablet.Ask", request_id: requestId(), char, deform: askedDeforms(), seed, write: $("write").checked };
   state.metrics.askedAt[msg.request_id] = performance.now();
   if (!gw.send(msg)) {
     say("Not connected to the gateway; wait for it to reconnect and ask again.");
