@@ -240,7 +240,8 @@ def run(options: BenchOptions) -> Iterator[dict[str, Any]]:
         say("training UJI a, b (4 trees) ...")
         _train(work / "models", options.data, "ab")
         say("starting the five services ...")
-        with TabletStack(work / "models", work / "stack") as stack, browser() as b:
+        env = {**os.environ, "QUILL_DATA": os.pathsep.join(options.data)} if options.data else None
+        with TabletStack(work / "models", work / "stack", env) as stack, browser() as b:
             page = b.new_page(viewport={"width": 1400, "height": 1000})
             page.goto(stack.url + "/")
             page.wait_for_function("tablet.hello && tablet.hello.models.length >= 2")
@@ -262,6 +263,11 @@ def run(options: BenchOptions) -> Iterator[dict[str, Any]]:
                 say(f"letter {i + 1}/{n}: first ink {m[1] - m[0]:.0f} ms")
             status = stack.recorder("rotate")
             lost += laid_total - drawn_total
+            name = Path(status.files[-1] if status.files else status.path).name
+            recorded = stack.get_json(f"/api/recordings/{name}")["messages"]
+            rec_ink = sum(len(d["x"]) for _t, k, d in recorded if k == "quill/controller/ink")
+            rec_results = sum(1 for _t, k, _d in recorded if k == "quill/controller/result")
+            lost_recorded = max(0, laid_total - rec_ink) + max(0, len(latencies) - rec_results)
             yield row(
                 "tablet_request_to_first_ink_ms",
                 round(float(np.median(latencies)), 1) if latencies else float("nan"),
@@ -269,16 +275,19 @@ def run(options: BenchOptions) -> Iterator[dict[str, Any]]:
                 n=len(latencies),
                 p90=round(float(np.percentile(latencies, 90)), 1) if latencies else None,
                 target=150,
+                note="includes the arm's approach to the sheet in real time (pen down)",
             )
             yield row(
                 "lost_events",
-                int(lost),
+                int(lost + lost_recorded),
                 "",
                 letters=n,
                 ink_points_laid=laid_total,
                 ink_points_drawn=drawn_total,
-                note="ink points the arm laid (its results) not drawn by the page; "
-                "the recorder's side of the session is measured by `quill bench recorder`",
+                ink_points_recorded=rec_ink,
+                results_recorded=rec_results,
+                note="ink points the arm laid (by its results) that the page did not draw or "
+                "the recording lacks, plus write results missing from the recording",
             )
             # correction -> new model version shown, on the last letter asked
             page.fill("#char", "a")
@@ -287,7 +296,7 @@ def run(options: BenchOptions) -> Iterator[dict[str, Any]]:
                 ".find(e => e.letter && e.letter.char === 'a').letter"
             )
             seconds = []
-            for _ in range(1 if options.quick else 3):
+            for _ in range(2 if options.quick else 4):  # the first also fits the learner's guard
                 page.click("#clear")
                 draw_letter(page, letter["trajectory"]["strokes"])
                 before = page.evaluate("tablet.versions['a'] || 0")
@@ -298,14 +307,16 @@ def run(options: BenchOptions) -> Iterator[dict[str, Any]]:
                 say(f"correction -> new version {seconds[-1]:.2f} s")
             yield row(
                 "correction_to_new_version_s",
-                round(float(np.median(seconds)), 3),
+                round(float(np.median(seconds[1:])), 3),
                 "s",
-                n=len(seconds),
-                max=round(max(seconds), 3),
+                n=len(seconds) - 1,
+                max=round(max(seconds[1:]), 3),
+                first_s=round(seconds[0], 3),
                 target=3,
+                note="median after the first; the first retrain also fits the learner's "
+                "legibility guard on all of its data (first_s)",
             )
             # replay the recorded tutor session
-            name = Path(status.files[-1] if status.files else status.path).name
             replay = b.new_page(viewport={"width": 1200, "height": 800})
             replay.goto(stack.url + "/replay")
             replay.wait_for_selector(f"#files option[value='{name}']")

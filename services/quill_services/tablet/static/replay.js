@@ -128,7 +128,9 @@ function show(msg, live) {
   } else if (topic.startsWith("quill/model/")) {
     log(t, `model ${d.char} v${d.version}`);
   } else if (topic.startsWith("quill/events/")) {
-    log(t, `${topic.slice(13)}${d.ok === false ? " (refused)" : ""}`);
+    const what = d.request?.char ?? d.request?.trajectory?.char ?? d.char ?? "";
+    const how = d.ok === false ? ` refused: ${d.error?.code ?? ""}` : "";
+    log(t, `${topic.slice(13)} ${what}${how}`);
   }
 }
 

@@ -192,7 +192,8 @@ function onMessage(msg) {
       if (msg.accepted) {
         a.className = "accepted";
         a.textContent = `Learner: ${msg.status} (${msg.n_demos} demonstrations of ${msg.char}; serving v${msg.current_version}${msg.retrain_queued ? `, v${msg.current_version + 1} coming` : ""})`;
-        clearChild();
+        state.strokes = []; // sent: the drawing stays on the sheet until the next stroke
+        state.sentShown = true;
       } else {
         a.className = "refused";
         a.textContent = `Learner refused it (${msg.code}): ${msg.reason}`;
@@ -257,7 +258,7 @@ $("clear").onclick = () => {
 };
 
 function addPoint(stroke, ev) {
-  const r = child.getBoundingClientRect();
+  const r = stroke.rect;
   const x = ((ev.clientX - r.left) * child.width) / r.width;
   const y = ((ev.clientY - r.top) * child.height) / r.height;
   const last = stroke.x_px.length - 1;
@@ -275,6 +276,10 @@ function addPoint(stroke, ev) {
 
 child.addEventListener("pointerdown", (ev) => {
   ev.preventDefault();
+  if (state.sentShown) {
+    clearChild();
+    state.sentShown = false;
+  }
   try {
     child.setPointerCapture(ev.pointerId);
   } catch {
@@ -284,6 +289,7 @@ child.addEventListener("pointerdown", (ev) => {
   pen.lineWidth = 2.5;
   pen.lineCap = "round";
   state.drawing = { pointer_type: ev.pointerType || "", t_ms: [], x_px: [], y_px: [], pressure: [] };
+  Object.defineProperty(state.drawing, "rect", { value: child.getBoundingClientRect() }); // not sent
   addPoint(state.drawing, ev);
 });
 child.addEventListener("pointermove", (ev) => {
