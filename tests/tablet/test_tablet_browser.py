@@ -79,14 +79,25 @@ def test_bad_input_from_the_page_gets_a_clear_message_and_changes_nothing(stack,
     assert "nothing sent" in message and "20000" in message and len(message.splitlines()) == 1
 
     page.click("#clear")
-    rid = ask(page, "b", write=False)  # the socket closes mid-request
-    page.evaluate("tablet.gateway.socket.close()")
+    page.fill("#char", "b")
+    page.set_checked("#write", False)
+    rid = page.evaluate(  # the socket closes while the request is in flight
+        "(() => { document.getElementById('ask').click(); tablet.gateway.socket.close();"
+        " return tablet.current; })()"
+    )
     page.wait_for_function("document.getElementById('message').textContent.includes('lost')")
     assert "1 request(s) in flight got no answer" in page.inner_text("#message")
     page.wait_for_function("tablet.gateway.ready", timeout=10_000)
     assert page.evaluate(f"tablet.letters.get({rid!r}).letter") is None
     again = ask(page, "b", seed=2, write=False)  # the gateway serves on
-    page.wait_for_function(f"tablet.letters.get({again!r}).letter !== null", timeout=20_000)
+    assert again != rid, page.inner_text("#message")
+    page.wait_for_function(
+        f"tablet.letters.get({again!r}).letter !== null || tablet.metrics.errors.length > 1",
+        timeout=30_000,
+    )
+    assert page.evaluate("tablet.metrics.errors.length") == 1, page.evaluate(
+        "tablet.metrics.errors"
+    )
     assert page.evaluate(f"tablet.letters.get({again!r}).letter.char") == "b"
     assert _learner_a(stack) == before
     assert not stack.exited()
@@ -95,7 +106,7 @@ def test_bad_input_from_the_page_gets_a_clear_message_and_changes_nothing(stack,
 def test_replay_page_plays_a_recording_made_here_in_real_time(stack, page, chromium, artifacts):
     stack.recorder("rotate")
     written = wait_written(page, ask(page, "b", seed=11))
-    assert written["ok"]
+    assert written is not None and written["ok"], page.evaluate("tablet.metrics.errors")
     status = stack.recorder("rotate")
     name = Path(status.files[-1] if status.files else status.path).name
     listed = {r["name"]: r for r in stack.get_json("/api/recordings")["recordings"]}
@@ -116,7 +127,9 @@ def test_replay_page_plays_a_recording_made_here_in_real_time(stack, page, chrom
     stats = replay.evaluate("replay.stats")
     (one,) = stats["letters"]
     assert abs(one["recorded_s"] - recorded) < 1e-9
-    assert one["error_share"] <= 0.05, one  # played in real time, not as fast as possible
+    # played in real time (not as fast as possible), as long as the robot took to write it
+    assert one["robot_s"] > 0.3 and one["recorded_error_share"] <= 0.05, one
+    assert one["error_share"] <= 0.06, one
     played = stats["duration_s"] - max(0.0, first_last["first"] - 0.1)
     assert abs(stats["wall_s"] - played) <= 0.03 * played + 0.05, (stats, played)
     assert "written b: ok" in replay.inner_text("#events")

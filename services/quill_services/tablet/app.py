@@ -126,7 +126,11 @@ def build_app(bridge: Bridge, options: TabletOptions) -> Starlette:
         WebSocketRoute("/ws", ws),
         Mount("/static", StaticFiles(directory=STATIC), name="static"),
     ]
-    study = study_routes(options.study_dir or Path("study"))
+    try:
+        study = study_routes(options.study_dir or Path("study"))
+    except (OSError, ValueError) as exc:  # a study folder that cannot be served: no /study
+        log.warning("study page not mounted: %s", exc)
+        study = []
     if study:
         routes.append(Mount("/study", routes=study))
     return Starlette(routes=routes)

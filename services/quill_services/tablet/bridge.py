@@ -91,7 +91,10 @@ class Connection:
     def push(self, message: Message) -> None:
         """Queue `message` for the client (thread-safe; dropped once the client left)."""
         if not self.closed:
-            self.loop.call_soon_threadsafe(self._put, message.to_json().decode())
+            try:
+                self.loop.call_soon_threadsafe(self._put, message.to_json().decode())
+            except RuntimeError:  # the event loop is gone: the gateway is stopping
+                self.closed = True
 
     def close(self) -> None:
         self.closed = True

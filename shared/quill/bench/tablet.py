@@ -246,18 +246,21 @@ def run(options: BenchOptions) -> Iterator[dict[str, Any]]:
             page.goto(stack.url + "/")
             page.wait_for_function("tablet.hello && tablet.hello.models.length >= 2")
             stack.recorder("rotate")
-            latencies, lost, drawn_total, laid_total = [], 0, 0, 0
+            latencies, motion, letters, lost, drawn_total, laid_total = [], [], [], 0, 0, 0
             for i in range(n):
                 rid = ask(page, "ab"[i % 2], {"slant": 0.5} if i % 3 == 2 else None, seed=i)
                 written = wait_written(page, rid)
                 m = page.evaluate(
                     f"[tablet.metrics.askedAt[{rid!r}], tablet.metrics.firstInkAt[{rid!r}],"
-                    f" tablet.metrics.inkPoints[{rid!r}] || 0]"
+                    f" tablet.metrics.inkPoints[{rid!r}] || 0, tablet.metrics.firstPenAt[{rid!r}],"
+                    f" tablet.metrics.letterAt[{rid!r}]]"
                 )
                 if written is None or m[1] is None:
                     lost += 1
                     continue
                 latencies.append(m[1] - m[0])
+                motion.append(m[3] - m[0])
+                letters.append(m[4] - m[0])
                 drawn_total += m[2]
                 laid_total += written["ink_points"]
                 say(f"letter {i + 1}/{n}: first ink {m[1] - m[0]:.0f} ms")
@@ -275,11 +278,15 @@ def run(options: BenchOptions) -> Iterator[dict[str, Any]]:
                 n=len(latencies),
                 p90=round(float(np.percentile(latencies, 90)), 1) if latencies else None,
                 target=150,
-                note="includes the arm's approach to the sheet in real time (pen down)",
+                letter_p50_ms=round(float(np.median(letters)), 1) if letters else None,
+                first_pen_state_p50_ms=round(float(np.median(motion)), 1) if motion else None,
+                note="click to first ink drawn includes the arm's approach to the sheet, in "
+                "real time; letter: click to the synthesized letter on the page; "
+                "first_pen_state: click to the arm's first state on the page",
             )
             yield row(
                 "lost_events",
-                int(lost + lost_recorded),
+                int(lost + lost_recorded) if latencies else None,
                 "",
                 letters=n,
                 ink_points_laid=laid_total,
@@ -300,9 +307,16 @@ def run(options: BenchOptions) -> Iterator[dict[str, Any]]:
                 page.click("#clear")
                 draw_letter(page, letter["trajectory"]["strokes"])
                 before = page.evaluate("tablet.versions['a'] || 0")
+                answers = page.evaluate("Object.keys(tablet.metrics.answers).length")
                 t0 = time.perf_counter()
                 page.click("#send")
-                page.wait_for_function(f"(tablet.versions['a'] || 0) > {before}", timeout=60_000)
+                page.wait_for_function(
+                    f"Object.keys(tablet.metrics.answers).length > {answers}", timeout=30_000
+                )
+                answer = page.evaluate("Object.values(tablet.metrics.answers).at(-1)")
+                if not answer["accepted"]:
+                    raise RuntimeError(f"the learner refused the correction: {answer['reason']}")
+                page.wait_for_function(f"(tablet.versions['a'] || 0) > {before}", timeout=600_000)
                 seconds.append(time.perf_counter() - t0)
                 say(f"correction -> new version {seconds[-1]:.2f} s")
             yield row(
@@ -329,14 +343,18 @@ def run(options: BenchOptions) -> Iterator[dict[str, Any]]:
             replay.wait_for_function("document.body.dataset.finished === '1'", timeout=600_000)
             stats = replay.evaluate("replay.stats")
             errors = [r["error_share"] for r in stats["letters"]]
+            recorded_errors = [r["recorded_error_share"] for r in stats["letters"]]
             yield row(
                 "replay_duration_error_share",
                 round(max(errors), 4) if errors else float("nan"),
                 "",
                 letters=len(errors),
                 median=round(float(np.median(errors)), 4) if errors else None,
+                vs_recorded_max=round(max(recorded_errors), 4) if errors else None,
                 target=0.02,
-                note="recorded = first to last ink of a letter in the recording's log time",
+                note="worst letter: |page's wall time from its first to last ink - the ink's "
+                "duration in the robot's time| / the latter; vs_recorded: against the "
+                "recording's log times",
             )
     finally:
         shutil.rmtree(work, ignore_errors=True)

@@ -57,9 +57,15 @@ async function load(name) {
   S.duration = msgs.length ? msgs[msgs.length - 1][0] : 0;
   S.letters = {};
   const pts = [];
+  const robot = {}; // write request_id -> ink duration in the robot's own time (its result)
+  for (const [, topic, d] of msgs) {
+    if (topic === "quill/controller/result" && d.ink?.length) {
+      robot[d.request_id] = Math.max(...d.ink.map((s) => s.t[s.t.length - 1])) - Math.min(...d.ink.map((s) => s.t[0]));
+    }
+  }
   for (const [t, topic, d] of msgs) {
     if (topic === "quill/controller/ink") {
-      const L = (S.letters[d.request_id] ||= { first: t, last: t });
+      const L = (S.letters[d.request_id] ||= { first: t, last: t, robot_s: robot[d.request_id] ?? null });
       L.last = t;
       for (let i = 0; i < d.x.length; i++) pts.push([d.x[i], d.y[i]]);
     }
@@ -188,7 +194,15 @@ function finish() {
     .map(([id, L]) => {
       const recorded = L.last - L.first;
       const replayed = ((L.shownLast - L.shownFirst) / 1000) * S.speed;
-      return { id, recorded_s: recorded, replayed_s: replayed, error_share: Math.abs(replayed - recorded) / recorded };
+      const real = L.robot_s ?? recorded;
+      return {
+        id,
+        robot_s: L.robot_s,
+        recorded_s: recorded,
+        replayed_s: replayed,
+        error_share: Math.abs(replayed - real) / real, // against the robot's own time
+        recorded_error_share: Math.abs(replayed - recorded) / recorded,
+      };
     });
   S.stats = { speed: S.speed, wall_s: (performance.now() - S.wallStart) / 1000, duration_s: S.duration, letters: rows };
   document.body.dataset.finished = "1";

@@ -10,7 +10,7 @@ const state = {
   strokes: [], // the child's strokes: {pointer_type, t_ms, x_px, y_px, pressure}
   drawing: null,
   versions: {}, // char -> newest model version seen
-  metrics: { askedAt: {}, firstInkAt: {}, inkPoints: {}, written: {}, answers: {}, models: [], errors: [] },
+  metrics: { askedAt: {}, letterAt: {}, firstPenAt: {}, firstInkAt: {}, inkPoints: {}, written: {}, answers: {}, models: [], errors: [] },
   rows: [],
   sessionId: `tablet-${Date.now().toString(36)}`,
 };
@@ -160,6 +160,7 @@ function onMessage(msg) {
       showVersion();
       break;
     case "quill.tablet.Letter":
+      state.metrics.letterAt[rid] = performance.now();
       if (!entry) break;
       entry.letter = msg;
       entry.row.model.textContent = `v${msg.model_version}`;
@@ -176,6 +177,7 @@ function onMessage(msg) {
       if (state.current === rid) drawInk(entry, msg);
       break;
     case "quill.tablet.Pen":
+      if (rid && !(rid in state.metrics.firstPenAt)) state.metrics.firstPenAt[rid] = performance.now();
       if (entry && state.current === rid) drawPen(entry, msg);
       break;
     case "quill.tablet.Written":
