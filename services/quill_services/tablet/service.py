@@ -9,7 +9,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import signal
 import threading
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 
 import uvicorn
@@ -21,6 +23,24 @@ from quill_services.tablet.options import TabletOptions, resolve
 
 log = logging.getLogger("quill.tablet")
 WORKERS = 32  # blocking Zenoh calls in flight (writes wait for the one arm)
+
+
+class _Server(uvicorn.Server):
+    """uvicorn, stopped by SIGINT/SIGTERM with exit status 0 like the other services (uvicorn
+    itself re-raises the signal once it has shut down, so the process would die by it)."""
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Iterator[None]:
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        stops = (signal.SIGINT, signal.SIGTERM)
+        previous = {s: signal.signal(s, self.handle_exit) for s in stops}
+        try:
+            yield
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
 
 
 def run(options: TabletOptions, settings: Settings | None = None) -> int:
@@ -48,7 +68,7 @@ def run(options: TabletOptions, settings: Settings | None = None) -> int:
         log_level="warning",
         lifespan="on",
     )
-    server = uvicorn.Server(config)
+    server = _Server(config)
     scheme = "https" if options.cert else "http"
 
     def announce() -> None:
