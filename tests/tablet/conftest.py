@@ -36,8 +36,11 @@ def stack(tmp_path_factory, trained_models, uji_v1_dir):
     models = work / "models"
     shutil.copytree(trained_models, models)
     data = uji_subset(uji_v1_dir, work / "uji-ab", "ab")
-    with TabletStack(models, work / "stack", env={"QUILL_DATA": str(data)}) as running:
+    running = TabletStack(models, work / "stack", env={"QUILL_DATA": str(data)}).start()
+    try:
         yield running
+    finally:
+        running.stop(kill=True)  # nothing of theirs is looked at after the tests
 
 
 @pytest.fixture(scope="package")

@@ -18,6 +18,22 @@ SCRIBBLE = """n => {
 }"""
 
 
+STROKES = """k => {
+  const c = document.getElementById('child');
+  const r = c.getBoundingClientRect();
+  let t = 0;
+  for (let s = 0; s < k; s++) {
+    const ev = (type, i) => new PointerEvent(type, {pointerId: 9, pointerType: 'touch',
+      pressure: 0.4, clientX: r.left + 40 + 60 * s + 4 * i, clientY: r.top + 100 + 9 * i,
+      bubbles: true});
+    c.dispatchEvent(ev('pointerdown', 0));
+    for (let i = 1; i < 12; i++) c.dispatchEvent(ev('pointermove', i));
+    c.dispatchEvent(ev('pointerup', 12));
+  }
+  return tablet.strokes.length;
+}"""
+
+
 def _learner_a(stack):
     with stack.client() as client:
         info = client.learner_models().by_char()["a"]
@@ -78,6 +94,14 @@ def test_bad_input_from_the_page_gets_a_clear_message_and_changes_nothing(stack,
     message = page.inner_text("#message")
     assert "nothing sent" in message and "20000" in message and len(message.splitlines()) == 1
 
+    page.click("#clear")  # five strokes where the learner's 'a' has fewer: the learner refuses
+    page.fill("#char", "a")
+    assert page.evaluate(STROKES, 5) == 5
+    page.click("#send")
+    page.wait_for_function("Object.keys(tablet.metrics.answers).length === 1", timeout=20_000)
+    answer = page.inner_text("#answer")
+    assert answer.startswith("Learner refused it (invalid)") and "strokes" in answer, answer
+
     page.click("#clear")
     page.fill("#char", "b")
     page.set_checked("#write", False)
@@ -122,6 +146,7 @@ def test_replay_page_plays_a_recording_made_here_in_real_time(stack, page, chrom
     (first_last,) = letters.values()
     recorded = first_last["last"] - first_last["first"]
     replay.evaluate(f"replay.seek({max(0.0, first_last['first'] - 0.1)})")
+    replay.select_option("#speed", "2")
     replay.click("#play")
     replay.wait_for_function("document.body.dataset.finished === '1'", timeout=60_000)
     stats = replay.evaluate("replay.stats")
@@ -130,8 +155,8 @@ def test_replay_page_plays_a_recording_made_here_in_real_time(stack, page, chrom
     # played in real time (not as fast as possible), as long as the robot took to write it
     assert one["robot_s"] > 0.3 and one["recorded_error_share"] <= 0.05, one
     assert one["error_share"] <= 0.06, one
-    played = stats["duration_s"] - max(0.0, first_last["first"] - 0.1)
-    assert abs(stats["wall_s"] - played) <= 0.03 * played + 0.05, (stats, played)
+    played = (stats["duration_s"] - max(0.0, first_last["first"] - 0.1)) / 2  # at speed 2
+    assert stats["speed"] == 2 and abs(stats["wall_s"] - played) <= 0.03 * played + 0.05, stats
     assert "written b: ok" in replay.inner_text("#events")
     replay.screenshot(path=str(artifacts / "tablet-replay.png"), full_page=True)
     replay.close()

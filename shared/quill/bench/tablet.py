@@ -135,10 +135,11 @@ class TabletStack:
         with urllib.request.urlopen(self.url + path, timeout=10) as res:  # noqa: S310 - loopback
             return json.loads(res.read())
 
-    def stop(self) -> None:
+    def stop(self, kill: bool = False) -> None:
+        """SIGTERM every service (SIGKILL with `kill`), wait for them all."""
         for proc in self.procs.values():
             if proc.poll() is None:
-                proc.terminate()
+                (proc.kill if kill else proc.terminate)()
         for proc in self.procs.values():
             try:
                 proc.wait(20)

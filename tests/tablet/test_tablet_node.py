@@ -100,16 +100,11 @@ def test_a_node_client_asks_and_corrects_with_replies_valid_by_the_schemas(stack
         assert client.learner_models().by_char()["b"].n_demos == before + 1
 
 
-def test_the_gateway_refuses_a_non_loopback_bind_without_tls_and_a_token(tmp_path):
-    proc = subprocess.run(
-        [sys.executable, "-m", "quill_services.tablet", "--host", "0.0.0.0", "--token", "t0k"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines() == [
+def test_the_gateway_refuses_a_non_loopback_bind_without_tls_and_a_token(capsys):
+    from quill_services.tablet.__main__ import main
+
+    assert main(["--host", "0.0.0.0", "--token", "t0k"]) == 2  # before binding anything
+    assert capsys.readouterr().err.strip().splitlines() == [
         "tablet: refusing to listen on 0.0.0.0 without TLS (--cert/--key); "
         "only loopback may go without them"
     ]
