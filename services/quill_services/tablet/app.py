@@ -19,6 +19,7 @@ import json
 import logging
 from pathlib import Path
 
+from quill.errors import QuillError
 from quill.messages.base import MessageError
 from quill.messages.tablet import TabletError
 from starlette.applications import Starlette
@@ -128,7 +129,7 @@ def build_app(bridge: Bridge, options: TabletOptions) -> Starlette:
     ]
     try:
         study = study_routes(options.study_dir or Path("study"))
-    except (OSError, ValueError) as exc:  # a study folder that cannot be served: no /study
+    except (OSError, ValueError, QuillError) as exc:  # a study folder it cannot serve: no /study
         log.warning("study page not mounted: %s", exc)
         study = []
     if study:
