@@ -123,7 +123,7 @@ GRANTS: dict[str, tuple[Grant, ...]] = {
         Grant((QUERYABLE, REPLY), (keys.RECORDER_CONTROL,)),
         *_service("recorder"),
     ),
-    "tablet": (_SENDER,),
+    "tablet": (_SENDER, Grant((PUT,), (keys.STUDY_RESPONSE,)), *_service("tablet")),  # the gateway (quill_services.tablet)
     "dialogue": (_SENDER,),
 }
 

@@ -72,6 +72,12 @@ COMMANDS: dict[str, LazyCommand] = {
     "study": LazyCommand(
         _C + "study", "the paper's Turing-like study: build a questionnaire, analyze the answers"
     ),
+    "schema": LazyCommand(
+        _C + "schema", "JSON Schemas of every message, the Zenoh keys and an AsyncAPI document"
+    ),
+    "tablet": LazyCommand(
+        _C + "tablet", "run the tablet gateway: tutor and replay pages in the browser"
+    ),
     "access": LazyCommand(
         _C + "access", "roles and the router's access control: config, certificates, passwords"
     ),

@@ -74,6 +74,10 @@ ENV_VARS: dict[str, str] = {
     "(`quill keys --name SOURCE`)",
     "QUILL_DEMO_TRUSTED_KEYS": "learner: folder of SOURCE.pub keys; then only demonstrations "
     "signed by their source's key are taken",
+    "QUILL_TABLET_TOKEN": "tablet gateway: the token every page and client must present "
+    "(required beyond loopback)",
+    "QUILL_TABLET_CERT": "tablet gateway: PEM certificate for HTTPS (required beyond loopback)",
+    "QUILL_TABLET_KEY": "tablet gateway: PEM private key matching QUILL_TABLET_CERT",
 }
 
 # Settings whose name (any segment of a `zenoh:` override path too) matches one of these are
@@ -139,6 +143,9 @@ class Settings(BaseModel):
     demo_burst: int = Field(default=30, ge=1, le=1_000_000)
     demo_key: Path | None = None  # client: signs its demonstrations (quill.signing)
     demo_trusted_keys: Path | None = None  # learner: SOURCE.pub per source; None: unsigned ok
+    tablet_token: str | None = None  # tablet gateway (quill_services.tablet)
+    tablet_cert: Path | None = None
+    tablet_key: Path | None = None
     recorder: RecorderSettings = Field(default_factory=RecorderSettings)
     zenoh: dict[str, Any] = Field(default_factory=dict)
 
@@ -208,6 +215,9 @@ def _from_env(env: Mapping[str, str]) -> dict[str, Any]:
         "QUILL_DEMO_BURST": "demo_burst",
         "QUILL_DEMO_KEY": "demo_key",
         "QUILL_DEMO_TRUSTED_KEYS": "demo_trusted_keys",
+        "QUILL_TABLET_TOKEN": "tablet_token",
+        "QUILL_TABLET_CERT": "tablet_cert",
+        "QUILL_TABLET_KEY": "tablet_key",
     }
     out: dict[str, Any] = {field: env[name] for name, field in scalar.items() if env.get(name)}
     for name, field in (("QUILL_CONNECT", "connect"), ("QUILL_LISTEN", "listen")):

@@ -1,1 +1,1 @@
-"""the tablet service: the web gateway between browsers and the bus (tutor, replay, study)."""
+"""the tablet gateway service: tutor and replay pages, a WebSocket bridge to the services."""

@@ -26,6 +26,7 @@ BENCHES = {
     "services": "quill.bench.services",
     "trust": "quill.bench.trust",
     "words": "quill.bench.words",
+    "tablet": "quill.bench.tablet",
     "controller": "quill_services.controller.bench",
     "recorder": "quill_services.recorder.bench",
 }
