@@ -13,6 +13,7 @@ once, on the link it came in by.
 | controller | answer `quill/controller/write` and `.../cancel`; publish state, pen, ink, result |
 | recorder | answer `quill/recorder/control` |
 | tablet, dialogue | send demos; ask `quill/controller/{write,cancel}`, `quill/recorder/control` |
+| tablet | also: announce itself, publish its events and the study's `quill/study/response` |
 | anyone else | read: subscribe to anything, query synthesis and the model listings |
 
 Each service also announces `quill/alive/<name>` and publishes `quill/events/<name>/...` for its
@@ -123,7 +124,8 @@ GRANTS: dict[str, tuple[Grant, ...]] = {
         Grant((QUERYABLE, REPLY), (keys.RECORDER_CONTROL,)),
         *_service("recorder"),
     ),
-    "tablet": (_SENDER, Grant((PUT,), (keys.STUDY_RESPONSE,)), *_service("tablet")),  # the gateway (quill_services.tablet)
+    # the gateway (quill_services.tablet), which also puts the study page's answers
+    "tablet": (_SENDER, Grant((PUT,), (keys.STUDY_RESPONSE,)), *_service("tablet")),
     "dialogue": (_SENDER,),
 }
 
