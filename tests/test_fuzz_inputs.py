@@ -28,7 +28,7 @@ FUZZ = settings(
 )
 
 UJI_V1 = """.LEXICON "a" "b"
-.SEGMENT CHARACTER 1 ? "a"
+.SEGMENT CHARACTER 0-1 ? "a"
 .PEN_DOWN
  100 200
  110 210

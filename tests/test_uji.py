@@ -108,3 +108,38 @@ def test_uji_v1_skips_bad_samples_and_keeps_good(tmp_path):
     assert res.skip_counts() == Counter({"empty_segment": 1, "too_few_points": 1})
     assert res.samples[0].writer == "uji-w42"
     assert [k.line for k in res.skipped] == [15, 18]
+
+
+def test_v1_letters_take_the_strokes_their_segment_names(tmp_path, uji_v1_dir):
+    """A file whose other segments were removed (the pen data stays) gives each kept letter its
+    own strokes, not every stroke that follows; a segment naming strokes the file lacks is
+    skipped with the reason."""
+    import re
+
+    from quill.datasets.uji import load_uji_v1
+
+    src = uji_v1_dir / "UJIpenchars-w01"
+    full = {s.sample_id.split(":")[0] + s.char: s for s in load_uji_v1(src).samples}
+    lines = src.read_text().splitlines()
+    kept = [
+        ln
+        for ln in lines
+        if not (m := re.match(r'^\.SEGMENT CHARACTER \S+ \? "(.)"', ln)) or m.group(1) in "bk"
+    ]
+    subset = tmp_path / "UJIpenchars-w01"
+    subset.write_text("\n".join(kept) + "\n")
+    got = load_uji_v1(subset)
+    assert sorted(s.char for s in got.samples) == ["b", "b", "k", "k"]
+    for s in got.samples:
+        same = [f for f in load_uji_v1(src).samples if f.char == s.char]
+        assert any(
+            len(f.strokes) == len(s.strokes) and np.array_equal(f.strokes[0].x, s.strokes[0].x)
+            for f in same
+        )
+    assert {len(s.strokes) for s in got.samples if s.char == "k"} <= {1, 2, 3}
+    bad = tmp_path / "bad" / "UJIpenchars-w01"
+    bad.parent.mkdir()
+    bad.write_text(subset.read_text().replace('CHARACTER 1 ? "b"', 'CHARACTER 9000 ? "b"', 1))
+    skipped = load_uji_v1(bad).skipped
+    assert [k.reason for k in skipped] == ["bad_delineation"] and "9000" in skipped[0].detail
+    assert full  # the whole file still parses

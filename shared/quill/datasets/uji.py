@@ -1,5 +1,11 @@
 """UJI Pen Characters loaders: v1 (UNIPEN-like `.SEGMENT` files) and v2 (`ujipenchars2.txt`).
 
+A v1 `.SEGMENT CHARACTER 9-10 ? "j"` line names its strokes by index (UNIPEN's
+delineation: the file's pen-down components counted from 0; `a-b` ranges, `,` lists): the
+letter is those strokes, wherever they stand in the file, so a file whose other segments
+were removed still gives each letter its own strokes, and a segment naming strokes the file
+does not have is skipped (`bad_delineation`), never filled with the strokes that follow.
+
 UJI states neither a sampling rate nor a resolution. We keep `t=None` (untimed) and convert tablet
 units with UJI_MM_PER_UNIT (assumed 0.01 mm: letters then measure 5-13 mm, as handwriting does).
 Tablet y grows downward; we flip it so y points up.
@@ -64,13 +70,29 @@ def is_uji_v1(path: Path) -> bool:
     return head.startswith(".LEXICON") and ".INCLUDE" not in head
 
 
+def _delineation(spec: str) -> list[int] | None:
+    """Stroke indices of a delineation such as `7`, `9-10` or `0-1,4`; None if malformed."""
+    out: list[int] = []
+    for part in spec.split(","):
+        m = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
+        if not m:
+            return None
+        a, b = int(m.group(1)), int(m.group(2) or m.group(1))
+        if b < a or b - a > 1000:
+            return None
+        out.extend(range(a, b + 1))
+    return out
+
+
 def load_uji_v1(path: Path) -> LoadResult:
-    """Parse one UJI v1 writer file (`UJIpenchars-wNN`)."""
+    """Parse one UJI v1 writer file (`UJIpenchars-wNN`); letters take the strokes their
+    segment names (module docstring)."""
     out = LoadResult()
     m = re.search(r"w(\d+)$", path.name)
     writer = f"uji-w{m.group(1)}" if m else f"uji-{path.name}"
-    char, start, strokes, cur = None, 0, [], None
-    down_at, lineno = 0, 0
+    segments: list[tuple[str, int, str]] = []  # char, line, delineation
+    strokes: list[list[tuple[float, float]]] = []  # every pen-down component, in file order
+    cur, down_at, lineno = None, 0, 0
     with open(path, errors="replace") as fh:
         for lineno, raw in enumerate(fh, 1):  # noqa: B007 (lineno is used after the loop)
             line = raw.strip()
@@ -81,15 +103,11 @@ def load_uji_v1(path: Path) -> LoadResult:
                     raise DataFormatError(
                         path, lineno, f"the stroke begun at line {down_at} has no .PEN_UP"
                     )
-                if char is not None:
-                    _finish(out, path, start, char, writer, f"{writer}:{start}", strokes)
                 seg = _SEGMENT.match(line)
                 if not seg:
                     raise DataFormatError(path, lineno, f"malformed .SEGMENT line: {line!r}")
-                char, start, strokes, cur = seg.group(2), lineno, [], None
+                segments.append((seg.group(2), lineno, seg.group(1)))
             elif line.startswith(".PEN_DOWN"):
-                if char is None:
-                    raise DataFormatError(path, lineno, ".PEN_DOWN before any .SEGMENT")
                 if cur is not None:
                     raise DataFormatError(
                         path, lineno, f"the stroke begun at line {down_at} has no .PEN_UP"
@@ -105,14 +123,19 @@ def load_uji_v1(path: Path) -> LoadResult:
                 if not pt:
                     raise DataFormatError(path, lineno, f"expected 'x y' coordinates, got {line!r}")
                 cur.append((float(pt.group(1)), float(pt.group(2))))
-            elif char is not None and not line.startswith("//"):
+            elif (segments or strokes) and not line.startswith("//"):
                 raise DataFormatError(path, lineno, f"coordinates outside .PEN_DOWN: {line!r}")
     if cur is not None:  # cut short: a shorter letter must not pass for the real one
         raise DataFormatError(
             path, lineno, f"the file ends inside the stroke begun at line {down_at} (truncated?)"
         )
-    if char is not None:
-        _finish(out, path, start, char, writer, f"{writer}:{start}", strokes)
+    for char, start, spec in segments:
+        idx = _delineation(spec)
+        if idx is None or max(idx) >= len(strokes):
+            detail = f"{char!r} names strokes {spec}; the file has {len(strokes)}"
+            out.skipped.append(Skip(str(path), start, "bad_delineation", detail))
+            continue
+        _finish(out, path, start, char, writer, f"{writer}:{start}", [strokes[i] for i in idx])
     return out
 
 
