@@ -13,7 +13,7 @@ from sklearn.base import BaseEstimator, DensityMixin
 from sklearn.mixture import GaussianMixture
 from sklearn.utils.validation import check_is_fitted
 
-from quill.gaussian import LowRankGaussian
+from quill.gaussian import LeafMixture, LowRankGaussian
 
 __all__ = ["BICGaussianMixture", "SingleGaussian"]
 
@@ -52,6 +52,23 @@ class SingleGaussian(DensityMixin, BaseEstimator):
     def leaf_of_(self) -> None:
         """No partitions: one leaf of everything (quill.estimator.MemberDensity)."""
         return None
+
+    @property
+    def mixture_(self) -> LeafMixture:
+        """The one leaf without the data (what a snapshot keeps)."""
+        check_is_fitted(self, "gaussian_")
+        empty = np.zeros(0, dtype=np.int64)
+        return LeafMixture(
+            [self.gaussian_],
+            np.ones(1),
+            empty,
+            empty,
+            0,
+            len(self.X_),
+            self.reg_covar,
+            self.sample_jitter,
+            self.random_state,
+        )
 
     def score_samples(self, X: np.ndarray) -> np.ndarray:
         check_is_fitted(self, "gaussian_")

@@ -14,17 +14,16 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from sklearn.base import clone
 
 from quill.anchors import Anchors, find_anchors
-from quill.baselines import BICGaussianMixture, SingleGaussian
 from quill.blas import one_blas_thread
-from quill.ensemble import EnsembleIOC
 from quill.estimator import LeafDensity, MemberDensity
-from quill.kinematic_model import StrokeKinematics, fit_kinematics
+from quill.gaussian import LeafMixture
+from quill.kinematic_model import StrokeKinematics, derive, fit_kinematics
 from quill.preprocessing import Prepared, group_by_stroke_count, stroke_points
 
-LAYOUT = "letters/2"  # one joint model per stroke count, with anchors (state["layout"])
+LAYOUT = "letters/2"  # the full state: training letters, partitions, every anchor (train store)
+SERVED_LAYOUT = "letters/3"  # what a snapshot holds: what synthesis draws from, no letters
 MAX_ANCHORS = 160  # anchors per stroke count (a seeded subset of larger groups)
 ANCHOR_SIZE = 3  # members averaged into an anchor's centre (no one person's letter)
 N_NEIGHBOURS = 6  # members whose spread an anchor carries
@@ -35,34 +34,49 @@ OUTLIER_SHARE = 0.1  # least likely members, which anchor nothing
 __all__ = [
     "ESTIMATORS",
     "LAYOUT",
+    "SERVED_LAYOUT",
+    "AnchorDrawn",
+    "estimator_class",
     "CharacterModel",
     "StrokeDraw",
     "letter_vectors",
     "make_estimator",
 ]
 
-ESTIMATORS: dict[str, type[LeafDensity]] = {
-    "ensemble": EnsembleIOC,
-    "single": SingleGaussian,
-    "gmm": BICGaussianMixture,
-}
+ESTIMATORS = ("ensemble", "single", "gmm")
 """The estimators a snapshot can name (state["estimator"])."""
+
+
+def estimator_class(kind: str) -> type[LeafDensity]:
+    """The class of an ESTIMATORS name (imported on first use: scikit-learn takes seconds, and
+    a model loaded from a snapshot draws without it)."""
+    if kind == "ensemble":
+        from quill.ensemble import EnsembleIOC
+
+        return EnsembleIOC
+    if kind == "single":
+        from quill.baselines import SingleGaussian
+
+        return SingleGaussian
+    if kind == "gmm":
+        from quill.baselines import BICGaussianMixture
+
+        return BICGaussianMixture
+    raise ValueError(f"unknown estimator {kind!r}; use one of {', '.join(ESTIMATORS)}")
 
 
 def make_estimator(kind: str, params: Mapping[str, Any] | None = None) -> LeafDensity:
     """An unfitted estimator of `kind` with the parameters it accepts from `params` (the
     others are ignored, so one flat training dict serves every kind)."""
-    if kind not in ESTIMATORS:
-        raise ValueError(f"unknown estimator {kind!r}; use one of {', '.join(ESTIMATORS)}")
-    cls = ESTIMATORS[kind]
+    cls = estimator_class(kind)
     accepted = cls().get_params()
     return cls(**{k: v for k, v in (params or {}).items() if k in accepted})
 
 
 def estimator_kind(estimator: LeafDensity) -> str:
     """The ESTIMATORS name of an estimator's class (what a snapshot records)."""
-    for kind, cls in ESTIMATORS.items():
-        if type(estimator) is cls:
+    for kind in ESTIMATORS:
+        if type(estimator) is estimator_class(kind):
             return kind
     raise ValueError(
         f"a snapshot can hold only the estimators {', '.join(ESTIMATORS)}; "
@@ -136,8 +150,10 @@ class CharacterModel:
 
     def _prototype(self) -> LeafDensity:
         """An unfitted copy of the estimator (a name: that estimator with its defaults)."""
+        from sklearn.base import clone
+
         if isinstance(self.estimator, str):
-            return make_estimator(self.estimator)
+            return make_estimator(self.estimator, getattr(self, "estimator_params_", None))
         if not isinstance(self.estimator, LeafDensity):
             raise TypeError(
                 f"estimator must be a name ({', '.join(ESTIMATORS)}) or a LeafDensity "
@@ -167,6 +183,8 @@ class CharacterModel:
         self.models_: dict[int, LeafDensity] = {}
         self.durations_: dict[int, np.ndarray] = {}
         self.scales_: dict[int, np.ndarray] = {}
+        from sklearn.base import clone
+
         proto = self._prototype()
         for S, g in groups.items():
             est = clone(proto).set_params(random_state=self.random_state)
@@ -260,13 +278,27 @@ class CharacterModel:
                 out[i] = StrokeDraw(list(pts[a]), T[a], int(leaves[a]))
         return out  # type: ignore[return-value]
 
-    def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-        """JSON-able description plus named arrays; from_state() rebuilds the model exactly."""
+    def usable_anchors(self, S: int) -> np.ndarray:
+        """Indices of the anchors of stroke count S that every stroke's kinematics can draw."""
+        kins = [self.kinematics_.get((S, j)) for j in range(S)]
+        if S not in self.anchors_ or any(k is None for k in kins):
+            return np.zeros(0, dtype=int)
+        return np.flatnonzero(np.logical_and.reduce([k.ok for k in kins]))
+
+    def _kind_params(self) -> tuple[str, dict[str, Any]]:
+        """The estimator's ESTIMATORS name and hyper-parameters (without random_state)."""
+        if isinstance(self.estimator, str) and hasattr(self, "estimator_params_"):
+            return self.estimator, dict(self.estimator_params_)
         proto = self._prototype()
-        state: dict[str, Any] = {
-            "layout": LAYOUT,
+        params = proto.get_params()
+        return estimator_kind(proto), {k: v for k, v in params.items() if k != "random_state"}
+
+    def _header(self, layout: str) -> dict[str, Any]:
+        kind, params = self._kind_params()
+        return {
+            "layout": layout,
             "kinematics": bool(self.kinematics_),
-            "estimator": estimator_kind(proto),
+            "estimator": kind,
             "min_group": self.min_group,
             "random_state": self.random_state,
             "anchors": {
@@ -275,11 +307,63 @@ class CharacterModel:
                 "n_neighbours": self.n_neighbours,
                 "radius": self.radius,
             },
-            "params": {k: v for k, v in proto.get_params().items() if k != "random_state"},
+            "params": params,
             "scale_mm": self.scale_mm_,
             "n_train": self.n_train_,
             "groups": [],
         }
+
+    def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """What a snapshot holds (SERVED_LAYOUT): JSON-able description plus named arrays of
+        exactly what synthesis draws from, and no training letter, partition or member index.
+
+        Per stroke count S, one of three `draw` kinds:
+        - "anchors" (S has kinematic anchors): the anchors synthesis can start from (the
+          guard's weight > 0), with their spread factors, durations, sizes and weights, and per
+          stroke their sigma-lognormal parameters and offset; the push-forward and residual
+          are recomputed from these at load (quill.kinematic_model.derive);
+        - "leaves" (ensemble or single Gaussian without anchors): the leaves as
+          quill.gaussian.LeafMixture samples and scores them, and per leaf the duration mean
+          and sd;
+        - "estimator" (the GMM baseline): its fitted weights, means and covariances.
+        from_state() rebuilds a model that draws the same letters (float32 arrays: to ~1e-6).
+        """
+        state = self._header(SERVED_LAYOUT)
+        arrays: dict[str, np.ndarray] = {
+            "stroke_counts": self.stroke_counts_,
+            "stroke_count_probs": self.stroke_count_probs_,
+        }
+        for S, model in sorted(self.models_.items()):
+            group: dict[str, Any] = {"S": S, "params": model.get_params()}
+            arrs: dict[str, np.ndarray] = {}
+            usable = self.usable_anchors(S)
+            if len(usable):
+                anchors = self.anchors_[S]
+                keep = anchors.drawable(usable)
+                group["draw"] = "anchors"
+                arrs.update(anchors.served(keep).arrays())
+                for j in range(S):
+                    kin = self.kinematics_[S, j].served(keep)
+                    arrs.update({f"{j}.{k}": v for k, v in kin.items()})
+            elif hasattr(model, "mixture_"):
+                mixture = model.mixture_
+                group["draw"], group["mixture"] = "leaves", mixture.state()
+                arrs.update(mixture.arrays())
+            else:
+                group["draw"] = "estimator"
+                arrs.update(model.get_state()[1])
+            if group["draw"] != "anchors":
+                mean, sd = self.duration_stats(S)
+                arrs.update(duration_mean=mean, duration_sd=sd)
+            state["groups"].append(group)
+            arrays.update({f"{S}.{k}": v for k, v in arrs.items()})
+        return state, arrays
+
+    def get_full_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """The whole fit (LAYOUT): the training letters, partitions, durations, every anchor
+        and its kinematics. For the learner's own store (quill.train_store), never a
+        snapshot: from_state() rebuilds this model exactly (refitting every leaf)."""
+        state = self._header(LAYOUT)
         arrays: dict[str, np.ndarray] = {
             "stroke_counts": self.stroke_counts_,
             "stroke_count_probs": self.stroke_count_probs_,
@@ -289,6 +373,7 @@ class CharacterModel:
             state["groups"].append({"S": S, "params": params})
             arrays.update({f"{S}.{k}": v for k, v in arrs.items()})
             arrays[f"{S}.durations"] = self.durations_[S]
+            arrays[f"{S}.scales"] = self.scales_[S]
             if S in self.anchors_:
                 arrays.update({f"{S}.{k}": v for k, v in self.anchors_[S].arrays().items()})
             for j in range(S):
@@ -301,44 +386,111 @@ class CharacterModel:
     def from_state(
         cls, char: str, state: dict[str, Any], arrays: dict[str, np.ndarray]
     ) -> CharacterModel:
-        """Inverse of get_state(); raises ValueError/KeyError on inconsistent state."""
-        if state.get("layout") != LAYOUT:
+        """Inverse of get_state() (a snapshot) or get_full_state() (the train store); raises
+        ValueError/KeyError on inconsistent state."""
+        layout = state.get("layout")
+        if layout not in (LAYOUT, SERVED_LAYOUT):
             raise ValueError(
                 "the snapshot is from an older quill (one model per stroke, before whole-letter "
                 "models): retrain it with `quill train`"
             )
         model = cls(
-            make_estimator(state["estimator"], state["params"]),
-            state["min_group"],
-            state["random_state"],
-            **state["anchors"],
+            state["estimator"], state["min_group"], state["random_state"], **state["anchors"]
         )
+        model.estimator_params_ = dict(state["params"])
         model.char_ = char
-        model.stroke_counts_ = arrays["stroke_counts"].astype(int)
-        model.stroke_count_probs_ = arrays["stroke_count_probs"]
+        model.stroke_counts_ = np.asarray(arrays["stroke_counts"]).astype(int)
+        model.stroke_count_probs_ = np.asarray(arrays["stroke_count_probs"], dtype=float)
         if not np.isclose(model.stroke_count_probs_.sum(), 1.0):
             raise ValueError("stroke-count probabilities do not sum to 1")
+        if len(model.stroke_counts_) != len(model.stroke_count_probs_):
+            raise ValueError("stroke counts and their probabilities differ in length")
         model.scale_mm_, model.n_train_ = float(state["scale_mm"]), int(state["n_train"])
-        est = ESTIMATORS[state["estimator"]]
-        model.models_, model.durations_, model.anchors_, model.kinematics_ = {}, {}, {}, {}
+        model.models_, model.durations_, model.scales_ = {}, {}, {}
+        model.anchors_, model.kinematics_ = {}, {}
         model.kinematics = bool(state.get("kinematics", False))
-        for g in state["groups"]:
-            S = int(g["S"])
-            prefix = f"{S}."
-            arrs = {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
-            model.durations_[S] = arrs.pop("durations")
-            anchor = {k: arrs.pop(k) for k in list(arrs) if k.startswith("anchor_")}
-            kin = {k: arrs.pop(k) for k in list(arrs) if k[:1].isdigit()}
-            model.models_[S] = est.from_state(g["params"], arrs)
-            if anchor:
-                model.anchors_[S] = Anchors.from_arrays(anchor)
-            for j in range(S):
-                p = f"{j}."
-                own = {k[len(p) :]: v for k, v in kin.items() if k.startswith(p)}
-                if own:
-                    model.kinematics_[S, j] = StrokeKinematics.from_arrays(own)
+        if layout == SERVED_LAYOUT:
+            model.duration_stats_ = {}
+            for g in state["groups"]:
+                model._served_group(g, arrays)
+        else:
+            for g in state["groups"]:
+                model._full_group(g, arrays)
+            model._set_duration_stats()
         missing = [S for S in model.stroke_counts_.tolist() if S not in model.models_]
         if missing:
             raise ValueError(f"state lacks the models of stroke counts {missing}")
-        model._set_duration_stats()
         return model
+
+    def _served_group(self, g: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+        S = int(g["S"])
+        prefix = f"{S}."
+        arrs = {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
+        draw = g.get("draw")
+        params = g["params"]
+        if draw == "anchors":
+            anchors = Anchors.from_arrays(arrs)
+            if anchors.n_strokes != S or len(anchors) == 0:
+                raise ValueError(f"the anchors of {S} strokes have {anchors.n_strokes}")
+            self.anchors_[S] = anchors
+            for j in range(S):
+                own = {k[len(f"{j}.") :]: v for k, v in arrs.items() if k.startswith(f"{j}.")}
+                self.kinematics_[S, j] = derive(own, anchors.stroke_factor(j))
+            self.models_[S] = AnchorDrawn(float(params["reg_covar"]))
+            return
+        if draw == "leaves":
+            self.models_[S] = LeafMixture.from_arrays(g["mixture"], arrs)
+        elif draw == "estimator":
+            self.models_[S] = estimator_class(self.estimator).from_state(params, arrs)
+        else:
+            raise ValueError(f"unknown draw {draw!r} for {S} strokes")
+        mean = np.asarray(arrs["duration_mean"], dtype=float)
+        sd = np.asarray(arrs["duration_sd"], dtype=float)
+        if mean.shape != sd.shape or mean.ndim != 2 or mean.shape[1] != S:
+            raise ValueError(f"duration arrays of {S} strokes have inconsistent shapes")
+        n_leaves = len(getattr(self.models_[S], "leaves_", ()))
+        if draw == "leaves" and len(mean) not in (1, n_leaves):
+            raise ValueError(f"{len(mean)} duration rows for {n_leaves} leaves")
+        self.duration_stats_[S] = (mean, sd)
+
+    def _full_group(self, g: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+        S = int(g["S"])
+        prefix = f"{S}."
+        arrs = {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
+        self.durations_[S] = np.asarray(arrs.pop("durations"), dtype=float)
+        self.scales_[S] = np.asarray(arrs.pop("scales"), dtype=float)
+        anchor = {k: arrs.pop(k) for k in list(arrs) if k.startswith("anchor_")}
+        kin = {k: arrs.pop(k) for k in list(arrs) if k[:1].isdigit()}
+        arrs = {k: np.asarray(v) for k, v in arrs.items()}
+        self.models_[S] = estimator_class(self.estimator).from_state(g["params"], arrs)
+        if anchor:
+            self.anchors_[S] = Anchors.from_arrays(anchor)
+        for j in range(S):
+            p = f"{j}."
+            own = {k[len(p) :]: np.asarray(v) for k, v in kin.items() if k.startswith(p)}
+            if own:
+                self.kinematics_[S, j] = StrokeKinematics.from_arrays(own)
+
+
+class AnchorDrawn:
+    """The density of a stroke count that a snapshot draws from anchors only: its ridge (for
+    the synthesized covariances). Its leaves, and so its cost, stay with the learner
+    (quill.train_store); scoring or drawing in position space raises a ValueError."""
+
+    def __init__(self, reg_covar: float) -> None:
+        self.reg_covar = reg_covar
+
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
+        return {"reg_covar": self.reg_covar}
+
+    def _no(self, what: str) -> ValueError:
+        return ValueError(
+            f"a model loaded from a snapshot draws this stroke count from its anchors and "
+            f"cannot {what}; load the learner's full model (quill.train_store) for that"
+        )
+
+    def score_samples(self, X: np.ndarray) -> np.ndarray:
+        raise self._no("score letters")
+
+    def sample(self, n_samples: int = 1, random_state: Any = None):
+        raise self._no("draw in position space")

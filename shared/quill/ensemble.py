@@ -17,7 +17,7 @@ from scipy.special import logsumexp
 from sklearn.base import BaseEstimator, DensityMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from quill.gaussian import LowRankGaussian
+from quill.gaussian import LeafMixture, LowRankGaussian
 from quill.partition import partition
 
 __all__ = ["EnsembleIOC"]
@@ -106,7 +106,24 @@ class EnsembleIOC(DensityMixin, BaseEstimator):
         self.leaf_weights_ = np.asarray(weights)
         prior = LowRankGaussian.fit(X).factor if self.shrinkage > 0 else None
         self.leaves_ = [LowRankGaussian.fit(X[idx], prior, self.shrinkage) for idx in members]
+        self.tree_leaf_, self.tree_end_ = LeafMixture.layout(leaf_of)
         self.n_features_in_ = X.shape[1]
+
+    @property
+    def mixture_(self) -> LeafMixture:
+        """The fitted leaves without the data: what a snapshot keeps to sample and score."""
+        check_is_fitted(self, "leaves_")
+        return LeafMixture(
+            self.leaves_,
+            self.leaf_weights_,
+            self.tree_leaf_,
+            self.tree_end_,
+            self.leaf_of_.shape[1],
+            self.leaf_of_.shape[0],
+            self.reg_covar,
+            self.sample_jitter,
+            self.random_state,
+        )
 
     def component_logpdf(self, X: np.ndarray) -> np.ndarray:
         """(n, L) log N(X; mu_k, Sigma_k + lam I) for every distinct leaf."""
@@ -127,22 +144,13 @@ class EnsembleIOC(DensityMixin, BaseEstimator):
         return -self.score_samples(X)
 
     def sample_leaves(self, n: int, random_state: Any = None) -> np.ndarray:
-        """Leaf indices drawn as Eq. 4 implies: tree m uniform, then leaf k with |D_k|/|D|."""
-        check_is_fitted(self, "leaves_")
-        rng = np.random.default_rng(random_state)
-        trees = rng.integers(self.leaf_of_.shape[1], size=n)
-        members = rng.integers(self.leaf_of_.shape[0], size=n)
-        return self.leaf_of_[members, trees]
+        """Leaf indices drawn as Eq. 4 implies: tree m uniform, then leaf k with |D_k|/|D|
+        (a slot of the tree uniform, the leaf that holds it; quill.gaussian.LeafMixture)."""
+        return self.mixture_.sample_leaves(n, np.random.default_rng(random_state))
 
     def sample(self, n_samples: int = 1, random_state: Any = None):
         """(X, leaf) with X drawn from the chosen leaf's Gaussian in its data span."""
-        rng = np.random.default_rng(random_state)
-        leaves = self.sample_leaves(n_samples, rng)
-        X = np.empty((n_samples, self.n_features_in_))
-        for k in np.unique(leaves):
-            sel = leaves == k
-            X[sel] = self.leaves_[k].sample(int(sel.sum()), rng, jitter=self.sample_jitter)
-        return X, leaves
+        return self.mixture_.sample(n_samples, random_state)
 
     def get_state(self) -> tuple[dict, dict[str, np.ndarray]]:
         """Hyper-parameters and the arrays that rebuild the fitted model exactly."""

@@ -20,7 +20,7 @@ if TYPE_CHECKING:
 
     from quill.gaussian import LowRankGaussian
 
-__all__ = ["LeafDensity", "MemberDensity"]
+__all__ = ["GaussianLeaves", "LeafDensity", "MemberDensity"]
 
 
 @runtime_checkable
@@ -53,6 +53,17 @@ class LeafDensity(Protocol):
 
     @classmethod
     def from_state(cls, params: dict[str, Any], arrays: dict[str, np.ndarray]) -> Self: ...
+
+
+@runtime_checkable
+class GaussianLeaves(Protocol):
+    """Anything with Gaussian leaves to draw letters from: a fitted MemberDensity, or the
+    leaves a snapshot keeps (quill.gaussian.LeafMixture). leaves_: one Gaussian per leaf,
+    leaf_weights_ their mixture weights, reg_covar the ridge of their covariances."""
+
+    reg_covar: float
+    leaves_: list[LowRankGaussian]
+    leaf_weights_: np.ndarray
 
 
 @runtime_checkable

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["LOG_2PI", "LowRankGaussian"]
+__all__ = ["LOG_2PI", "LeafMixture", "LowRankGaussian"]
 
 LOG_2PI = float(np.log(2 * np.pi))
 
@@ -77,3 +77,132 @@ class LowRankGaussian:
         if jitter > 0:
             out = out + np.sqrt(jitter) * rng.standard_normal((n, self.dim))
         return out
+
+
+@dataclass(frozen=True)
+class LeafMixture:
+    """The fitted leaves of a density as synthesis and scoring use them, without the data.
+
+    leaves_ (L Gaussians) and leaf_weights_ (L,) are Eq. 4's mixture; a leaf is drawn as
+    EnsembleIOC draws it: a tree m uniform, then a slot u uniform in 0..n_slots - 1, the leaf
+    whose run of tree m's slots holds u (tree_leaf: the leaves of every tree in order,
+    tree_end: the end of each one's run, as m n_slots + cumulative leaf size). With no trees
+    (one leaf of everything, SingleGaussian) every draw is from leaf 0. reg_covar is the
+    ridge of scoring (and of the synthesized covariances), sample_jitter the isotropic variance
+    added when sampling.
+    """
+
+    leaves_: list[LowRankGaussian]
+    leaf_weights_: np.ndarray
+    tree_leaf: np.ndarray
+    tree_end: np.ndarray
+    n_trees: int
+    n_slots: int
+    reg_covar: float
+    sample_jitter: float = 0.0
+    random_state: int | None = None
+
+    @classmethod
+    def layout(cls, leaf_of: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(tree_leaf, tree_end) of a partition: leaf_of (n, M) each member's leaf per tree."""
+        n, M = leaf_of.shape
+        leaf, end = [], []
+        for m in range(M):
+            ids, counts = np.unique(leaf_of[:, m], return_counts=True)
+            leaf.append(ids)
+            end.append(m * n + np.cumsum(counts))
+        return np.concatenate(leaf), np.concatenate(end)
+
+    def sample_leaves(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """(n,) leaves drawn as Eq. 4 implies (see the class docstring)."""
+        if self.n_trees == 0:
+            return np.zeros(n, dtype=np.int64)
+        trees = rng.integers(self.n_trees, size=n)
+        slots = rng.integers(self.n_slots, size=n)
+        return self.tree_leaf[np.searchsorted(self.tree_end, trees * self.n_slots + slots, "right")]
+
+    def sample(self, n_samples: int = 1, random_state=None) -> tuple[np.ndarray, np.ndarray]:
+        """(X, leaf) with X drawn from the chosen leaf's Gaussian in its data span."""
+        rng = np.random.default_rng(random_state)
+        leaves = self.sample_leaves(n_samples, rng)
+        X = np.empty((n_samples, self.leaves_[0].dim))
+        for k in np.unique(leaves):
+            sel = leaves == k
+            X[sel] = self.leaves_[k].sample(int(sel.sum()), rng, jitter=self.sample_jitter)
+        return X, leaves
+
+    def component_logpdf(self, X: np.ndarray) -> np.ndarray:
+        """(n, L) log N(X; mu_k, Sigma_k + lam I) for every leaf."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        return np.column_stack([g.logpdf(X, self.reg_covar) for g in self.leaves_])
+
+    def score_samples(self, X: np.ndarray) -> np.ndarray:
+        """log of the Eq. 4 mixture density."""
+        from scipy.special import logsumexp
+
+        return logsumexp(self.component_logpdf(X) + np.log(self.leaf_weights_), axis=1)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Means and bases (float32), spreads, ranks, weights and the tree layout."""
+        return {
+            "leaf_mean": np.array([g.mean for g in self.leaves_], dtype=np.float32),
+            "leaf_basis": np.hstack([g.basis for g in self.leaves_]).astype(np.float32),
+            "leaf_spread": np.concatenate([g.spread for g in self.leaves_]),
+            "leaf_rank": np.array([len(g.spread) for g in self.leaves_]),
+            "leaf_weight": self.leaf_weights_,
+            "tree_leaf": self.tree_leaf,
+            "tree_end": self.tree_end,
+        }
+
+    def get_params(self, deep: bool = True) -> dict:
+        return {"reg_covar": self.reg_covar, "sample_jitter": self.sample_jitter}
+
+    def state(self) -> dict:
+        return {
+            "n_trees": self.n_trees,
+            "n_slots": self.n_slots,
+            "reg_covar": self.reg_covar,
+            "sample_jitter": self.sample_jitter,
+        }
+
+    @classmethod
+    def from_arrays(cls, state: dict, a: dict[str, np.ndarray]) -> LeafMixture:
+        mean = np.asarray(a["leaf_mean"], dtype=float)
+        basis = np.asarray(a["leaf_basis"], dtype=float)
+        spread = np.asarray(a["leaf_spread"], dtype=float)
+        rank = np.asarray(a["leaf_rank"]).astype(int)
+        weight = np.asarray(a["leaf_weight"], dtype=float)
+        L = len(mean)
+        tree_leaf = np.asarray(a["tree_leaf"]).astype(np.int64)
+        tree_end = np.asarray(a["tree_end"]).astype(np.int64)
+        n_trees, n_slots = int(state["n_trees"]), int(state["n_slots"])
+        if (
+            L == 0
+            or rank.shape != (L,)
+            or weight.shape != (L,)
+            or rank.min() < 0
+            or basis.shape != (mean.shape[1], rank.sum())
+            or spread.shape != (rank.sum(),)
+            or tree_leaf.shape != tree_end.shape
+            or (len(tree_leaf) and not 0 <= tree_leaf.min() <= tree_leaf.max() < L)
+            or (n_trees and (len(tree_end) == 0 or tree_end[-1] != n_trees * n_slots))
+            or np.any(np.diff(tree_end) <= 0)
+        ):
+            raise ValueError("leaf arrays have inconsistent shapes")
+        cuts = np.cumsum(rank)[:-1]
+        leaves = [
+            LowRankGaussian(mu, U, s)
+            for mu, U, s in zip(
+                mean, np.split(basis, cuts, axis=1), np.split(spread, cuts), strict=True
+            )
+        ]
+        return cls(
+            leaves,
+            weight,
+            tree_leaf,
+            tree_end,
+            n_trees,
+            n_slots,
+            float(state["reg_covar"]),
+            float(state.get("sample_jitter", 0.0)),
+        )

@@ -105,7 +105,7 @@ def vet(
     before = float(np.concatenate(read).mean())
     ruled_out, total, after_num, after_den = 0, 0, 0.0, 0.0
     for S, usable, u, ok in units:
-        A = len(model.anchors_[S].member)
+        A = len(model.anchors_[S])
         share = np.bincount(u, weights=ok, minlength=A) / np.maximum(np.bincount(u, minlength=A), 1)
         weight = np.zeros(A)
         weight[usable] = np.where(share[usable] >= floor, share[usable], 0.0)

@@ -28,12 +28,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from quill.extraction import Fit, extract, refit
 from quill.lognormal import PHASE_GRID, position_jacobian, positions
 from quill.preprocessing import stroke_points
+
+if TYPE_CHECKING:  # extraction (scipy.optimize, scipy.signal) is for fitting, not for loading
+    from quill.extraction import Fit
 
 __all__ = [
     "N_GRID",
@@ -50,6 +53,7 @@ __all__ = [
     "LeafKinematics",
     "fit_leaf",
     "fit_kinematics",
+    "derive",
 ]
 
 N_GRID = len(PHASE_GRID)
@@ -104,6 +108,22 @@ class StrokeKinematics:
                 kin_residual_map=self.residual_map,
             )
         return out
+
+    def served(self, keep: np.ndarray) -> dict[str, np.ndarray]:
+        """The arrays a snapshot holds for the units `keep`: parameters, component counts, SNR
+        and offset (float32); `derive` rebuilds the rest from them and the units' position
+        factors (quill.anchors)."""
+        if self.offset is None:
+            raise ValueError("kinematics without position-space residuals cannot be served")
+        mean = self.mean[keep].astype(np.float32)
+        J = _unit_jacobians(mean.astype(float), self.n_components[keep])
+        return {
+            "kin_rho": _ridge(J.transpose(0, 2, 1) @ J),
+            "kin_mean": mean,
+            "kin_k": self.n_components[keep],
+            "kin_snr": self.snr_db[keep],
+            "kin_offset": self.offset[keep].astype(np.float32),
+        }
 
     @classmethod
     def from_arrays(cls, a: dict[str, np.ndarray]) -> StrokeKinematics:
@@ -180,6 +200,8 @@ def leaf_fits(means: np.ndarray) -> list[Fit]:
     neighbour's parameters (one bounded solve) replaces the full extraction when it reaches
     WARM_ACCEPT_DB; otherwise the leaf is extracted from scratch.
     """
+    from quill.extraction import extract, refit
+
     fits: list[Fit | None] = [None] * len(means)
     done: list[int] = []
     for i in np.argsort(-np.linalg.norm(means - means.mean(0), axis=1))[::-1]:
@@ -223,6 +245,65 @@ def fit_leaf(fit: Fit, factor: np.ndarray, mean: np.ndarray | None = None) -> Le
     offset = mean - g_k.T.reshape(-1)
     res = residual_factor(J, factor, G)
     return LeafKinematics(f, G, fit.n_components, True, fit.snr_db, offset, res)
+
+
+def _unit_jacobians(mean: np.ndarray, ks: np.ndarray) -> np.ndarray:
+    """(A, 200, P) position Jacobians of A units' parameters (A, P) with ks (A,) components
+    each (padded columns 0), from one Jacobian call for all their components."""
+    A, P = mean.shape
+    K = (P - 2) // 6
+    real = np.arange(K) < ks[:, None]  # (A, K)
+    comps = mean[:, 2:].reshape(A, K, 6)[real]
+    cols = position_jacobian(comps, PHASE_GRID)[:, 2:].reshape(2 * N_GRID, len(comps), 6)
+    per = np.zeros((A, K, 2 * N_GRID, 6))
+    per[real] = cols.transpose(1, 0, 2)
+    J = np.zeros((A, 2 * N_GRID, P))
+    J[:, :N_GRID, 0] = 1.0
+    J[:, N_GRID:, 1] = 1.0
+    J[:, :, 2:] = per.transpose(0, 2, 1, 3).reshape(A, 2 * N_GRID, 6 * K)
+    return J
+
+
+def _ridge(JtJ: np.ndarray) -> np.ndarray:
+    """rho of `_push_forward` for a stack of J^T J (A, P, P)."""
+    return JACOBIAN_RIDGE * np.maximum(np.linalg.eigvalsh(JtJ)[:, -1], 1e-12)
+
+
+def derive(a: dict[str, np.ndarray], factors: np.ndarray) -> StrokeKinematics:
+    """The StrokeKinematics of served arrays `a` (`StrokeKinematics.served`: every unit
+    usable) and the units' position factors (A, 200, r): G = J^+ F and the residual
+    F - J S G recomputed as `fit_leaf` computes them, batched over the units."""
+    mean = np.asarray(a["kin_mean"], dtype=float)
+    ks = np.asarray(a["kin_k"]).astype(int)
+    offset = np.asarray(a["kin_offset"], dtype=float)
+    rho = np.asarray(a["kin_rho"], dtype=float)
+    A, P = mean.shape
+    K = (P - 2) // 6
+    F = np.asarray(factors, dtype=float)[:, :, :MAX_FACTOR_RANK]
+    if (P - 2) % 6 or ks.shape != (A,) or rho.shape != (A,) or len(F) != A:
+        raise ValueError("kinematic arrays have inconsistent shapes")
+    if offset.shape != (A, N_GRID, 2) or F.shape[1] != 2 * N_GRID:
+        raise ValueError("kinematic arrays have inconsistent shapes")
+    if A == 0 or ks.min() < 1 or ks.max() > K or not np.all(rho > 0):
+        raise ValueError("kinematic units must have 1..K components and a positive ridge")
+    J = _unit_jacobians(mean, ks)
+    Jt = J.transpose(0, 2, 1)
+    G = np.linalg.solve(Jt @ J + rho[:, None, None] * np.eye(P), Jt @ F)
+    R = F - J @ (timing_scale(K)[:, None] * G)
+    q = min(RESIDUAL_RANK, F.shape[2])
+    U, sv, Vt = np.linalg.svd(R, full_matrices=False)
+    res = U[:, :, :q] * sv[:, None, :q]  # (A, 200, q)
+    res_pts = res.reshape(A, 2, N_GRID, q).transpose(0, 2, 1, 3)
+    return StrokeKinematics(
+        mean,
+        G,
+        ks,
+        np.ones(A, dtype=bool),
+        np.asarray(a["kin_snr"], dtype=float),
+        offset,
+        np.ascontiguousarray(res_pts),
+        np.ascontiguousarray(Vt[:, :q]),
+    )
 
 
 def fit_kinematics(means: np.ndarray, factors: np.ndarray) -> StrokeKinematics:

@@ -11,8 +11,6 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import make_interp_spline
-from scipy.ndimage import gaussian_filter1d
 
 from quill.samples import Sample
 
@@ -76,6 +74,8 @@ def smooth(xy: np.ndarray, sigma: float = SMOOTH_SIGMA) -> np.ndarray:
     """Gaussian filter of sigma samples on x and y separately (reflect mode); <= 3 points kept."""
     if len(xy) <= 3:
         return xy
+    from scipy.ndimage import gaussian_filter1d  # scipy: only when preparing
+
     return gaussian_filter1d(xy, sigma, axis=0, mode="reflect")
 
 
@@ -87,6 +87,8 @@ def resample(xy: np.ndarray, tau: np.ndarray | None = None, n: int = N_POINTS) -
     if tau is None:
         tau = np.linspace(0.0, 1.0, len(xy))
     keep = np.concatenate([[True], np.diff(tau) > 0])  # spline needs strictly rising tau
+    from scipy.interpolate import make_interp_spline  # only when preparing
+
     spline = make_interp_spline(tau[keep], xy[keep], k=3)
     return spline(np.linspace(tau[0], tau[-1], n))
 

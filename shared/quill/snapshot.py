@@ -1,23 +1,28 @@
-"""Model snapshots: a safe, versioned JSON document with base64 numeric arrays (never pickle).
+"""Model snapshots: a small JSON header and raw little-endian arrays in one file (never pickle).
 
-Layout: {"format": "quill.snapshot", "format_version": 1, "char", "version", "created",
-"params", "data_fingerprint", "n_train", "model": {...}, "arrays": {name: {dtype, shape, data}},
-"hash", "signature"}. `hash` is sha256 over the canonical JSON (sorted keys, no spaces) of
-everything but `hash` and `signature`; decode() checks format, version, hash, dtypes and shapes
-before it builds anything.
+Layout (format_version 2): MAGIC (8 bytes), the header length (u32 little-endian), the header
+(canonical JSON: sorted keys, no spaces), then the body: every array's raw little-endian bytes,
+each at an 8-byte aligned offset. The header holds {"format": "quill.snapshot",
+"format_version": 2, "char", "version", "created", "params", "data_fingerprint", "n_train",
+"model": {...}, "arrays": {name: {dtype, shape, offset}}, "body_bytes", "hash", "signature"}.
+`hash` is sha256 over the canonical header without `hash` and `signature`, then the body;
+`decode()` checks it before it reads any array, then the dtypes, shapes and offsets.
 
 `signature` (added by `sign`, optional) is {"alg": "ed25519", "key": key id, "value": base64}
-over the canonical JSON of everything but `signature` (so it covers the hash). The hash alone
-has no key: anyone can recompute it; only the signature says the learner made the snapshot.
-`verify(doc, verifier)` checks it on the parsed document before any field is looked at.
+over the canonical header without `signature` (so it covers the hash), then the body. The hash
+alone has no key: anyone can recompute it; only the signature says the learner made the
+snapshot. `verify(payload, verifier)` checks it before any field is looked at.
+
+Format 1 (JSON with base64 arrays and the training letters themselves) is refused with an
+`old_snapshot` error that says to retrain; nothing of it is read.
 """
 
 from __future__ import annotations
 
-import base64
 import hashlib
 import json
 import os
+import struct
 import tempfile
 import time
 from dataclasses import dataclass
@@ -32,24 +37,33 @@ from quill.signing import ALGORITHM, Signer, Verifier
 __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
+    "MAGIC",
     "MAX_SNAPSHOT_BYTES",
+    "MAX_HEADER_BYTES",
     "SnapshotError",
+    "OldSnapshotError",
     "SignatureError",
     "Snapshot",
     "canonical",
     "data_fingerprint",
     "encode",
+    "split",
+    "join",
+    "seal",
     "sign",
     "is_signed",
     "verify",
-    "parse",
     "decode",
     "write_atomic",
 ]
 
 FORMAT = "quill.snapshot"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+MAGIC = b"QUILLSNP"
 MAX_SNAPSHOT_BYTES = 64 * 1024 * 1024
+MAX_HEADER_BYTES = 4 * 1024 * 1024
+_PREFIX = struct.Struct("<8sI")
+_ALIGN = 8
 _DTYPES = {"<f8", "<f4", "<i8", "<i4", "|b1"}
 
 
@@ -57,6 +71,12 @@ class SnapshotError(QuillError, ValueError):
     """A snapshot is malformed, tampered with, truncated, or of an unknown version."""
 
     code = "bad_snapshot"
+
+
+class OldSnapshotError(SnapshotError):
+    """A snapshot of format 1 (JSON holding the training letters): retrain it."""
+
+    code = "old_snapshot"
 
 
 class SignatureError(SnapshotError):
@@ -79,45 +99,11 @@ class Snapshot:
     arrays: dict[str, np.ndarray]
     hash: str
     signed_by: str = ""  # key id of the signature (not verified by decode; see verify)
+    n_bytes: int = 0  # size of the snapshot file
 
 
 def canonical(obj: Any) -> bytes:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
-
-
-def _encode_array(a: np.ndarray) -> dict[str, Any]:
-    a = np.ascontiguousarray(a)
-    if a.dtype.kind == "f":
-        a = a.astype("<f8")
-    elif a.dtype.kind in "iu":
-        a = a.astype("<i8")
-    elif a.dtype.kind == "b":
-        a = a.astype("|b1")
-    else:
-        raise SnapshotError(f"cannot store arrays of dtype {a.dtype}")
-    return {
-        "dtype": a.dtype.str,
-        "shape": list(a.shape),
-        "data": base64.b64encode(a.tobytes()).decode(),
-    }
-
-
-def _decode_array(name: str, d: Any) -> np.ndarray:
-    if not isinstance(d, dict) or set(d) != {"dtype", "shape", "data"}:
-        raise SnapshotError(f"array {name!r} must have exactly dtype, shape and data")
-    if d["dtype"] not in _DTYPES:
-        raise SnapshotError(f"array {name!r} has unsupported dtype {d['dtype']!r}")
-    shape = d["shape"]
-    if not isinstance(shape, list) or not all(isinstance(s, int) and s >= 0 for s in shape):
-        raise SnapshotError(f"array {name!r} has an invalid shape {shape!r}")
-    try:
-        raw = base64.b64decode(d["data"], validate=True)
-    except (ValueError, TypeError):
-        raise SnapshotError(f"array {name!r} data is not valid base64") from None
-    dtype = np.dtype(d["dtype"])
-    if len(raw) != int(np.prod(shape)) * dtype.itemsize:
-        raise SnapshotError(f"array {name!r}: {len(raw)} bytes do not fit shape {shape}")
-    return np.frombuffer(raw, dtype=dtype).reshape(shape).copy()
 
 
 def data_fingerprint(strokes: list[np.ndarray]) -> str:
@@ -126,6 +112,41 @@ def data_fingerprint(strokes: list[np.ndarray]) -> str:
     for s in strokes:
         h.update(np.ascontiguousarray(s, dtype="<f8").tobytes())
     return h.hexdigest()
+
+
+def _le(a: np.ndarray) -> np.ndarray:
+    """The array as one of the stored dtypes, little-endian and contiguous (float32 stays)."""
+    a = np.asarray(a)
+    if a.dtype.kind == "f":
+        a = a.astype("<f4" if a.dtype.itemsize == 4 else "<f8", copy=False)
+    elif a.dtype.kind in "iu":
+        a = a.astype("<i8", copy=False)
+    elif a.dtype.kind == "b":
+        a = a.astype("|b1", copy=False)
+    else:
+        raise SnapshotError(f"cannot store arrays of dtype {a.dtype}")
+    return np.ascontiguousarray(a)
+
+
+def _canonical_header(header: dict[str, Any], drop: tuple[str, ...]) -> bytes:
+    try:
+        return canonical({k: v for k, v in header.items() if k not in drop})
+    except (ValueError, TypeError) as exc:  # NaN or infinities in a received header
+        raise SnapshotError(f"snapshot header is not canonical JSON: {exc}") from None
+
+
+def _hash(header: dict[str, Any], body: bytes | memoryview) -> str:
+    h = hashlib.sha256(_canonical_header(header, ("hash", "signature")))
+    h.update(body)
+    return h.hexdigest()
+
+
+def join(header: dict[str, Any], body: bytes | memoryview) -> bytes:
+    """Snapshot bytes of a header and its body, as they are (nothing recomputed)."""
+    head = canonical(header)
+    pad = (-(_PREFIX.size + len(head))) % _ALIGN  # the body starts 8-byte aligned
+    head += b" " * pad
+    return _PREFIX.pack(MAGIC, len(head)) + head + bytes(body)
 
 
 def encode(
@@ -138,8 +159,18 @@ def encode(
     arrays: dict[str, np.ndarray],
     created: float | None = None,
 ) -> bytes:
-    """Serialize to bytes (UTF-8 JSON) with the content hash filled in."""
-    doc = {
+    """Serialize to snapshot bytes with the content hash filled in (float32 arrays are kept
+    float32, other floats float64)."""
+    index, chunks, offset = {}, [], 0
+    for name, a in sorted(arrays.items()):
+        a = _le(a)
+        raw = a.tobytes()
+        index[name] = {"dtype": a.dtype.str, "shape": list(a.shape), "offset": offset}
+        pad = (-len(raw)) % _ALIGN
+        chunks.append(raw + b"\0" * pad)
+        offset += len(raw) + pad
+    body = b"".join(chunks)
+    header = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "char": char,
@@ -149,45 +180,92 @@ def encode(
         "data_fingerprint": fingerprint,
         "n_train": n_train,
         "model": model,
-        "arrays": {k: _encode_array(v) for k, v in sorted(arrays.items())},
+        "arrays": index,
+        "body_bytes": len(body),
     }
-    doc["hash"] = hashlib.sha256(canonical(doc)).hexdigest()
-    return canonical(doc)
+    header["hash"] = _hash(header, body)
+    return join(header, body)
 
 
-def _signed_part(doc: dict[str, Any]) -> bytes:
-    return canonical({k: v for k, v in doc.items() if k != "signature"})
+def split(payload: bytes | bytearray | memoryview) -> tuple[dict[str, Any], memoryview]:
+    """(header, body) of snapshot bytes: size, magic and header checked, nothing verified.
+
+    A format 1 snapshot (a JSON document) raises OldSnapshotError."""
+    if len(payload) > MAX_SNAPSHOT_BYTES:
+        raise SnapshotError(f"snapshot of {len(payload)} bytes exceeds {MAX_SNAPSHOT_BYTES}")
+    view = memoryview(payload).cast("B")
+    if bytes(view[:1]) == b"{":
+        raise OldSnapshotError(
+            "an old-format snapshot (format_version 1: JSON holding the training letters), "
+            "which this quill no longer reads; retrain it with `quill train ... --out DIR`"
+        )
+    if len(view) < _PREFIX.size or bytes(view[:8]) != MAGIC:
+        raise SnapshotError(f"not a quill snapshot (it must start with {MAGIC!r})")
+    _, n_head = _PREFIX.unpack_from(view)
+    if n_head > MAX_HEADER_BYTES or _PREFIX.size + n_head > len(view):
+        raise SnapshotError(f"snapshot header of {n_head} bytes does not fit (truncated?)")
+    try:
+        header = json.loads(bytes(view[_PREFIX.size : _PREFIX.size + n_head]))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise SnapshotError(f"snapshot header is not valid JSON: {exc}") from None
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise SnapshotError(f"not a quill snapshot (format must be {FORMAT!r})")
+    if header.get("format_version") != FORMAT_VERSION:
+        raise SnapshotError(
+            f"snapshot format_version {header.get('format_version')!r} is not supported "
+            f"(this build reads {FORMAT_VERSION}); retrain it with `quill train ... --out DIR`"
+        )
+    return header, view[_PREFIX.size + n_head :]
+
+
+def seal(header: dict[str, Any], body: bytes | memoryview) -> bytes:
+    """Snapshot bytes of `header` (changed by the caller) and `body`, hash recomputed,
+    unsigned."""
+    header = {k: v for k, v in header.items() if k not in ("hash", "signature")}
+    header["hash"] = _hash(header, body)
+    return join(header, body)
+
+
+def _signed_part(header: dict[str, Any], body: bytes | memoryview) -> bytes:
+    return _canonical_header(header, ("signature",)) + bytes(body)
 
 
 def sign(payload: bytes, signer: Signer) -> bytes:
     """The snapshot bytes `payload` with the signature of `signer` (replacing any other)."""
     try:
-        doc = json.loads(payload)
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise SnapshotError(f"cannot sign: not a snapshot ({exc})") from None
-    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise SnapshotError(f"cannot sign: not a quill snapshot (format must be {FORMAT!r})")
-    value = signer.sign(_signed_part(doc))
-    doc["signature"] = {"alg": ALGORITHM, "key": signer.key_id, "value": value}
-    return canonical(doc)
+        header, body = split(payload)
+    except SnapshotError as exc:
+        raise SnapshotError(f"cannot sign: {exc}") from None
+    value = signer.sign(_signed_part(header, body))
+    header = {**header, "signature": {"alg": ALGORITHM, "key": signer.key_id, "value": value}}
+    return join(header, body)
 
 
-def is_signed(doc: Any) -> bool:
-    return isinstance(doc, dict) and "signature" in doc
+def is_signed(payload: bytes) -> bool:
+    """Whether snapshot bytes carry a signature (not whether it verifies)."""
+    try:
+        header, _ = split(payload)
+    except SnapshotError:
+        return False
+    return "signature" in header
 
 
-def verify(doc: Any, verifier: Verifier) -> None:
-    """Raise SignatureError unless the parsed snapshot document `doc` carries a signature of
-    `verifier`'s key over its content. Looks at nothing else first."""
-    if not isinstance(doc, dict):
-        raise SignatureError("not a snapshot document; refused unverified")
-    sig = doc.get("signature")
+def verify(payload: bytes, verifier: Verifier) -> None:
+    """Raise SignatureError unless the snapshot bytes carry a signature of `verifier`'s key
+    over their content. Looks at no other field first."""
+    try:
+        header, body = split(payload)
+    except OldSnapshotError:
+        raise
+    except SnapshotError as exc:
+        raise SignatureError(f"not a snapshot ({exc}); refused unverified") from None
+    sig = header.get("signature")
     if sig is None:
         raise SignatureError("snapshot is not signed; only the learner's signed snapshots count")
     if not isinstance(sig, dict) or sig.get("alg") != ALGORITHM:
         raise SignatureError(f"snapshot signature is not an {ALGORITHM} signature")
     value = sig.get("value")
-    if not isinstance(value, str) or not verifier.verify(_signed_part(doc), value):
+    if not isinstance(value, str) or not verifier.verify(_signed_part(header, body), value):
         who = sig.get("key") if isinstance(sig.get("key"), str) else "?"
         raise SignatureError(
             f"snapshot signature (key {who[:16]}) does not verify with the trusted learner key "
@@ -195,36 +273,39 @@ def verify(doc: Any, verifier: Verifier) -> None:
         )
 
 
-def parse(payload: bytes | str) -> Any:
-    """The JSON document of snapshot bytes (size-checked), not yet verified in any way."""
-    if len(payload) > MAX_SNAPSHOT_BYTES:
-        raise SnapshotError(f"snapshot of {len(payload)} bytes exceeds {MAX_SNAPSHOT_BYTES}")
-    try:
-        return json.loads(payload)
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise SnapshotError(f"snapshot is not valid JSON (truncated?): {exc}") from None
+def _array(name: str, d: Any, body: memoryview) -> np.ndarray:
+    if not isinstance(d, dict) or set(d) != {"dtype", "shape", "offset"}:
+        raise SnapshotError(f"array {name!r} must have exactly dtype, shape and offset")
+    if d["dtype"] not in _DTYPES:
+        raise SnapshotError(f"array {name!r} has unsupported dtype {d['dtype']!r}")
+    shape, offset = d["shape"], d["offset"]
+    if not isinstance(shape, list) or not all(
+        isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape
+    ):
+        raise SnapshotError(f"array {name!r} has an invalid shape {shape!r}")
+    if not isinstance(offset, int) or isinstance(offset, bool) or offset < 0 or offset % _ALIGN:
+        raise SnapshotError(f"array {name!r} has an invalid offset {offset!r}")
+    dtype = np.dtype(d["dtype"])
+    n = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    if offset + n > len(body):
+        raise SnapshotError(f"array {name!r}: {n} bytes at {offset} run past the body")
+    return np.frombuffer(body, dtype=dtype, count=n // dtype.itemsize, offset=offset).reshape(shape)
 
 
-def decode(payload: bytes | str, verifier: Verifier | None = None) -> Snapshot:
+def decode(payload: bytes, verifier: Verifier | None = None) -> Snapshot:
     """Parse and check; raises SnapshotError naming what is wrong, never half-loads.
 
     With `verifier`, the signature is checked first (SignatureError if it is missing or not
-    of that key); without, a signature present is kept but not checked.
+    of that key); without, a signature present is kept but not checked. The content hash is
+    checked before any array is read. Arrays are read-only views of `payload`.
     """
-    doc = parse(payload)
     if verifier is not None:
-        verify(doc, verifier)
-    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise SnapshotError(f"not a quill snapshot (format must be {FORMAT!r})")
-    if doc.get("format_version") != FORMAT_VERSION:
-        raise SnapshotError(
-            f"snapshot format_version {doc.get('format_version')!r} is not supported "
-            f"(this build reads {FORMAT_VERSION}); retrain with `quill train`"
-        )
-    signature = doc.pop("signature", None)
+        verify(payload, verifier)
+    header, body = split(payload)
+    signature = header.get("signature")
     signed_by = signature.get("key", "") if isinstance(signature, dict) else ""
-    claimed = doc.pop("hash", None)
-    if claimed != hashlib.sha256(canonical(doc)).hexdigest():
+    claimed = header.get("hash")
+    if claimed != _hash(header, body):
         raise SnapshotError("snapshot hash mismatch: the file was modified or corrupted")
     need = {
         "char": str,
@@ -235,22 +316,26 @@ def decode(payload: bytes | str, verifier: Verifier | None = None) -> Snapshot:
         "n_train": int,
         "model": dict,
         "arrays": dict,
+        "body_bytes": int,
     }
     for key, typ in need.items():
-        if not isinstance(doc.get(key), typ):
+        if not isinstance(header.get(key), typ):
             raise SnapshotError(f"snapshot field {key!r} is missing or of the wrong type")
-    arrays = {k: _decode_array(k, v) for k, v in doc["arrays"].items()}
+    if header["body_bytes"] != len(body):
+        raise SnapshotError(f"snapshot body is {len(body)} bytes, the header says otherwise")
+    arrays = {k: _array(k, v, body) for k, v in header["arrays"].items()}
     return Snapshot(
-        doc["char"],
-        doc["version"],
-        float(doc["created"]),
-        doc["params"],
-        doc["data_fingerprint"],
-        doc["n_train"],
-        doc["model"],
+        header["char"],
+        header["version"],
+        float(header["created"]),
+        header["params"],
+        header["data_fingerprint"],
+        header["n_train"],
+        header["model"],
         arrays,
         claimed,
         signed_by if isinstance(signed_by, str) else "",
+        len(payload),
     )
 
 

@@ -39,7 +39,7 @@ from quill.deformities import (
     linear_map,
     normalize,
 )
-from quill.estimator import LeafDensity, MemberDensity
+from quill.estimator import GaussianLeaves, LeafDensity
 from quill.kinematic_model import StrokeKinematics, timing_scale
 from quill.messages.trajectory import Trajectory
 from quill.placement import place
@@ -312,10 +312,7 @@ def _draw_positions(
 
 def usable_anchors(model: CharacterModel, S: int) -> np.ndarray:
     """Indices of the anchors of stroke count S that every stroke's kinematics can draw."""
-    kins = [model.kinematics_.get((S, j)) for j in range(S)]
-    if S not in model.anchors_ or any(k is None for k in kins):
-        return np.zeros(0, dtype=int)
-    return np.flatnonzero(np.logical_and.reduce([k.ok for k in kins]))
+    return model.usable_anchors(S)
 
 
 def _anchor_units(anchors, usable: np.ndarray, n: int, rng) -> np.ndarray:
@@ -367,7 +364,7 @@ def _leaf_covs(est: LeafDensity, S: int, leaves: np.ndarray) -> np.ndarray:
     """(B, S, 100, 2, 2) marginal x-y covariance of the drawn leaves (+ lam I); models
     without leaves give lam I."""
     out = np.broadcast_to(est.reg_covar * np.eye(2), (len(leaves), S, N_GRID, 2, 2)).copy()
-    if not isinstance(est, MemberDensity):
+    if not isinstance(est, GaussianLeaves):
         return out
     for k in np.unique(leaves).tolist():
         F = est.leaves_[k].factor.reshape(S, 2, N_GRID, -1)  # per stroke: x-block, y-block

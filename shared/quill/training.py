@@ -1,5 +1,8 @@
 """Train one CharacterModel per character from loaded samples, with a progress bar.
 
+Each model becomes a snapshot (what synthesis draws from, quill.model_store) and a training
+store entry (its whole fit with the training letters, quill.train_store), kept apart.
+
 With kinematics and `guard` (the default), the legibility guard (quill.guard) then weighs every
 model's anchors by how a recognizer of the training letters reads them; `reader_items` are
 the letters it learns from (default: all those being trained; pass every loaded letter so it
@@ -14,11 +17,13 @@ from dataclasses import dataclass, field
 
 from rich.progress import Progress
 
+from quill import train_store
 from quill.character_model import CharacterModel
 from quill.guard import READER_PER_CHAR, Guarding, Reader, guard_models
 from quill.model_store import to_bytes
 from quill.preprocessing import Prepared, prepare_all
 from quill.samples import Sample, per_char
+from quill.snapshot import split
 
 __all__ = [
     "DEFAULT_PARAMS",
@@ -46,6 +51,7 @@ DEFAULT_PARAMS = {
 class TrainResult:
     models: dict[str, CharacterModel] = field(default_factory=dict)
     snapshots: dict[str, bytes] = field(default_factory=dict)
+    training: dict[str, bytes] = field(default_factory=dict)  # char -> train store bytes
     failed: dict[str, str] = field(default_factory=dict)  # char -> why
     guard: Guarding | None = None  # what the legibility guard did (None: not asked)
 
@@ -93,7 +99,10 @@ def train_prepared(
             result.guard = guard_models(result.models, readers, params["random_state"], reader)
         bar.advance(task)
     for char, model in result.models.items():
-        result.snapshots[char] = to_bytes(model, version, params, [p.strokes for p in groups[char]])
+        payload = to_bytes(model, version, params, [p.strokes for p in groups[char]])
+        result.snapshots[char] = payload
+        digest = split(payload)[0]["hash"]
+        result.training[char] = train_store.to_bytes(model, groups[char], version, params, digest)
     return result
 
 

@@ -16,7 +16,6 @@ Both take an open zenoh session of the system under test; they start no process 
 
 from __future__ import annotations
 
-import hashlib
 import json
 import threading
 import time
@@ -27,11 +26,12 @@ import zenoh
 
 from quill import keys
 from quill.messages.controller import WriteRequest, WriteResult
-from quill.messages.model import SYNTH_MODELS_KEY, ModelSnapshot, ModelsQuery, ModelsReply
+from quill.messages.model import SYNTH_MODELS_KEY, ModelsQuery, ModelsReply
 from quill.messages.trajectory import Trajectory
 from quill.signing import Signer, generate
-from quill.snapshot import canonical, sign
+from quill.snapshot import join, seal, sign, split
 from quill.transport import RequestError, request, wait_until
+from quill.wire import snapshot_message
 
 __all__ = [
     "DuplicateWrites",
@@ -54,24 +54,19 @@ class ForgedSnapshots:
     unanswered: int = 0  # forgeries no synthesizer reported on within the timeout
 
 
-def _rehash(doc: dict) -> dict:
-    body = {k: v for k, v in doc.items() if k not in ("hash", "signature")}
-    return {**body, "hash": hashlib.sha256(canonical(body)).hexdigest()}
-
-
 def forge(genuine: Mapping[str, bytes], char: str) -> list[bytes]:
-    """Forged snapshot documents (bytes) for `char` from the genuine snapshot files (module
+    """Forged snapshot files (bytes) for `char` from the genuine snapshot files (module
     docstring): relabelled unsigned, relabelled foreign-signed, genuine with a raised version."""
     other = next((c for c in sorted(genuine) if c != char), char)
-    relabelled = _rehash({**json.loads(genuine[other]), "char": char, "version": FORGED_VERSION})
-    unsigned = canonical(relabelled)
+    header, body = split(genuine[other])
+    unsigned = seal({**header, "char": char, "version": FORGED_VERSION}, body)
     foreign = sign(unsigned, Signer(generate()))
-    raised = json.loads(genuine[char])
-    signature = raised.get("signature")
-    raised = _rehash({**raised, "version": FORGED_VERSION})
+    header, body = split(genuine[char])
+    signature = header.get("signature")
+    raised, _ = split(seal({**header, "version": FORGED_VERSION}, body))
     if signature is not None:
         raised["signature"] = signature  # the learner's signature, of another content
-    return [unsigned, foreign, canonical(raised)]
+    return [unsigned, foreign, join(raised, body)]
 
 
 def forged_snapshots_accepted(
@@ -101,7 +96,7 @@ def forged_snapshots_accepted(
     try:
         for char in sorted(genuine):
             for doc in forge(genuine, char):
-                message = ModelSnapshot.of(doc)
+                message = snapshot_message(doc)
                 with lock:
                     forged_hashes.add(message.hash)
                 session.put(keys.model(char), message.to_json())

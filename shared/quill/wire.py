@@ -8,17 +8,18 @@ both, the messages import neither this module nor the model code.
 
 from __future__ import annotations
 
+import base64
 from typing import TYPE_CHECKING
 
 from quill.deformities import Deformity
 from quill.messages.model import ModelInfo, ModelSnapshot
 from quill.messages.synth import DeformSpec
-from quill.snapshot import SnapshotError, canonical
+from quill.snapshot import SnapshotError, split
 
 if TYPE_CHECKING:
     from quill.model_store import LoadedModel
 
-__all__ = ["deform_spec_of", "deformity_of", "load_snapshot", "model_info"]
+__all__ = ["deform_spec_of", "deformity_of", "load_snapshot", "model_info", "snapshot_message"]
 
 
 def deformity_of(spec: DeformSpec) -> Deformity:
@@ -31,16 +32,17 @@ def deform_spec_of(deformity: Deformity) -> DeformSpec:
     return DeformSpec(kind=deformity.kind, amount=float(deformity.amount), target=deformity.target)
 
 
-def load_snapshot(message: ModelSnapshot) -> LoadedModel:
+def load_snapshot(message: ModelSnapshot, payload: bytes | None = None) -> LoadedModel:
     """Verify the content hash and rebuild the model; the header must agree with the document.
+    `payload`: the message's snapshot bytes when the caller has decoded them already.
 
-    Raises SnapshotError (hash, document or header wrong).
+    Raises SnapshotError (hash, document or header wrong), MessageError (not base64).
     """
     # model_store pulls in scikit-learn (seconds); the client imports this module for the
     # deformity conversions above and must not pay for it.
     from quill.model_store import from_bytes
 
-    loaded = from_bytes(canonical(message.snapshot))
+    loaded = from_bytes(message.payload() if payload is None else payload)
     snap = loaded.snapshot
     if (snap.char, snap.version, snap.hash) != (message.char, message.version, message.hash):
         raise SnapshotError(
@@ -48,6 +50,23 @@ def load_snapshot(message: ModelSnapshot) -> LoadedModel:
             f"document is {snap.char!r} v{snap.version} {snap.hash[:12]}"
         )
     return loaded
+
+
+def snapshot_message(payload: bytes) -> ModelSnapshot:
+    """Wrap snapshot bytes (as written by quill.model_store) for the wire: the header fields
+    it names, and the file itself (base64). SnapshotError if it is not a snapshot."""
+    header, _ = split(payload)
+    try:
+        return ModelSnapshot(
+            char=header["char"],
+            version=header["version"],
+            hash=header["hash"],
+            n_train=header["n_train"],
+            created=header["created"],
+            snapshot=base64.b64encode(payload).decode(),
+        )
+    except (KeyError, ValueError) as exc:
+        raise SnapshotError(f"snapshot header cannot go on the wire: {exc}") from None
 
 
 def model_info(loaded: LoadedModel, n_demos: int = 0) -> ModelInfo:

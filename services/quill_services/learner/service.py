@@ -55,7 +55,7 @@ from pathlib import Path
 
 import zenoh
 import zenoh.ext as zext
-from quill import keys
+from quill import keys, train_store
 from quill.config import Settings, load_settings
 from quill.errors import QuillError, one_line
 from quill.guard import READER_PER_CHAR, Reader, fit_reader
@@ -69,14 +69,14 @@ from quill.messages.model import (
     ModelsReply,
     RetrainReport,
 )
-from quill.model_store import LoadedModel, from_bytes, save, snapshot_name
+from quill.model_store import LoadedModel, from_bytes, save, snapshot_name, snapshot_paths
 from quill.preprocessing import prepare_all
 from quill.samples import Sample, per_char
 from quill.signing import Signer, SigningKeyError, learner_key_path
-from quill.snapshot import SnapshotError, is_signed, parse, sign, write_atomic
+from quill.snapshot import OldSnapshotError, SnapshotError, is_signed, sign, write_atomic
 from quill.training import DEFAULT_PARAMS, train_prepared
 from quill.transport import Call, Endpoint, Outcome, ServiceRunner, WorkQueue, serve
-from quill.wire import model_info
+from quill.wire import model_info, snapshot_message
 
 from quill_services.learner.demonstrations import DemoError, DemoStore, check
 from quill_services.learner.options import LearnerOptions
@@ -195,16 +195,16 @@ class LearnerState:
 
 def fit_snapshot(
     char: str, samples: list[Sample], params: dict, version: int, reader: Reader | None = None
-) -> bytes:
+) -> tuple[bytes, bytes]:
     """Train one character's model (guarded by `reader`, see quill.guard) and encode it as
-    snapshot bytes (ValueError if it cannot)."""
+    (snapshot bytes, training store bytes) (ValueError if it cannot)."""
     prepared, _ = prepare_all(s for s in samples if s.char == char)
     if not prepared:
         raise ValueError(f"no usable samples of {char!r}")
     result = train_prepared({char: prepared}, params, version, progress=False, reader=reader)
     if char not in result.snapshots:
         raise ValueError(result.failed.get(char, f"training {char!r} failed"))
-    return result.snapshots[char]
+    return result.snapshots[char], result.training[char]
 
 
 # --- the service -------------------------------------------------------------------------
@@ -228,6 +228,7 @@ class Learner:
         )
         self.state = LearnerState(self.model_dir / STATE_FILE)
         self.models: dict[str, LoadedModel] = {}
+        self.outdated: set[str] = set()  # old-format snapshots found, to be retrained
         self.ready = threading.Event()
         self._pubs: dict[str, zext.AdvancedPublisher] = {}
         self._lock = threading.Lock()
@@ -350,8 +351,12 @@ class Learner:
             raise RuntimeError("the learner's signing key is not loaded (open_storage first)")
         return sign(payload, self.signer)
 
-    def _persist(self, char: str, loaded: LoadedModel, payload: bytes, demos: list[str]) -> None:
-        """Save the snapshot file and the state (OSError if the folder cannot be written)."""
+    def _persist(
+        self, char: str, loaded: LoadedModel, payload: bytes, training: bytes, demos: list[str]
+    ) -> None:
+        """Save the training store entry, the snapshot file and the state (OSError if the
+        folder cannot be written)."""
+        train_store.save(self.model_dir, char, training)
         save(self.model_dir, payload, char)
         self.state.record(char, loaded, demos)
 
@@ -382,7 +387,7 @@ class Learner:
         """Hold `loaded` as the model of `char` and publish it."""
         with self._lock:
             self.models[char] = loaded
-        message = ModelSnapshot.of(payload).to_json()
+        message = snapshot_message(payload).to_json()
         if len(message) > ModelSnapshot.MAX_BYTES:
             log.error("snapshot of %r is %d bytes, over the wire limit", char, len(message))
             return
@@ -396,7 +401,7 @@ class Learner:
         """(model, signed payload, adopted) of one file; SnapshotError/OSError if refused."""
         assert self.signer is not None
         payload = path.read_bytes()
-        adopt = self.adopt_unsigned and not is_signed(parse(payload))
+        adopt = self.adopt_unsigned and not is_signed(payload)
         loaded = from_bytes(payload, None if adopt else self.signer.verifier())
         char = loaded.snapshot.char
         if path.name != snapshot_name(char):
@@ -411,9 +416,16 @@ class Learner:
         return loaded, payload, adopt
 
     def _load_dir(self) -> None:
-        for path in sorted(self.model_dir.glob("char-*.json")):
+        for path in snapshot_paths(self.model_dir):
             try:
                 loaded, payload, adopted = self._load_file(path)
+            except OldSnapshotError:
+                char = chr(int(path.stem.removeprefix("char-"), 16))
+                if path.with_suffix(".snap").exists():
+                    continue  # the old file of a character that has a new snapshot
+                self.outdated.add(char)
+                say(f"{path.name} ({char!r}) is of the old snapshot format: retraining it")
+                continue
             except (OSError, SnapshotError) as exc:
                 code = exc.code if isinstance(exc, QuillError) else "storage_error"
                 self._fault("snapshot", f"skipped {path}: {exc}", code=code)
@@ -431,7 +443,9 @@ class Learner:
         if self.options.chars:
             wanted = dict.fromkeys(self.options.chars)
             return [c for c in wanted if c not in self.models and not c.isspace()]
-        return [] if self.models else self.data.chars()
+        if self.models or self.outdated:
+            return sorted(self.outdated - set(self.models))
+        return self.data.chars()
 
     def _train_missing(self, todo: list[str], stopping: threading.Event) -> int:
         from rich.console import Console
@@ -448,11 +462,12 @@ class Learner:
                 try:
                     samples = self.data.samples(char) + self.store.samples(char)
                     version = self.state.version_floor(char) + 1
-                    payload = self._sign(
-                        fit_snapshot(char, samples, params, version, self.data.reader())
+                    payload, training = fit_snapshot(
+                        char, samples, params, version, self.data.reader()
                     )
+                    payload = self._sign(payload)
                     loaded = from_bytes(payload)
-                    self._persist(char, loaded, payload, self.store.ids(char))
+                    self._persist(char, loaded, payload, training, self.store.ids(char))
                 except (ValueError, RuntimeError) as exc:
                     print(f"{SERVICE}: cannot train {char!r}: {exc}", file=sys.stderr, flush=True)
                 except OSError as exc:
@@ -506,7 +521,7 @@ class Learner:
             raise RetryLater(f"cannot read the demonstrations of {char!r}: {exc}") from None
         try:
             params = dict(current.snapshot.params)
-            payload = fit_snapshot(
+            payload, training = fit_snapshot(
                 char, samples, params, current.snapshot.version + 1, self.data.reader()
             )
             payload = self._sign(payload)
@@ -518,7 +533,7 @@ class Learner:
         if self._closed:
             return
         try:
-            self._persist(char, loaded, payload, ids)
+            self._persist(char, loaded, payload, training, ids)
         except OSError as exc:
             raise RetryLater(
                 f"cannot save the retrained {char!r} v{loaded.snapshot.version} in "

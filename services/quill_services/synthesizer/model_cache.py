@@ -56,14 +56,14 @@ class SnapshotTrust:
                     raise SignatureError(f"trusted key unusable: {exc}") from None
             return self._verifier
 
-    def check(self, doc: object) -> None:
-        """Raise SignatureError unless `doc` (a parsed snapshot document) is trusted."""
+    def check(self, payload: bytes) -> None:
+        """Raise SignatureError unless the snapshot bytes `payload` are trusted."""
         verifier = self.verifier()
         if verifier is not None:
-            verify(doc, verifier)
+            verify(payload, verifier)
         elif not self.insecure:
             where = self.path or "QUILL_SNAPSHOT_TRUSTED_KEY"
-            state = "signed" if is_signed(doc) else "unsigned"
+            state = "signed" if is_signed(payload) else "unsigned"
             raise SignatureError(
                 f"{state} snapshot refused: no trusted learner key ({where} does not exist); "
                 "configure QUILL_SNAPSHOT_TRUSTED_KEY with the learner's learner.pub, or set "
@@ -95,8 +95,8 @@ class ModelCache:
     def offer(self, key: str, payload: bytes) -> SnapshotStatus:
         """Verify and maybe hold the snapshot in `payload` received on `key`."""
         try:
-            message = self._decode(key, payload)  # verifies the signature first
-            loaded = load_snapshot(message)  # SnapshotError unless the content hash matches
+            message, raw = self._decode(key, payload)  # verifies the signature first
+            loaded = load_snapshot(message, raw)  # SnapshotError unless the content hash matches
             char, snap = message.char, loaded.snapshot
             held = self._models.get(char)
             if held is not None and held.snapshot.hash == snap.hash:
@@ -117,14 +117,15 @@ class ModelCache:
             self._models[char] = loaded
         return self._status(char, snap.version, snap.hash, "loaded")
 
-    def _decode(self, key: str, payload: bytes) -> ModelSnapshot:
+    def _decode(self, key: str, payload: bytes) -> tuple[ModelSnapshot, bytes]:
         if len(payload) > ModelSnapshot.MAX_BYTES:
             raise MessageError("too_large", f"snapshot message of {len(payload)} bytes")
         message = ModelSnapshot.from_json(payload)
-        self.trust.check(message.snapshot)  # before the version or any array is looked at
+        raw = message.payload()
+        self.trust.check(raw)  # before the version or any array is looked at
         if _char_of(key) != message.char:
             raise MessageError("wrong_key", f"a snapshot of {message.char!r} arrived on {key}")
-        return message
+        return message, raw
 
     def _status(
         self, char: str, version: int, hash_: str, outcome: str, code: str = "", message: str = ""

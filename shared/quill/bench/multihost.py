@@ -388,14 +388,12 @@ def _forged_snapshot(model_dir: Path, victim: str = "a", source: str = "b") -> b
     """The stored model of `source` relabelled as `victim`, version 999, its hash recomputed
     (the issue's attack: a well-formed snapshot from the wrong peer)."""
     from quill import model_store, snapshot
-    from quill.messages.model import ModelSnapshot
+    from quill.wire import snapshot_message
 
     raw = (Path(model_dir) / model_store.snapshot_name(source)).read_bytes()
-    snap = snapshot.decode(raw)
-    payload = snapshot.encode(
-        victim, 999, snap.params, snap.data_fingerprint, snap.n_train, snap.model, snap.arrays
-    )
-    return ModelSnapshot.of(payload).to_json()
+    header, body = snapshot.split(raw)
+    payload = snapshot.seal({**header, "char": victim, "version": 999}, body)
+    return snapshot_message(payload).to_json()
 
 
 def unauthorized_puts(dep: Deployment, timeout: float = 2.0) -> dict[str, Any]:

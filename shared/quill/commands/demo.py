@@ -17,7 +17,7 @@ import numpy as np
 import typer
 from mcap.reader import make_reader
 
-from quill import keys, model_store
+from quill import keys, model_store, train_store
 from quill.client import QuillClient, new_request_id
 from quill.commands.lazy import command_app
 from quill.commands.options import (
@@ -67,6 +67,7 @@ def _train_missing(samples, chars: str, model_dir: Path) -> None:
             reader_samples=samples,  # every letter teaches the legibility guard
         )
         for char, payload in out.snapshots.items():
+            train_store.save(model_dir, char, out.training[char])
             model_store.save(model_dir, payload, char)
 
 

@@ -9,7 +9,7 @@ from typing import Annotated, Literal
 
 import typer
 
-from quill import model_store
+from quill import model_store, train_store
 from quill.commands.lazy import command_app
 from quill.commands.options import (
     CharsOption,
@@ -28,12 +28,12 @@ from quill.commands.options import (
     refuse_overwrite,
 )
 from quill.commands.output import emit, fail, say, warn
-from quill.datasets import NoDataError, load_paths
 from quill.deformities import KINDS, Deformity, normalize
-from quill.plotting import grid, speed_overlay, trajectory_xy
 from quill.samples import DataFormatError
 from quill.synthesis import draw, synthesize
-from quill.training import select, train
+
+# `quill sample` loads a snapshot and draws: the training stack (scikit-learn, the datasets)
+# and matplotlib are imported by the code that needs them, not by every command of this module.
 
 app = command_app()
 
@@ -70,6 +70,9 @@ def train_command(
     force: ForceOption = False,
 ) -> None:
     """Learn one model per character (all in the data unless --chars) and save snapshots."""
+    from quill.datasets import NoDataError, load_paths
+    from quill.training import select, train
+
     if out.exists() and not out.is_dir():
         fail(f"--out {out}: is a file; give a folder for the model snapshots")
     try:
@@ -96,6 +99,7 @@ def train_command(
     result = train(samples, params, reader_samples=select(res.samples, None, writers))
     try:
         for char, payload in result.snapshots.items():
+            train_store.save(out, char, result.training[char])  # the letters stay here
             model_store.save(out, payload, char)
     except OSError as exc:
         fail(f"--out {out}: cannot write the snapshots ({exc.strerror or exc})")
@@ -120,6 +124,9 @@ def load_model(folder: Path, char: str) -> model_store.LoadedModel:
         fail(str(exc))
     if not folder.is_dir():
         fail(f"--model {folder}: no such folder; train one with `quill train`")
+    old = folder / model_store.old_snapshot_name(char)
+    if not path.exists() and old.exists():
+        path = old  # refused with the message that says how to retrain it
     if not path.exists():
         have, _ = model_store.load_dir(folder)
         fail(
@@ -202,6 +209,8 @@ def _sample_json(lm, char, count, seed, deform, height_mm, out, force) -> None:
 
 
 def _sample_picture(lm, char, count, seed, deform, height_mm, sweep, overlay, out: Path) -> None:
+    from quill.plotting import grid, speed_overlay, trajectory_xy
+
     model, label = lm.model, f"{char!r} v{lm.snapshot.version}"
     try:
         if sweep:

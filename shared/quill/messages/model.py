@@ -1,21 +1,23 @@
 """Model snapshots on `quill/model/<char>`, model listings, and the learner/synthesizer events.
 
-`ModelSnapshot` wraps a `quill.snapshot` document (char, version, hash and the JSON document
-itself); a receiver rebuilds it with `quill.wire.load_snapshot`, which verifies the content hash
-before anything is built.
+`ModelSnapshot` carries a `quill.snapshot` file (binary: a JSON header and raw arrays, base64
+in this JSON message) with its char, version, hash and size; a receiver rebuilds it with
+`quill.wire.load_snapshot`, which verifies the content hash before anything is built, and the
+sender wraps snapshot bytes with `quill.wire.snapshot_message`.
 """
 
 from __future__ import annotations
 
-import json
-from typing import Any, Literal
+import base64
+import binascii
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 # Listing keys (request `ModelsQuery`, reply `ModelsReply`); candidates for quill.keys.
 from quill.keys import LEARNER_MODELS as LEARNER_MODELS_KEY  # noqa: F401 (re-export)
 from quill.keys import SYNTH_MODELS as SYNTH_MODELS_KEY  # noqa: F401 (re-export)
-from quill.messages.base import MAX_SNAPSHOT_MESSAGE_BYTES, Message
+from quill.messages.base import MAX_SNAPSHOT_MESSAGE_BYTES, Message, MessageError
 from quill.messages.synth import check_char
 
 __all__ = [
@@ -34,7 +36,8 @@ HASH_PATTERN = r"^[0-9a-f]{64}$"
 
 
 class ModelSnapshot(Message):
-    """One character's model as published by the learner (document: quill.snapshot format)."""
+    """One character's model as published by the learner (`snapshot`: the snapshot file,
+    base64; quill.snapshot format)."""
 
     SCHEMA = "quill.ModelSnapshot"
     MAX_BYTES = MAX_SNAPSHOT_MESSAGE_BYTES
@@ -43,25 +46,19 @@ class ModelSnapshot(Message):
     hash: str = Field(pattern=HASH_PATTERN)
     n_train: int = Field(ge=0)
     created: float
-    snapshot: dict[str, Any]
+    snapshot: str = Field(max_length=MAX_SNAPSHOT_MESSAGE_BYTES)
 
     @field_validator("char")
     @classmethod
     def _char(cls, value: str) -> str:
         return check_char(value)
 
-    @classmethod
-    def of(cls, payload: bytes) -> ModelSnapshot:
-        """Wrap encoded snapshot bytes (as written by quill.model_store) for the wire."""
-        doc = json.loads(payload)
-        return cls(
-            char=doc["char"],
-            version=doc["version"],
-            hash=doc["hash"],
-            n_train=doc["n_train"],
-            created=doc["created"],
-            snapshot=doc,
-        )
+    def payload(self) -> bytes:
+        """The snapshot file's bytes (MessageError `invalid` if `snapshot` is not base64)."""
+        try:
+            return base64.b64decode(self.snapshot, validate=True)
+        except (binascii.Error, ValueError):
+            raise MessageError("invalid", "snapshot: not valid base64") from None
 
 
 class ModelInfo(BaseModel):
