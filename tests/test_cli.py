@@ -240,11 +240,11 @@ def test_an_existing_out_file_is_refused_without_force(models, tmp_path):
 
 
 def test_train_refuses_to_replace_snapshots_without_force(models, uji_v1_dir):
-    before = {p.name: p.stat().st_mtime_ns for p in models.glob("char-*.json")}
+    before = {p.name: p.stat().st_mtime_ns for p in models.glob("char-*.snap")}
     proc = quill("train", "--data", uji_v1_dir, "--chars", "a", "--out", models, check=False)
-    assert proc.returncode == 2 and "char-0061.json exists" in proc.stderr, proc.stderr
+    assert proc.returncode == 2 and "char-0061.snap exists" in proc.stderr, proc.stderr
     assert "--force" in proc.stderr
-    assert before == {p.name: p.stat().st_mtime_ns for p in models.glob("char-*.json")}
+    assert before == {p.name: p.stat().st_mtime_ns for p in models.glob("char-*.snap")}
 
 
 def test_list_options_take_several_values_after_one_flag():

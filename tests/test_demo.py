@@ -43,4 +43,4 @@ def test_demo_end_to_end(tmp_path, uji_v1_dir):
     assert any(t.startswith("quill/events/synthesizer/") for t in topics)  # queries recorded
     assert any(t.startswith("quill/model/") for t in topics)  # snapshots recorded
     assert len(results) == 4
-    assert len(list((tmp_path / "models").glob("char-*.json"))) == 2
+    assert len(list((tmp_path / "models").glob("char-*.snap"))) == 2

@@ -227,14 +227,14 @@ def test_mcap_reader_refuses_cleanly(tmp_path, data):
 
 
 def test_a_misnamed_snapshot_is_not_served(snapshot_bytes, tmp_path):
-    """`char-0062.json` holding the model of 'a' is refused by name, not served as 'b'."""
+    """`char-0062.snap` holding the model of 'a' is refused by name, not served as 'b'."""
     _write(tmp_path / model_store.snapshot_name("b"), snapshot_bytes)
     models, errors = model_store.load_dir(tmp_path)
     assert models == {} and len(errors) == 1
     (message,) = errors.values()
-    assert "char-0062.json" in message and "'a'" in message and "char-0061.json" in message
+    assert "char-0062.snap" in message and "'a'" in message and "char-0061.snap" in message
     rc, err = _quill("sample", "--model", tmp_path, "--char", "b")
-    assert rc != 0 and "char-0062.json" in err
+    assert rc != 0 and "char-0062.snap" in err
 
 
 # --- the CLI -----------------------------------------------------------------------------

@@ -79,8 +79,10 @@ def test_weights_survive_the_snapshot_and_steer_synthesis(letters, reader):
     guard.vet(model, reader, per_anchor=4)
     items = [p for p in letters if p.char == "a"]
     back = model_store.from_bytes(model_store.to_bytes(model, 1, {}, [p.strokes for p in items]))
-    for S, anchors in model.anchors_.items():
-        np.testing.assert_array_equal(back.model.anchors_[S].weight, anchors.weight)
+    for S, anchors in model.anchors_.items():  # the snapshot keeps the anchors drawn from
+        kept = anchors.weight[anchors.drawable(usable_anchors(model, S))]
+        assert np.all(kept > 0)
+        np.testing.assert_array_equal(back.model.anchors_[S].weight, kept)
     # One anchor left: every letter starts from it (its mm scale is the letter's).
     only = copy.deepcopy(model)
     S = int(only.stroke_counts_[np.argmax(only.stroke_count_probs_)])

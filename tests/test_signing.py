@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import stat
 import subprocess
@@ -24,7 +23,7 @@ from quill.signing import (
     keygen,
     load_private_key,
 )
-from quill.snapshot import SignatureError, SnapshotError, canonical, decode, sign, verify
+from quill.snapshot import SignatureError, SnapshotError, decode, join, seal, sign, split, verify
 
 
 @pytest.fixture(scope="module")
@@ -89,17 +88,18 @@ def test_signed_snapshots_verify_and_nothing_else_does(payload):
         decode(payload, signer.verifier())
     with pytest.raises(SignatureError, match="does not verify"):
         decode(sign(payload, other), signer.verifier())
-    doc = json.loads(signed)  # a field changed and the hash recomputed: the signature fails
-    doc.pop("hash")
-    doc["version"] = 999
-    doc["hash"] = hashlib.sha256(
-        canonical({k: v for k, v in doc.items() if k != "signature"})
-    ).hexdigest()
+    header, body = split(signed)  # a field changed and the hash recomputed: the signature fails
+    rehashed, _ = split(seal({**header, "version": 999}, body))
+    forged = join({**rehashed, "signature": header["signature"]}, body)
     with pytest.raises(SignatureError):
-        verify(doc, signer.verifier())
-    decode(canonical(doc))  # ... while the content hash alone is satisfied
+        verify(forged, signer.verifier())
+    decode(forged)  # ... while the content hash alone is satisfied
+    changed = bytearray(signed)
+    changed[-3] ^= 0x01  # one bit of the arrays: the signature covers them too
+    with pytest.raises(SignatureError, match="does not verify"):
+        verify(bytes(changed), signer.verifier())
     with pytest.raises(SignatureError):
-        verify([1, 2], signer.verifier())
+        verify(b"[1, 2]", signer.verifier())
 
 
 def test_a_file_whose_signature_fails_is_not_loaded(tmp_path, payload):

@@ -290,9 +290,13 @@ def derive(a: dict[str, np.ndarray], factors: np.ndarray) -> StrokeKinematics:
     Jt = J.transpose(0, 2, 1)
     G = np.linalg.solve(Jt @ J + rho[:, None, None] * np.eye(P), Jt @ F)
     R = F - J @ (timing_scale(K)[:, None] * G)
-    q = min(RESIDUAL_RANK, F.shape[2])
-    U, sv, Vt = np.linalg.svd(R, full_matrices=False)
-    res = U[:, :, :q] * sv[:, None, :q]  # (A, 200, q)
+    r = F.shape[2]
+    if r <= RESIDUAL_RANK:  # R itself: what fit_leaf's U_q V_q^T equals when nothing is cut
+        res, res_map = R, np.broadcast_to(np.eye(r), (A, r, r))
+    else:
+        U, sv, Vt = np.linalg.svd(R, full_matrices=False)
+        res, res_map = U[:, :, :RESIDUAL_RANK] * sv[:, None, :RESIDUAL_RANK], Vt[:, :RESIDUAL_RANK]
+    q = res.shape[2]
     res_pts = res.reshape(A, 2, N_GRID, q).transpose(0, 2, 1, 3)
     return StrokeKinematics(
         mean,
@@ -302,7 +306,7 @@ def derive(a: dict[str, np.ndarray], factors: np.ndarray) -> StrokeKinematics:
         np.asarray(a["kin_snr"], dtype=float),
         offset,
         np.ascontiguousarray(res_pts),
-        np.ascontiguousarray(Vt[:, :q]),
+        np.ascontiguousarray(res_map),
     )
 
 

@@ -2,11 +2,13 @@
 
 Layout (format_version 2): MAGIC (8 bytes), the header length (u32 little-endian), the header
 (canonical JSON: sorted keys, no spaces), then the body: every array's raw little-endian bytes,
-each at an 8-byte aligned offset. The header holds {"format": "quill.snapshot",
-"format_version": 2, "char", "version", "created", "params", "data_fingerprint", "n_train",
-"model": {...}, "arrays": {name: {dtype, shape, offset}}, "body_bytes", "hash", "signature"}.
-`hash` is sha256 over the canonical header without `hash` and `signature`, then the body;
-`decode()` checks it before it reads any array, then the dtypes, shapes and offsets.
+each at an 8-byte aligned offset, zstd-compressed (level 3: a quarter smaller). The header
+holds {"format": "quill.snapshot", "format_version": 2, "char", "version", "created",
+"params", "data_fingerprint", "n_train", "model": {...}, "arrays": {name: {dtype, shape,
+offset}}, "compression": "zstd", "body_bytes" (compressed), "raw_bytes", "hash", "signature"}.
+`hash` is sha256 over the canonical header without `hash` and `signature`, then the body as
+stored; `decode()` checks it before it decompresses or reads anything, then the sizes, dtypes,
+shapes and offsets.
 
 `signature` (added by `sign`, optional) is {"alg": "ed25519", "key": key id, "value": base64}
 over the canonical header without `signature` (so it covers the hash), then the body. The hash
@@ -30,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zstandard
 
 from quill.errors import QuillError
 from quill.signing import ALGORITHM, Signer, Verifier
@@ -64,6 +67,7 @@ MAX_SNAPSHOT_BYTES = 64 * 1024 * 1024
 MAX_HEADER_BYTES = 4 * 1024 * 1024
 _PREFIX = struct.Struct("<8sI")
 _ALIGN = 8
+_ZSTD_LEVEL = 3
 _DTYPES = {"<f8", "<f4", "<i8", "<i4", "|b1"}
 
 
@@ -169,7 +173,8 @@ def encode(
         pad = (-len(raw)) % _ALIGN
         chunks.append(raw + b"\0" * pad)
         offset += len(raw) + pad
-    body = b"".join(chunks)
+    raw = b"".join(chunks)
+    body = zstandard.ZstdCompressor(level=_ZSTD_LEVEL).compress(raw)
     header = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -181,7 +186,9 @@ def encode(
         "n_train": n_train,
         "model": model,
         "arrays": index,
+        "compression": "zstd",
         "body_bytes": len(body),
+        "raw_bytes": len(raw),
     }
     header["hash"] = _hash(header, body)
     return join(header, body)
@@ -292,12 +299,29 @@ def _array(name: str, d: Any, body: memoryview) -> np.ndarray:
     return np.frombuffer(body, dtype=dtype, count=n // dtype.itemsize, offset=offset).reshape(shape)
 
 
+def _decompress(header: dict[str, Any], body: memoryview) -> memoryview:
+    """The raw array bytes of a hash-checked body (SnapshotError if they are not what the
+    header says)."""
+    n = header["raw_bytes"]
+    if header.get("compression") != "zstd":
+        raise SnapshotError(f"unknown snapshot compression {header.get('compression')!r}")
+    if not 0 <= n <= 4 * MAX_SNAPSHOT_BYTES:
+        raise SnapshotError(f"snapshot arrays of {n} bytes exceed {4 * MAX_SNAPSHOT_BYTES}")
+    try:
+        raw = zstandard.ZstdDecompressor().decompress(body, max_output_size=n)
+    except zstandard.ZstdError as exc:
+        raise SnapshotError(f"snapshot body does not decompress: {exc}") from None
+    if len(raw) != n:
+        raise SnapshotError(f"snapshot arrays are {len(raw)} bytes, the header says {n}")
+    return memoryview(raw)
+
+
 def decode(payload: bytes, verifier: Verifier | None = None) -> Snapshot:
     """Parse and check; raises SnapshotError naming what is wrong, never half-loads.
 
     With `verifier`, the signature is checked first (SignatureError if it is missing or not
     of that key); without, a signature present is kept but not checked. The content hash is
-    checked before any array is read. Arrays are read-only views of `payload`.
+    checked before anything is decompressed or read. Arrays are read-only.
     """
     if verifier is not None:
         verify(payload, verifier)
@@ -317,13 +341,15 @@ def decode(payload: bytes, verifier: Verifier | None = None) -> Snapshot:
         "model": dict,
         "arrays": dict,
         "body_bytes": int,
+        "raw_bytes": int,
     }
     for key, typ in need.items():
         if not isinstance(header.get(key), typ):
             raise SnapshotError(f"snapshot field {key!r} is missing or of the wrong type")
     if header["body_bytes"] != len(body):
         raise SnapshotError(f"snapshot body is {len(body)} bytes, the header says otherwise")
-    arrays = {k: _array(k, v, body) for k, v in header["arrays"].items()}
+    raw = _decompress(header, body)
+    arrays = {k: _array(k, v, raw) for k, v in header["arrays"].items()}
     return Snapshot(
         header["char"],
         header["version"],

@@ -147,9 +147,10 @@ def _same(reply: SynthReply, local) -> bool:
 
 
 def test_hostile_requests_each_get_an_error_reply(spawn, env, client, model_dir):
-    from quill.messages.model import ModelSnapshot
     from quill.model_store import load_dir, snapshot_name
+    from quill.snapshot import join, split
     from quill.synthesis import synthesize
+    from quill.wire import snapshot_message
 
     events = Events(client.session)
     env = {**env, "QUILL_DEMO_BURST": "100000"}  # every check path here, not the rate limit
@@ -201,9 +202,9 @@ def test_hostile_requests_each_get_an_error_reply(spawn, env, client, model_dir)
 
     # Bad snapshots on quill/model/<char>: refused with an event; the held model stays (the
     # learner signed the file when it adopted it: a changed field breaks the signature).
-    doc = ModelSnapshot.of((model_dir / snapshot_name("a")).read_bytes()).to_dict()
-    doc["snapshot"]["n_train"] += 1
-    session.put(keys.model("a"), json.dumps(doc).encode())
+    header, body = split((model_dir / snapshot_name("a")).read_bytes())
+    changed = join({**header, "n_train": header["n_train"] + 1}, body)
+    session.put(keys.model("a"), snapshot_message(changed).to_json())
     session.put(keys.model("b"), b"\x00not a snapshot")
     snap_key = keys.event("synthesizer", "snapshot_rejected")
     assert wait_until(lambda: len(events.of(snap_key)) >= 2, 20)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import threading
 import time
@@ -101,9 +100,9 @@ def cache(signer):
 
 
 def _wire(payload: bytes, **changes) -> bytes:
-    from quill.messages.model import ModelSnapshot
+    from quill.wire import snapshot_message
 
-    msg = ModelSnapshot.of(payload)
+    msg = snapshot_message(payload)
     return msg.model_copy(update=changes).to_json() if changes else msg.to_json()
 
 
@@ -119,19 +118,17 @@ def _newer(payload: bytes, version: int, signer=None) -> bytes:
 
 
 def test_cache_keeps_the_old_model_when_a_new_one_is_bad(snapshot_bytes, cache, signer):
-    from quill.snapshot import canonical, sign
+    from quill.snapshot import join, sign, split
 
     a = snapshot_bytes["a"]
     assert cache.offer("quill/model/a", _wire(a)).outcome == "loaded"
     held = cache.get("a").snapshot.hash
-    doc = json.loads(_wire(a))
-    doc["snapshot"]["n_train"] += 1  # tampered: the signature no longer matches
-    resigned = json.loads(_wire(a))  # tampered, then signed by the learner: the hash fails
-    resigned["snapshot"]["n_train"] += 1
-    resigned["snapshot"] = json.loads(sign(canonical(resigned["snapshot"]), signer))
+    header, body = split(a)
+    tampered = join({**header, "n_train": header["n_train"] + 1}, body)  # the signature fails
+    resigned = sign(tampered, signer)  # tampered, then signed by the learner: the hash fails
     bad = [
-        (json.dumps(doc).encode(), "bad_signature"),
-        (json.dumps(resigned).encode(), "bad_snapshot"),
+        (_wire(tampered), "bad_signature"),
+        (_wire(resigned), "bad_snapshot"),
         (b"\x00garbage", "bad_json"),
         (b'{"schema": "quill.ModelSnapshot"}', "invalid"),
         (_wire(snapshot_bytes["b"]), "wrong_key"),
@@ -154,15 +151,12 @@ def test_forged_snapshots_are_refused_and_never_shadow_the_real_next_version(
     """Issue 14, defect 1: the model of 'b' as 'a' v999 (hash recomputed) was loaded and made
     the learner's real v2 stale. Unsigned and foreign-signed snapshots are refused now."""
     from quill.signing import Signer, generate
-    from quill.snapshot import canonical
+    from quill.snapshot import seal, split
 
     a, b = snapshot_bytes["a"], snapshot_bytes["b"]
     assert cache.offer("quill/model/a", _wire(a)).outcome == "loaded"
-    as_a = json.loads(_newer(b, 999))  # b's model, relabelled 'a' v999, hash recomputed
-    as_a.pop("hash")
-    as_a["char"] = "a"
-    as_a["hash"] = hashlib.sha256(canonical(as_a)).hexdigest()
-    unsigned = canonical(as_a)
+    header, body = split(_newer(b, 999))  # b's model, relabelled 'a' v999, hash recomputed
+    unsigned = seal({**header, "char": "a"}, body)
     foreign = sign_with(unsigned, Signer(generate()))
     for forged in (unsigned, foreign):
         status = cache.offer("quill/model/a", _wire(forged))

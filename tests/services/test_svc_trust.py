@@ -151,7 +151,7 @@ def test_a_retrain_that_cannot_save_is_reported_and_retried(spawn, env, client):
     client.wait_for_models("ab", timeout=30)
     target = model_dir / snapshot_name("a")
     target.unlink()
-    (target / "in-the-way").mkdir(parents=True)  # saving char-0061.json now fails
+    (target / "in-the-way").mkdir(parents=True)  # saving char-0061.snap now fails
     client.teach("a", _letter(client))
     failed = keys.event("learner", "failed")
     assert wait_until(lambda: len(events.of(failed)) >= 2, 120)

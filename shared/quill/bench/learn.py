@@ -1,18 +1,27 @@
-"""`quill bench learn`: training time, held-out cost against the baselines, sampling time."""
+"""`quill bench learn`: training time, held-out cost against the baselines, sampling time,
+and the snapshot of a UNIPEN 'a': its size, its load time and `quill sample` on it."""
 
 from __future__ import annotations
 
+import os
 import platform
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 from rich.progress import track
 
+from quill import model_store
 from quill.benchmark import BenchOptions, best_time, load_by_source, row
 from quill.character_model import CharacterModel, make_estimator
 from quill.preprocessing import prepare_all, writer_split
-from quill.training import by_char, train_prepared
+from quill.training import DEFAULT_PARAMS, by_char, train, train_prepared
+
+SAMPLE_COUNT = 8  # letters `quill sample` draws for sample_cli_s
 
 
 def _heldout(groups, train_w, test_w, estimators, progress) -> dict[str, dict[str, float]]:
@@ -33,6 +42,44 @@ def _heldout(groups, train_w, test_w, estimators, progress) -> dict[str, dict[st
         if te:
             out[char] = {e: float(-m.score_samples(te).mean()) for e, m in fitted.items()}
     return out
+
+
+def snapshot_figures(unipen: list, progress: bool = True) -> Iterator[dict]:
+    """snapshot_mb, snapshot_load_ms and sample_cli_s of an 'a' trained as `quill train`
+    trains it (kinematics, legibility guard) on every UNIPEN 'a'."""
+    a = [s for s in unipen if s.char == "a"]
+    params = {**DEFAULT_PARAMS, "kinematics": True}
+    if progress:
+        print(f"snapshot: training 'a' on {len(a)} UNIPEN letters ...", file=sys.stderr)
+    t0 = time.perf_counter()
+    result = train(a, params, progress=progress, reader_samples=unipen)
+    t_train = time.perf_counter() - t0
+    payload = result.snapshots["a"]
+    with tempfile.TemporaryDirectory(prefix="quill-bench-snap-") as tmp:
+        path = model_store.save(Path(tmp), payload, "a")
+        load_s = best_time(lambda: model_store.load_file(path), repeat=5)
+        yield row(
+            "snapshot_mb",
+            len(payload) / 1e6,
+            "MB",
+            n_train=result.models["a"].n_train_,
+            training_store_mb=round(len(result.training["a"]) / 1e6, 2),
+            train_s=round(t_train, 1),
+        )
+        yield row("snapshot_load_ms", load_s * 1e3, "ms", n_bytes=len(payload), repeat=5)
+        cmd = [sys.executable, "-m", "quill.cli", "sample", "--model", tmp, "--char", "a"]
+        cmd += ["--count", str(SAMPLE_COUNT)]
+        env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+        walls = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            done = subprocess.run(cmd, capture_output=True, env=env, timeout=600)
+            walls.append(time.perf_counter() - t0)
+            if done.returncode != 0:
+                raise RuntimeError(f"quill sample failed: {done.stderr.decode()[-500:]}")
+        yield row(
+            "sample_cli_s", min(walls), "s", count=SAMPLE_COUNT, runs=[round(w, 2) for w in walls]
+        )
 
 
 def run(args: BenchOptions) -> Iterator[dict]:
@@ -79,6 +126,10 @@ def run(args: BenchOptions) -> Iterator[dict]:
             n=len(res.models),
             n_samples=len(letters),
         )
+
+    # 2b. The snapshot of a UNIPEN 'a': size, load time, `quill sample` as a subprocess.
+    if unipen:
+        yield from snapshot_figures(unipen, progress=not args.json)
 
     # 3. Held-out cost on writers never seen in training (writer split), per character.
     estimators = ["ensemble", "single", "gmm"]
