@@ -4,8 +4,8 @@ On start it loads every snapshot in its model folder and trains the characters i
 the configured data (rich progress on stderr), and those whose snapshot is of the old format
 (format 1, which held the training letters). Beside every snapshot it saves its training store
 entry (quill.train_store: the letters, partitions and provenance, which never go on the bus).
-Each character's snapshot goes out as a `ModelSnapshot` on `quill/model/<char>` through a zenoh.ext AdvancedPublisher with a one-sample
-cache, publisher detection and sequence numbers: an AdvancedSubscriber with history and late
+Each character's snapshot goes out as a `ModelSnapshot` on `quill/model/<char>` through a
+zenoh.ext AdvancedPublisher with a one-sample cache, publisher detection and sequence numbers: an AdvancedSubscriber with history and late
 publisher detection (the synthesizer) gets the latest snapshot of every character whether it
 joins before or after the learner, and per-publisher sequencing means snapshots of different
 characters never shadow one another (with timestamp-only tracking they do).
