@@ -5,10 +5,11 @@ the configured data (rich progress on stderr), and those whose snapshot is of th
 (format 1, which held the training letters). Beside every snapshot it saves its training store
 entry (quill.train_store: the letters, partitions and provenance, which never go on the bus).
 Each character's snapshot goes out as a `ModelSnapshot` on `quill/model/<char>` through a
-zenoh.ext AdvancedPublisher with a one-sample cache, publisher detection and sequence numbers: an AdvancedSubscriber with history and late
-publisher detection (the synthesizer) gets the latest snapshot of every character whether it
-joins before or after the learner, and per-publisher sequencing means snapshots of different
-characters never shadow one another (with timestamp-only tracking they do).
+zenoh.ext AdvancedPublisher with a one-sample cache, publisher detection and sequence numbers:
+an AdvancedSubscriber with history and late publisher detection (the synthesizer) gets the
+latest snapshot of every character whether it joins before or after the learner, and per-
+publisher sequencing means snapshots of different characters never shadow one another (with
+timestamp-only tracking they do).
 
 Demonstrations arrive on `quill/demo/<char>` as a put or a query (`Demonstration` -> `DemoAck`
 or an error reply). A good one is stored with its provenance (demonstrations.py) and the
