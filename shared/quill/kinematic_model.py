@@ -253,14 +253,13 @@ def _unit_jacobians(mean: np.ndarray, ks: np.ndarray) -> np.ndarray:
     A, P = mean.shape
     K = (P - 2) // 6
     real = np.arange(K) < ks[:, None]  # (A, K)
-    comps = mean[:, 2:].reshape(A, K, 6)[real]
-    cols = position_jacobian(comps, PHASE_GRID)[:, 2:].reshape(2 * N_GRID, len(comps), 6)
-    per = np.zeros((A, K, 2 * N_GRID, 6))
-    per[real] = cols.transpose(1, 0, 2)
+    unit, comp = np.nonzero(real)
+    cols = position_jacobian(mean[:, 2:].reshape(A, K, 6)[real], PHASE_GRID)[:, 2:]
     J = np.zeros((A, 2 * N_GRID, P))
     J[:, :N_GRID, 0] = 1.0
     J[:, N_GRID:, 1] = 1.0
-    J[:, :, 2:] = per.transpose(0, 2, 1, 3).reshape(A, 2 * N_GRID, 6 * K)
+    at = 2 + 6 * comp[:, None] + np.arange(6)  # (n, 6): each component's columns in its unit
+    J[unit[:, None], :, at] = cols.reshape(2 * N_GRID, len(unit), 6).transpose(1, 2, 0)
     return J
 
 

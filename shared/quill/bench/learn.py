@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import platform
+import resource
 import subprocess
 import sys
 import tempfile
@@ -58,6 +59,9 @@ def snapshot_figures(unipen: list, progress: bool = True) -> Iterator[dict]:
     with tempfile.TemporaryDirectory(prefix="quill-bench-snap-") as tmp:
         path = model_store.save(Path(tmp), payload, "a")
         load_s = best_time(lambda: model_store.load_file(path), repeat=5)
+        c0 = time.process_time()
+        model_store.load_file(path)
+        load_cpu = time.process_time() - c0
         yield row(
             "snapshot_mb",
             len(payload) / 1e6,
@@ -66,19 +70,35 @@ def snapshot_figures(unipen: list, progress: bool = True) -> Iterator[dict]:
             training_store_mb=round(len(result.training["a"]) / 1e6, 2),
             train_s=round(t_train, 1),
         )
-        yield row("snapshot_load_ms", load_s * 1e3, "ms", n_bytes=len(payload), repeat=5)
+        yield row(
+            "snapshot_load_ms",
+            load_s * 1e3,
+            "ms",
+            n_bytes=len(payload),
+            repeat=5,
+            cpu_ms=round(load_cpu * 1e3, 1),  # machine load inflates wall time, less this
+        )
         cmd = [sys.executable, "-m", "quill.cli", "sample", "--model", tmp, "--char", "a"]
         cmd += ["--count", str(SAMPLE_COUNT)]
         env = {**os.environ, "PYTHONWARNINGS": "ignore"}
-        walls = []
+        walls, cpus = [], []
         for _ in range(3):
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter()
             done = subprocess.run(cmd, capture_output=True, env=env, timeout=600)
             walls.append(time.perf_counter() - t0)
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpus.append(after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime)
             if done.returncode != 0:
                 raise RuntimeError(f"quill sample failed: {done.stderr.decode()[-500:]}")
         yield row(
-            "sample_cli_s", min(walls), "s", count=SAMPLE_COUNT, runs=[round(w, 2) for w in walls]
+            "sample_cli_s",
+            min(walls),
+            "s",
+            count=SAMPLE_COUNT,
+            runs=[round(w, 2) for w in walls],
+            cpu_s=round(min(cpus), 2),
+            load_avg_1min=round(os.getloadavg()[0], 1),
         )
 
 
