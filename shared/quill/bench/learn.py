@@ -1,18 +1,28 @@
-"""`quill bench learn`: training time, held-out cost against the baselines, sampling time."""
+"""`quill bench learn`: training time, held-out cost against the baselines, sampling time,
+and the snapshot of a UNIPEN 'a': its size, its load time and `quill sample` on it."""
 
 from __future__ import annotations
 
+import os
 import platform
+import resource
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 from rich.progress import track
 
+from quill import model_store
 from quill.benchmark import BenchOptions, best_time, load_by_source, row
 from quill.character_model import CharacterModel, make_estimator
 from quill.preprocessing import prepare_all, writer_split
-from quill.training import by_char, train_prepared
+from quill.training import DEFAULT_PARAMS, by_char, train, train_prepared
+
+SAMPLE_COUNT = 8  # letters `quill sample` draws for sample_cli_s
 
 
 def _heldout(groups, train_w, test_w, estimators, progress) -> dict[str, dict[str, float]]:
@@ -33,6 +43,63 @@ def _heldout(groups, train_w, test_w, estimators, progress) -> dict[str, dict[st
         if te:
             out[char] = {e: float(-m.score_samples(te).mean()) for e, m in fitted.items()}
     return out
+
+
+def snapshot_figures(unipen: list, progress: bool = True) -> Iterator[dict]:
+    """snapshot_mb, snapshot_load_ms and sample_cli_s of an 'a' trained as `quill train`
+    trains it (kinematics, legibility guard) on every UNIPEN 'a'."""
+    a = [s for s in unipen if s.char == "a"]
+    params = {**DEFAULT_PARAMS, "kinematics": True}
+    if progress:
+        print(f"snapshot: training 'a' on {len(a)} UNIPEN letters ...", file=sys.stderr)
+    t0 = time.perf_counter()
+    result = train(a, params, progress=progress, reader_samples=unipen)
+    t_train = time.perf_counter() - t0
+    payload = result.snapshots["a"]
+    with tempfile.TemporaryDirectory(prefix="quill-bench-snap-") as tmp:
+        path = model_store.save(Path(tmp), payload, "a")
+        load_s = best_time(lambda: model_store.load_file(path), repeat=5)
+        c0 = time.process_time()
+        model_store.load_file(path)
+        load_cpu = time.process_time() - c0
+        yield row(
+            "snapshot_mb",
+            len(payload) / 1e6,
+            "MB",
+            n_train=result.models["a"].n_train_,
+            training_store_mb=round(len(result.training["a"]) / 1e6, 2),
+            train_s=round(t_train, 1),
+        )
+        yield row(
+            "snapshot_load_ms",
+            load_s * 1e3,
+            "ms",
+            n_bytes=len(payload),
+            repeat=5,
+            cpu_ms=round(load_cpu * 1e3, 1),  # machine load inflates wall time, less this
+        )
+        cmd = [sys.executable, "-m", "quill.cli", "sample", "--model", tmp, "--char", "a"]
+        cmd += ["--count", str(SAMPLE_COUNT)]
+        env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+        walls, cpus = [], []
+        for _ in range(3):
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            t0 = time.perf_counter()
+            done = subprocess.run(cmd, capture_output=True, env=env, timeout=600)
+            walls.append(time.perf_counter() - t0)
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpus.append(after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime)
+            if done.returncode != 0:
+                raise RuntimeError(f"quill sample failed: {done.stderr.decode()[-500:]}")
+        yield row(
+            "sample_cli_s",
+            min(walls),
+            "s",
+            count=SAMPLE_COUNT,
+            runs=[round(w, 2) for w in walls],
+            cpu_s=round(min(cpus), 2),
+            load_avg_1min=round(os.getloadavg()[0], 1),
+        )
 
 
 def run(args: BenchOptions) -> Iterator[dict]:
@@ -79,6 +146,10 @@ def run(args: BenchOptions) -> Iterator[dict]:
             n=len(res.models),
             n_samples=len(letters),
         )
+
+    # 2b. The snapshot of a UNIPEN 'a': size, load time, `quill sample` as a subprocess.
+    if unipen:
+        yield from snapshot_figures(unipen, progress=not args.json)
 
     # 3. Held-out cost on writers never seen in training (writer split), per character.
     estimators = ["ensemble", "single", "gmm"]

@@ -10,7 +10,7 @@ from typing import Annotated, Literal
 import numpy as np
 import typer
 
-from quill import model_store
+from quill import model_store, train_store
 from quill.commands.lazy import command_app
 from quill.commands.options import (
     CharsOption,
@@ -33,14 +33,14 @@ from quill.commands.options import (
     refuse_overwrite,
 )
 from quill.commands.output import emit, fail, say, warn
-from quill.datasets import NoDataError, load_paths
 from quill.deformities import KINDS, Deformity, LetterDeformity, normalize
-from quill.plotting import grid, speed_overlay, trajectory_xy
 from quill.samples import DataFormatError
 from quill.synthesis import draw, synthesize
-from quill.training import select, train
-from quill.word_layout import LayoutError, WordLayout, fit_layout, load_layout, save_layout
+from quill.word_layout import LayoutError, WordLayout, load_layout
 from quill.word_synthesis import MAX_WORD_LETTERS, WordError, WordResult, synthesize_word
+
+# `quill sample` loads a snapshot and draws: the training stack (scikit-learn, the datasets)
+# and matplotlib are imported by the code that needs them, not by every command of this module.
 
 app = command_app()
 
@@ -77,6 +77,9 @@ def train_command(
     force: ForceOption = False,
 ) -> None:
     """Learn one model per character (all in the data unless --chars) and save snapshots."""
+    from quill.datasets import NoDataError, load_paths
+    from quill.training import select, train
+
     if out.exists() and not out.is_dir():
         fail(f"--out {out}: is a file; give a folder for the model snapshots")
     try:
@@ -103,6 +106,7 @@ def train_command(
     result = train(samples, params, reader_samples=select(res.samples, None, writers))
     try:
         for char, payload in result.snapshots.items():
+            train_store.save(out, char, result.training[char])  # the letters stay here
             model_store.save(out, payload, char)
     except OSError as exc:
         fail(f"--out {out}: cannot write the snapshots ({exc.strerror or exc})")
@@ -142,7 +146,7 @@ def layout_command(
     """Learn the word layout (baseline, x-height, letter sizes, spacing, joins) from real
     words and save it beside the snapshots (words-layout.json)."""
     from quill.datasets.unipen_words import default_words_root, load_unipen_words
-    from quill.word_layout import layout_path
+    from quill.word_layout import fit_layout, layout_path, save_layout
 
     root = words or default_words_root()
     refuse_overwrite(layout_path(out), force=force)
@@ -200,6 +204,9 @@ def load_model(folder: Path, char: str) -> model_store.LoadedModel:
         fail(str(exc))
     if not folder.is_dir():
         fail(f"--model {folder}: no such folder; train one with `quill train`")
+    old = folder / model_store.old_snapshot_name(char)
+    if not path.exists() and old.exists():
+        path = old  # refused with the message that says how to retrain it
     if not path.exists():
         have, _ = model_store.load_dir(folder)
         fail(
@@ -277,6 +284,8 @@ def _sample_words(models, layout, word, count, seed, deform, x_height_mm, join, 
     seeds = [seed] if count == 1 else rng.integers(0, 2**62, size=count).tolist()
     results = [word_or_fail(models, layout, word, s, deform, x_height_mm, join) for s in seeds]
     if fmt != "json":
+        from quill.plotting import grid, trajectory_xy
+
         target = (out or Path(f"{word}.{fmt}")).with_suffix(f".{fmt}")
         refuse_overwrite(target, force=force)
         grid([(word, [trajectory_xy(r.word) for r in results])], target, title=f"{word!r}")
@@ -341,6 +350,8 @@ def _sample_json(lm, char, count, seed, deform, height_mm, out, force) -> None:
 
 
 def _sample_picture(lm, char, count, seed, deform, height_mm, sweep, overlay, out: Path) -> None:
+    from quill.plotting import grid, speed_overlay, trajectory_xy
+
     model, label = lm.model, f"{char!r} v{lm.snapshot.version}"
     try:
         if sweep:
