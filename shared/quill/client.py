@@ -11,14 +11,16 @@ service refuses or does not answer. Reads (synthesis, listings) are re-sent whil
 comes; a demonstration is sent once, with a fresh `request_id` (a uuid) the learner uses to
 answer a repeat with its first outcome: it is never re-sent after it reached the learner.
 Settings (mode, endpoints, TLS) come from `quill.config.load_settings()` unless given.
+Synthesis replies come binary (float32 arrays, quill.messages.synth_binary) unless the client
+is made with `encoding="json"`; each point's covariance only with `cov=True`.
 """
 
 from __future__ import annotations
 
 import time
 import uuid
-from collections.abc import Iterable, Mapping, Sequence
-from typing import Any, TypeVar
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 import zenoh
@@ -27,6 +29,7 @@ from pydantic import ValidationError
 from quill import keys
 from quill.config import Settings, load_settings
 from quill.deformities import Deformity, normalize
+from quill.messages import synth_binary
 from quill.messages.base import Message, error_code
 from quill.messages.demo import DemoAck, Demonstration
 from quill.messages.model import (
@@ -104,9 +107,15 @@ def strokes_of(strokes: Trajectory | Sequence[Any]) -> list[StrokeMsg]:
 class QuillClient:
     """A zenoh session and typed calls to the synthesizer and the learner (module doc)."""
 
-    def __init__(self, settings: Settings | None = None, timeout: float = DEFAULT_TIMEOUT_S):
+    def __init__(
+        self,
+        settings: Settings | None = None,
+        timeout: float = DEFAULT_TIMEOUT_S,
+        encoding: Literal["json", "binary"] = "binary",
+    ):
         self.settings = settings or load_settings()
         self.timeout = timeout
+        self.encoding = encoding
         self._session: zenoh.Session | None = None
 
     def __enter__(self) -> QuillClient:
@@ -140,12 +149,19 @@ class QuillClient:
         timeout: float | None,
         *,
         resend: bool = True,
+        decode: Callable[[bytes], M] | None = None,
     ) -> M:
         """`request` within `timeout`: it waits while nothing serves `key` yet (a fresh session
         still connecting, a service starting); `resend` (reads) re-sends after an empty answer,
         without it a request that reached a server is never sent again."""
         return request(
-            self.session, key, message, reply_type, timeout or self.timeout, resend=resend
+            self.session,
+            key,
+            message,
+            reply_type,
+            timeout or self.timeout,
+            resend=resend,
+            decode=decode,
         )
 
     # -- synthesis --
@@ -159,8 +175,10 @@ class QuillClient:
         height_mm: float | None = None,
         speed: float = 1.0,
         timeout: float | None = None,
+        cov: bool = False,
     ) -> SynthReply:
-        """The whole reply (letters, model version and hash, the seed used)."""
+        """The whole reply (letters, model version and hash, the seed used); `cov`: with each
+        point's covariance (the controller's learned stiffness needs it)."""
         try:
             req = SynthRequest(
                 char=char,
@@ -169,12 +187,15 @@ class QuillClient:
                 deform=_deform_specs(deform),
                 height_mm=None if height_mm is None else float(height_mm),
                 speed=float(speed),
+                encoding=self.encoding,
+                cov=cov,
             )
         except ValidationError as exc:  # a limit broken keeps its code (out_of_range, ...)
             raise RequestError(error_code(exc), f"bad synthesis request: {exc}") from None
         except ValueError as exc:
             raise RequestError("invalid", f"bad synthesis request: {exc}") from None
-        return self.call(keys.SYNTH, req, SynthReply, timeout)
+        decode = synth_binary.decode if self.encoding == "binary" else None
+        return self.call(keys.SYNTH, req, SynthReply, timeout, decode=decode)
 
     def synthesize(
         self,
@@ -184,9 +205,10 @@ class QuillClient:
         seed: int | None = None,
         height_mm: float | None = None,
         speed: float = 1.0,
+        cov: bool = False,
     ) -> list[Trajectory]:
         """`count` letters `char` in mm, deformed as asked ({'slant': 0.5} or ['slant=0.5'])."""
-        return self.synth(char, deform, count, seed, height_mm, speed).trajectories
+        return self.synth(char, deform, count, seed, height_mm, speed, cov=cov).trajectories
 
     # -- teaching --
 

@@ -18,6 +18,8 @@ __all__ = [
     "SYNTH_MODELS",
     "LEARNER_MODELS",
     "ALIVE_ALL",
+    "READY_ALL",
+    "LEARNER_PLAN",
     "EVENTS_ALL",
     "CONTROLLER_TOPICS",
     "KeyExprError",
@@ -29,6 +31,8 @@ __all__ = [
     "controller",
     "alive",
     "service_of_alive",
+    "ready",
+    "ready_of",
     "event",
     "validate",
 ]
@@ -40,6 +44,8 @@ RECORDER_CONTROL = f"{ROOT}/recorder/control"
 SYNTH_MODELS = f"{ROOT}/synthesizer/models"
 LEARNER_MODELS = f"{ROOT}/learner/models"
 ALIVE_ALL = f"{ROOT}/alive/*"
+READY_ALL = f"{ROOT}/ready/**"
+LEARNER_PLAN = f"{ROOT}/learner/plan"
 EVENTS_ALL = f"{ROOT}/events/**"
 CONTROLLER_TOPICS = ("write", "state", "pen", "ink", "result")
 
@@ -115,6 +121,23 @@ def service_of_alive(key: str) -> str:
     if not str(key).startswith(prefix):
         raise KeyExprError(f"{key!r} is not a liveliness key ({prefix}<service>)")
     return _name("service", str(key)[len(prefix) :])
+
+
+def ready(service: str, char: str | None = None) -> str:
+    """Readiness token: `quill/ready/<service>` once the service can answer what it is for,
+    `quill/ready/<service>/<char>` once it can serve that character (the synthesizer)."""
+    base = f"{ROOT}/ready/{_name('service', service)}"
+    return base if char is None else f"{base}/{char_segment(char)}"
+
+
+def ready_of(key: str) -> tuple[str, str | None]:
+    """(service, char or None) of a readiness key (inverse of `ready`)."""
+    prefix = f"{ROOT}/ready/"
+    rest = str(key)[len(prefix) :] if str(key).startswith(prefix) else ""
+    service, sep, seg = rest.partition("/")
+    if not service or "/" in seg or (sep and not seg):
+        raise KeyExprError(f"{key!r} is not a readiness key ({prefix}<service>[/<char>])")
+    return _name("service", service), (char_of(seg) if sep else None)
 
 
 def event(service: str, what: str) -> str:

@@ -416,11 +416,13 @@ def synthesize(
     noise: float | None = None,
     timing_noise: float | None = None,
     style_noise: float | None = None,
+    covariance: bool = True,
 ) -> list[Trajectory]:
     """`count` letters in mm, seeded and reproducible, with optional named deformities.
 
     noise / timing_noise: feature-space spread, see sample_features (None: NOISE and
-    TIMING_NOISE = 0); style_noise: the letter's style map, see _style (None: STYLE_NOISE)."""
+    TIMING_NOISE = 0); style_noise: the letter's style map, see _style (None: STYLE_NOISE);
+    covariance: give each point its 2x2 covariance (`StrokeMsg.cov`)."""
     specs = normalize(deform)
     if specs and not model.kinematics_:
         raise ValueError(
@@ -437,7 +439,7 @@ def synthesize(
             d.scale_mm or model.scale_mm_,
             height_mm,
             speed,
-            d.covs,
+            d.covs if covariance else None,
         )
         for d in draw(model, count, seed, specs, noise, timing_noise, style_noise)
     ]

@@ -39,7 +39,9 @@ answer is `rate_limited`. Events name a demonstration by request id, character a
 
 Readiness: the liveliness token `quill/alive/learner` appears once the storage check passed,
 the stored snapshots are published and the keys above answer; once the characters it lacked
-are trained too, the learner publishes its `ModelsReply` on `quill/events/learner/ready`.
+are trained too, the learner declares `quill/ready/learner` and publishes its `ModelsReply` on
+`quill/events/learner/ready`. Meanwhile its `LoadPlan` on `quill/learner/plan` (plan.py;
+kept for late joiners) says which characters it holds, trains and queues, with estimates.
 Demonstrations go through the request/reply helper of quill.transport.rpc (`Endpoint`), puts
 and queries alike.
 """
@@ -80,6 +82,7 @@ from quill.wire import model_info
 
 from quill_services.learner.demonstrations import DemoError, DemoStore, check
 from quill_services.learner.options import LearnerOptions
+from quill_services.learner.plan import PlanTracker
 from quill_services.learner.rate_limit import RateLimiter
 from quill_services.learner.retrain import Retrainer, RetryLater
 
@@ -237,6 +240,8 @@ class Learner:
         )
         self.work = WorkQueue("learner-demo", maxsize=DEMO_QUEUE, workers=1)
         self._entities: list = []
+        self.plan = PlanTracker(self._publish_plan)
+        self._plan_pub: zext.AdvancedPublisher | None = None
 
     # -- wiring --
 
@@ -269,6 +274,27 @@ class Learner:
             pubs, self._pubs = list(self._pubs.values()), {}
         for pub in pubs:
             pub.undeclare()
+        if self._plan_pub is not None:
+            self._plan_pub.undeclare()
+            self._plan_pub = None
+
+    def _publish_plan(self, plan: Message) -> None:
+        """Put the plan on `quill/learner/plan` (the publisher keeps it for late joiners)."""
+        with self._lock:
+            if self._closed:
+                return
+            if self._plan_pub is None:
+                self._plan_pub = zext.declare_advanced_publisher(
+                    self.session,
+                    keys.LEARNER_PLAN,
+                    cache=zext.CacheConfig(1),
+                    publisher_detection=True,
+                )
+            pub = self._plan_pub
+        try:
+            pub.put(plan.to_json())
+        except zenoh.ZError as exc:
+            log.debug("plan not published: %s", exc)
 
     # -- storage --
 
@@ -445,6 +471,8 @@ class Learner:
                 if stopping.is_set():
                     break
                 bar.update(task, description=f"training {char!r}")
+                self.plan.training(char)
+                ok = False
                 try:
                     samples = self.data.samples(char) + self.store.samples(char)
                     version = self.state.version_floor(char) + 1
@@ -460,6 +488,8 @@ class Learner:
                 else:
                     self.install(char, loaded, payload)
                     trained += 1
+                    ok = True
+                self.plan.done(char, ok)
                 bar.advance(task)
         return trained
 
@@ -472,20 +502,32 @@ class Learner:
         self._load_dir()
         loaded = "".join(sorted(self.models))
         say(f"loaded {len(self.models)} snapshots from {self.model_dir} ({loaded})")
+        self.plan.held(*self.models)
+        if self.options.chars or self.models:  # what it will train is known without the data
+            self.plan.queued(self._to_train())
+            self.plan.finish()
 
-    def start(self, stopping: threading.Event) -> None:
-        """Train what is missing, queue demonstrations not yet in a model, preload the data."""
+    def start(self, stopping: threading.Event, on_ready=None) -> None:
+        """Train what is missing, queue demonstrations not yet in a model, preload the data;
+        then `on_ready()` (declares `quill/ready/learner`)."""
         loaded = len(self.models)
         todo = self._to_train()
         if todo and not self.data.ensure():
             print(f"{SERVICE}: cannot train {''.join(todo)}: {self.data.error}", file=sys.stderr)
+            for char in todo:
+                self.plan.done(char, ok=False)
             todo = []
+        if todo:
+            self.plan.queued(todo, {c: len(self.data.samples(c)) for c in todo})
+        self.plan.finish()
         trained = self._train_missing(todo, stopping) if todo else 0
         for char in self.store.chars():
             lm = self.models.get(char)
             if lm is not None and set(self.store.ids(char)) - self.state.demos_in(char, lm):
                 self.retrainer.request(char)
         self.ready.set()
+        if on_ready is not None:
+            on_ready()
         self._event("ready", self._models(ModelsQuery(), LEARNER_MODELS_KEY))
         self._event("status", ServiceStatus(service=SERVICE, ready=True))
         say(f"ready models={len(self.models)} loaded={loaded} trained={trained}")
@@ -656,7 +698,7 @@ def summarize_demo(demo: Message) -> Message:
 def run(options: LearnerOptions | None = None, settings: Settings | None = None) -> int:
     """Serve until SIGINT/SIGTERM (module docstring)."""
     settings = settings or load_settings()
-    with ServiceRunner(SERVICE, settings, ready=False) as runner:
+    with ServiceRunner(SERVICE, settings, ready=False, serving_later=True) as runner:
         learner = Learner(runner.session, settings, options or LearnerOptions())
         runner.add_closer(learner.close)
         if not learner.wait_storage(runner.stopping):
@@ -665,7 +707,10 @@ def run(options: LearnerOptions | None = None, settings: Settings | None = None)
         learner.declare()
         runner.ready()  # serving what it loaded; training what is missing goes on meanwhile
         threading.Thread(
-            target=learner.start, args=(runner.stopping,), name="learner-start", daemon=True
+            target=learner.start,
+            args=(runner.stopping, runner.serving),
+            name="learner-start",
+            daemon=True,
         ).start()
         runner.wait()
     return 0

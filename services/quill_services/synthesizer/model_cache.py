@@ -104,7 +104,7 @@ class ModelCache:
             _warm_up(loaded)
         except (MessageError, SnapshotError) as exc:
             code = exc.code
-            return self._status(_char_of(key), 0, "", "rejected", code, str(exc))
+            return self._status(char_of(key), 0, "", "rejected", code, str(exc))
         with self._lock:
             held = self._models.get(char)
             if held is not None and _order(held) >= _order(loaded):
@@ -122,7 +122,7 @@ class ModelCache:
             raise MessageError("too_large", f"snapshot message of {len(payload)} bytes")
         message = ModelSnapshot.from_json(payload)
         self.trust.check(message.snapshot)  # before the version or any array is looked at
-        if _char_of(key) != message.char:
+        if char_of(key) != message.char:
             raise MessageError("wrong_key", f"a snapshot of {message.char!r} arrived on {key}")
         return message
 
@@ -145,7 +145,8 @@ def _order(loaded: LoadedModel) -> tuple[int, float]:
     return loaded.snapshot.version, loaded.snapshot.created
 
 
-def _char_of(key: str) -> str:
+def char_of(key: str) -> str:
+    """The character of a `quill/model/<char>` key ("" if it names none)."""
     try:
         return keys.char_of(key)
     except keys.KeyExprError:

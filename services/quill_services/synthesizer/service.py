@@ -15,22 +15,34 @@ Queries on `quill/synth` (JSON `SynthRequest`) and `quill/synth/<char>?count=..&
 quill.messages.synth), run on a small bounded WorkQueue through the request/reply helper of
 quill.transport.rpc, and each publishes an `Event` on `quill/events/<name>/synth`.
 `quill/synthesizer/models` lists what it holds. It keeps serving what it holds while the
-learner is down. It is ready when its liveliness token `quill/alive/<name>` is visible (every
-key above is declared by then).
+learner is down. A request with `encoding="binary"` is answered in quill.messages.synth_binary
+(its event carries the JSON header only), each point's covariance only with `cov`.
+
+Readiness: its liveliness token `quill/alive/<name>` is visible once every key above is
+declared; `quill/ready/<name>/<char>` once it can serve `char` (declared after the model is
+held), and `quill/ready/<name>` once it holds at least one model and every model the learner
+says it holds (its `LoadPlan` on `quill/learner/plan`; with no plan PLAN_GRACE_S after the
+first model, say from an older learner or a replay, what it holds then). A
+request for a character the plan says is on its way (or whose snapshot is being verified) is
+answered `loading` with `retry_in_s`, the estimate of when it will be served.
 """
 
 from __future__ import annotations
 
 import logging
 import secrets
+import threading
 import time
+from collections.abc import Callable
 
 import zenoh
 import zenoh.ext as zext
 from quill import keys
 from quill.config import Settings, load_settings
+from quill.messages import synth_binary
 from quill.messages.base import Message, MessageError
 from quill.messages.model import SYNTH_MODELS_KEY, ModelsQuery, ModelsReply, SnapshotStatus
+from quill.messages.readiness import LoadPlan, ModelLoading
 from quill.messages.synth import MAX_SEED, SynthReply, SynthRequest
 from quill.messages.trajectory import MAX_LETTER_S
 from quill.signing import trusted_key_path
@@ -40,18 +52,35 @@ from quill.transport.events import publish
 from quill.wire import deformity_of
 
 from quill_services.synthesizer import requests
-from quill_services.synthesizer.model_cache import ModelCache, SnapshotTrust
+from quill_services.synthesizer.model_cache import ModelCache, SnapshotTrust, char_of
 from quill_services.synthesizer.options import SynthOptions
 
 log = logging.getLogger("quill.synthesizer")
 SNAPSHOT_QUEUE = 256
+VERIFY_PRIOR_S = 1.0  # seconds to verify a snapshot, until one was measured
+PLAN_GRACE_S = 5.0  # with models but no learner plan this long after the first: ready anyway
 
 
 class Synthesizer:
     """Snapshot intake, synthesis queries and the models listing of one synthesizer."""
 
-    def __init__(self, session: zenoh.Session, options: SynthOptions, trust: SnapshotTrust) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        options: SynthOptions,
+        trust: SnapshotTrust,
+        serving: Callable[[str | None], bool] | None = None,
+    ) -> None:
         self.session = session
+        self.serving = serving or (lambda _char: True)
+        self.plan: LoadPlan | None = None
+        self._plan_at = 0.0  # monotonic time the plan arrived
+        self._arriving: dict[str, float] = {}  # char -> when its snapshot came (verifying)
+        self._verify_s: list[float] = []
+        self._ready = False
+        self._ready_lock = threading.Lock()
+        self._first_model_at: float | None = None
+        self._closed = threading.Event()
         self.name = options.name
         self.cache = ModelCache(trust)
         self.work = WorkQueue(f"{self.name}-synth", maxsize=options.queue, workers=options.workers)
@@ -63,10 +92,12 @@ class Synthesizer:
             self._synth,
             decode=lambda call: requests.parse(call.key, call.parameters, call.payload),
             work=self.work,
+            encode=encode_reply,
         )
         self._entities: list = []
 
     def declare(self) -> None:
+        threading.Thread(target=self._ready_without_plan, name="synth-ready", daemon=True).start()
         self._entities = [
             zext.declare_advanced_subscriber(
                 self.session,
@@ -75,11 +106,18 @@ class Synthesizer:
                 history=zext.HistoryConfig(detect_late_publishers=True, max_samples=1),
                 recovery=zext.RecoveryConfig(periodic_queries=None, heartbeat=True),
             ),
+            zext.declare_advanced_subscriber(
+                self.session,
+                keys.LEARNER_PLAN,
+                self._on_plan,
+                history=zext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+            ),
             *self.queries.declare(keys.SYNTH, f"{keys.SYNTH}/*"),
             serve(self.session, self.name, "models", SYNTH_MODELS_KEY, ModelsQuery, self._models),
         ]
 
     def close(self) -> None:
+        self._closed.set()
         for entity in self._entities:
             entity.undeclare()
         self.work.close(timeout=5.0)
@@ -89,17 +127,97 @@ class Synthesizer:
 
     def _on_snapshot(self, sample: zenoh.Sample) -> None:
         key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        char = char_of(key)
+        if char and self.cache.get(char) is None:
+            self._arriving.setdefault(char, time.monotonic())
         if not self.intake.submit(lambda: self._offer(key, payload)):
             status = SnapshotStatus(outcome="rejected", code="busy", message=f"dropped ({key})")
             self._event("snapshot_rejected", status)
 
     def _offer(self, key: str, payload: bytes) -> None:
+        started = time.monotonic()
         status = self.cache.offer(key, payload)
+        self._arriving.pop(status.char, None)
+        if status.outcome == "loaded":
+            self._verify_s = [*self._verify_s[-15:], time.monotonic() - started]
+            self.serving(status.char)
+            self._check_ready()
         if status.outcome == "rejected":
             log.warning("refused a snapshot on %s: %s: %s", key, status.code, status.message)
         elif status.outcome == "loaded":
             log.info("holding %r v%d (%s)", status.char, status.version, status.hash[:12])
         self._event(f"snapshot_{status.outcome}", status)
+
+    # -- readiness --
+
+    def _on_plan(self, sample: zenoh.Sample) -> None:
+        try:
+            plan = LoadPlan.from_json(sample.payload.to_bytes())
+        except MessageError as exc:
+            log.warning("ignored a bad plan on %s: %s", sample.key_expr, exc)
+            return
+        self.take_plan(plan)
+
+    def take_plan(self, plan: LoadPlan) -> None:
+        """Use `plan` (the learner's newest) for readiness and `loading` estimates."""
+        self.plan, self._plan_at = plan, time.monotonic()
+        self._check_ready()
+
+    def _check_ready(self) -> None:
+        """Declare `quill/ready/<name>` once every model the learner holds is held here."""
+        with self._ready_lock:
+            if self._ready or not len(self.cache):
+                return
+            plan = self.plan
+            if plan is None:
+                first = self._first_model_at = self._first_model_at or time.monotonic()
+                if time.monotonic() - first < PLAN_GRACE_S:
+                    return
+            elif not set(plan.by_state("held")) <= set(self.cache.chars()):
+                return
+            self._ready = self.serving(None)
+        if self._ready:
+            log.info("ready: holding %s", "".join(self.cache.chars()))
+
+    def _ready_without_plan(self) -> None:
+        """Check readiness again once the plan's grace period after the first model passed."""
+        while not self._ready and not self._closed.wait(0.5):
+            if self._first_model_at is not None:
+                self._check_ready()
+
+    def _verify_estimate(self) -> float:
+        return (
+            float(sum(self._verify_s) / len(self._verify_s)) if self._verify_s else VERIFY_PRIOR_S
+        )
+
+    def _missing(self, char: str) -> MessageError:
+        """Why `char` cannot be served now: `loading` (with an estimate) if it is on its way,
+        else `no_model` (nothing held yet) or `unknown_char`."""
+        verify = self._verify_estimate()
+        if char in self._arriving:
+            waited = time.monotonic() - self._arriving.get(char, time.monotonic())
+            return ModelLoading(char, max(0.1, verify - waited), "its snapshot is being verified")
+        plan = self.plan
+        coming = plan.coming() if plan is not None else {}
+        if char in coming:
+            eta = coming[char]
+            if eta is None:
+                return ModelLoading(char, None, "the learner is training it")
+            left = max(0.0, eta - (time.monotonic() - self._plan_at)) + verify
+            state = next(c.state for c in plan.chars if c.char == char) if plan else "held"
+            why = {
+                "held": "the learner has published it",
+                "training": "the learner is training it",
+            }.get(state, "queued for training at the learner")
+            return ModelLoading(char, left, why)
+        if plan is not None and not plan.complete:
+            return ModelLoading(char, None, "the learner is still reading its data")
+        if not len(self.cache):
+            return MessageError(
+                "no_model", "no model has reached the synthesizer yet; is the learner up?"
+            )
+        have = "".join(self.cache.chars())
+        return MessageError("unknown_char", f"no model of {char!r} (has: {have})")
 
     # -- queries --
 
@@ -110,18 +228,19 @@ class Synthesizer:
         """Draw the letters of `request` with the held model of its character."""
         loaded = self.cache.get(request.char)
         if loaded is None:
-            if not len(self.cache):
-                raise MessageError(
-                    "no_model", "no model has reached the synthesizer yet; is the learner up?"
-                )
-            have = "".join(self.cache.chars())
-            raise MessageError("unknown_char", f"no model of {request.char!r} (has: {have})")
+            raise self._missing(request.char)
         seed = request.seed if request.seed is not None else secrets.randbelow(MAX_SEED)
         deform = [deformity_of(d) for d in request.deform]
         started = time.perf_counter()
         try:
             trajectories = synthesize(
-                loaded.model, request.count, seed, deform, request.height_mm, request.speed
+                loaded.model,
+                request.count,
+                seed,
+                deform,
+                request.height_mm,
+                request.speed,
+                covariance=request.cov,
             )
         except ValueError as exc:
             raise MessageError("invalid", str(exc)) from None
@@ -153,14 +272,23 @@ class Synthesizer:
         publish(self.session, keys.event(self.name, what), message.to_json())
 
 
+def encode_reply(request: SynthRequest, reply: SynthReply) -> tuple[bytes, bytes]:
+    """The reply in the encoding the request asked for, and the JSON its event carries (the
+    binary reply's header: the event never encodes the letters a second time)."""
+    if request.encoding == "binary":
+        return synth_binary.encode(reply, cov=request.cov)
+    raw = reply.to_json()
+    return raw, raw
+
+
 def run(options: SynthOptions | None = None, settings: Settings | None = None) -> int:
     """Serve until SIGINT/SIGTERM (module docstring)."""
     options = options or SynthOptions()
     settings = settings or load_settings()
-    with ServiceRunner(options.name, settings, ready=False) as runner:
+    with ServiceRunner(options.name, settings, ready=False, serving_later=True) as runner:
         key = trusted_key_path(settings.snapshot_trusted_key, settings.model_dir)
         trust = SnapshotTrust(key, insecure=settings.insecure_snapshots)
-        synth = Synthesizer(runner.session, options, trust)
+        synth = Synthesizer(runner.session, options, trust, runner.serving)
         runner.add_closer(synth.close)
         synth.declare()
         runner.ready()

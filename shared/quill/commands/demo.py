@@ -170,9 +170,11 @@ def demo(
         _start(fleet, model_dir.resolve(), (out / "recordings").resolve())
         with QuillClient() as client:
             _wait_models(client, chars)
-            natural = [client.synthesize(c, seed=seed, height_mm=HEIGHT_MM)[0] for c in chars]
+            natural = [
+                client.synthesize(c, seed=seed, height_mm=HEIGHT_MM, cov=True)[0] for c in chars
+            ]
             deformed = [
-                client.synthesize(c, deform={k: a}, seed=seed, height_mm=HEIGHT_MM)[0]
+                client.synthesize(c, deform={k: a}, seed=seed, height_mm=HEIGHT_MM, cov=True)[0]
                 for c, (k, a) in zip(chars, DEFORMED * len(chars), strict=False)
             ]
             _say(f"synthesized {len(natural)} natural and {len(deformed)} deformed letters")

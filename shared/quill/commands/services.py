@@ -2,8 +2,11 @@
 
 `quill up` starts every service module that exists (learner, synthesizer, controller,
 recorder) as its own OS process in embedded mode, waits until each one's liveliness token is
-visible, and on Ctrl-C / SIGTERM stops them all (SIGTERM, then SIGKILL after a grace period),
-leaving no process behind; children also get SIGTERM if `quill up` itself dies (Linux).
+visible ("alive") and then until each one is ready to serve (its `quill/ready/<service>`
+token; the synthesizer's letters one by one, the learner's `LoadPlan` saying which letters
+are on their way), with a progress bar per service, and says which letters are loaded. On
+Ctrl-C / SIGTERM it stops them all (SIGTERM, then SIGKILL after a grace period), leaving no
+process behind; children also get SIGTERM if `quill up` itself dies (Linux).
 """
 
 from __future__ import annotations
@@ -40,7 +43,8 @@ from quill.commands.options import (
 )
 from quill.commands.output import fail, say, service_logging, warn
 from quill.config import load_settings
-from quill.transport import open_session, watch_alive
+from quill.messages.readiness import LoadPlan
+from quill.transport import open_session, watch_alive, watch_ready
 
 UP_SERVICES = ("learner", "synthesizer", "controller", "recorder")
 STOP_GRACE_S = 20.0
@@ -198,6 +202,111 @@ def watch_services(names: list[str]):
     return session, subscriber, lambda: {n for n in names if n in seen}
 
 
+class ReadyWatch:
+    """What `quill up` shows: readiness tokens, the synthesizer's letters, the learner's plan."""
+
+    def __init__(self, session, names: list[str]) -> None:
+        import zenoh.ext as zext
+
+        from quill import keys
+
+        self.names = names
+        self.ready: set[str] = set()
+        self.letters: set[str] = set()  # the synthesizer serves these
+        self.plan: LoadPlan | None = None
+        self._lock = threading.Lock()
+        self._entities = [
+            watch_ready(session, self._on_ready),
+            zext.declare_advanced_subscriber(
+                session,
+                keys.LEARNER_PLAN,
+                self._on_plan,
+                history=zext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+            ),
+        ]
+
+    def _on_ready(self, service: str, char: str | None, ready: bool) -> None:
+        with self._lock:
+            if char is None:
+                (self.ready.add if ready else self.ready.discard)(service)
+            elif service == "synthesizer":
+                (self.letters.add if ready else self.letters.discard)(char)
+
+    def _on_plan(self, sample) -> None:
+        with contextlib.suppress(ValueError):
+            self.plan = LoadPlan.from_json(sample.payload.to_bytes())
+
+    def coming(self) -> set[str]:
+        """Letters the learner holds or will hold (its plan), empty without a plan."""
+        plan = self.plan
+        return set(plan.coming()) if plan is not None else set()
+
+    def done(self) -> bool:
+        """Every service ready and, with a learner, every letter of its plan served."""
+        with self._lock:
+            if not set(self.names) <= self.ready:
+                return False
+            if "synthesizer" in self.names and "learner" in self.names:
+                plan = self.plan
+                return plan is not None and plan.complete and self.coming() <= self.letters
+            return True
+
+    def progress(self, name: str) -> tuple[int, int, str]:
+        """(done, total, what) of one service's bar."""
+        plan, ready = self.plan, name in self.ready
+        if name == "learner" and plan is not None:
+            held, total = (
+                len(plan.by_state("held")),
+                len(plan.coming()) + len(plan.by_state("failed")),
+            )
+            training = "".join(plan.by_state("training"))
+            what = f"training {training!r}" if training else ("ready" if ready else "loading")
+            if not plan.complete:
+                what = "reading its data"
+            return held + len(plan.by_state("failed")), max(total, 1), what
+        if name == "synthesizer":
+            want = self.coming() or self.letters or {""}
+            letters = "".join(sorted(self.letters))
+            what = f"letters {letters}" if letters else "waiting for models"
+            return len(self.letters & want), max(len(want), 1), what
+        return int(ready), 1, "ready" if ready else "starting"
+
+    def close(self) -> None:
+        for entity in self._entities:
+            with contextlib.suppress(Exception):
+                entity.undeclare()
+
+
+def _wait_serving(fleet: Fleet, watch: ReadyWatch, stop: threading.Event, timeout: float) -> bool:
+    """Progress bars until every service is ready and every planned letter served (True), or
+    one exits, a stop is asked, or `timeout` passes without a letter still training."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    deadline = time.monotonic() + timeout
+    columns = (TextColumn("{task.fields[name]:<12}"), BarColumn(), MofNCompleteColumn())
+    said: dict[str, str] = {}
+    console = Console(stderr=True)
+    with Progress(*columns, TextColumn("{task.description}"), console=console) as bars:
+        tasks = {n: bars.add_task("", total=1, name=n) for n in watch.names}
+        while not stop.is_set() and not fleet.exited():
+            for name, task in tasks.items():
+                done, total, what = watch.progress(name)
+                bars.update(task, completed=done, total=total, description=what)
+                if not console.is_terminal and said.get(name) != what:
+                    say(f"up: {name}: {what} ({done}/{total})")
+                said[name] = what
+            if watch.done():
+                return True
+            plan = watch.plan
+            if plan is not None and (plan.by_state("training") or plan.by_state("queued")):
+                deadline = max(deadline, time.monotonic() + 10.0)  # training is progress
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.05)
+    return False
+
+
 def _wait_ready(fleet: Fleet, alive, names: list[str], stop: threading.Event, timeout: float):
     """Block until every service is alive (True), one exits, a stop is asked, or timeout."""
     deadline = time.monotonic() + timeout
@@ -229,7 +338,12 @@ def up(
     no_kinematics: NoKinematicsOption = False,
     ready_timeout: Annotated[
         float,
-        typer.Option("--ready-timeout", min=0.0, help="seconds for every service to come alive"),
+        typer.Option(
+            "--ready-timeout",
+            min=0.0,
+            help="seconds for every service to come alive, then to be ready (a letter still "
+            "training extends the wait)",
+        ),
     ] = 120.0,
 ) -> int:
     """Every service as its own process, embedded mode; Ctrl-C stops them all cleanly."""
@@ -239,9 +353,10 @@ def up(
         fail(f"no such service module: {', '.join(sorted(missing))}")
     if not names:
         fail("no service modules found (quill_services.*)")
+    started = time.monotonic()
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-    fleet, session = Fleet(), None
+    fleet, session, watch = Fleet(), None, None
     status = 0
     try:
         for name in names:  # before any zenoh thread exists (preexec_fn is not thread-safe)
@@ -249,8 +364,18 @@ def up(
                 name, _learner_args(chars, n_estimators, no_kinematics) if name == "learner" else []
             )
         session, subscriber, alive = watch_services(names)
+        watch = ReadyWatch(session, names)
         if _wait_ready(fleet, alive, names, stop, ready_timeout):
-            say(f"up: all {len(names)} services alive ({', '.join(names)}); Ctrl-C stops them")
+            say(f"up: all {len(names)} services alive ({', '.join(names)}); waiting until ready")
+            if _wait_serving(fleet, watch, stop, ready_timeout):
+                letters = "".join(sorted(watch.letters)) or "none"
+                say(
+                    f"up: all {len(names)} services ready in {time.monotonic() - started:.1f} s; "
+                    f"letters loaded: {letters}; Ctrl-C stops them"
+                )
+            elif not stop.is_set() and not fleet.exited():
+                late = sorted(set(names) - watch.ready)
+                warn(f"up: not ready: {', '.join(late)}; letters loaded: {sorted(watch.letters)}")
         elif not stop.is_set():
             late = sorted(set(names) - alive())
             warn(f"up: not alive: {', '.join(late)} (exited: {fleet.exited()})")
@@ -261,6 +386,8 @@ def up(
                 status = 1
     finally:
         codes = fleet.stop()
+        if watch is not None:
+            watch.close()
         if session is not None:
             session.close()
         for sig, handler in previous.items():

@@ -12,11 +12,13 @@ __all__ = ["ErrorReply", "Event", "ServiceFault", "ServiceStatus", "Liveliness"]
 
 
 class ErrorReply(Message):
-    """A request failed: a stable `code` and a `message` a person can act on."""
+    """A request failed: a stable `code` and a `message` a person can act on; `retry_in_s`
+    when asking again later should work (code `loading`: the model is on its way)."""
 
     SCHEMA = "quill.ErrorReply"
     code: str = Field(min_length=1, max_length=64)
     message: str = Field(max_length=4096)
+    retry_in_s: float | None = Field(default=None, ge=0.0, le=86400.0)
 
 
 class Event(Message):

@@ -9,11 +9,15 @@ Limits of a `SynthRequest` (reply codes in quill.messages.base):
 - at most MAX_DEFORMITIES deformities, seeds 0..MAX_SEED; a deformity's kind is one of
   DEFORMITY_KINDS, its amount in [0, 1] ([-1, 1] for TWO_SIDED_KINDS) (`check_deformity`;
   quill.deformities builds on these, quill.wire converts a `DeformSpec` to its `Deformity`).
+
+The reply is JSON unless the request asks `encoding="binary"` (quill.messages.synth_binary:
+float32 arrays behind a JSON header); each point's covariance comes only with `cov=True`.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -36,6 +40,7 @@ __all__ = [
     "DeformSpec",
     "SynthRequest",
     "SynthReply",
+    "ENCODINGS",
 ]
 
 MAX_COUNT = 64  # letters per request: bounds the work and the reply size
@@ -45,6 +50,7 @@ MIN_HEIGHT_MM = 1.0
 MAX_HEIGHT_MM = 300.0
 MIN_SPEED = 0.1
 MAX_SPEED = 10.0
+ENCODINGS = ("json", "binary")  # of the reply: quill.messages.synth_binary for "binary"
 
 # The deformity kinds, in the order they compose (see quill.deformities for what each does).
 DEFORMITY_KINDS = (
@@ -105,6 +111,10 @@ class SynthRequest(Message):
     speed: float = Field(
         default=1.0, description=f"times the natural pace, {MIN_SPEED:g}..{MAX_SPEED:g}"
     )
+    encoding: Literal["json", "binary"] = Field(
+        default="json", description="reply as JSON, or binary (quill.messages.synth_binary)"
+    )
+    cov: bool = Field(default=False, description="include each point's 2x2 covariance")
 
     @field_validator("char")
     @classmethod

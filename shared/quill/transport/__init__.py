@@ -5,8 +5,9 @@ Everything takes a `quill.config.Settings` (`None` means `load_settings()`). By 
 - `config`: `zenoh_config(settings)`, `embedded_endpoints`, TLS and user/password entries.
 - `session`: `open_session(settings)` (embedded peer slots, client, router modes),
   `sample_time_ns(sample)`.
-- `liveliness`: `declare_alive`, `alive_services`, `watch_alive`, and `wait_alive` (readiness:
-  a service is ready while its token `quill/alive/<service>` is visible).
+- `liveliness`: `declare_alive`, `alive_services`, `watch_alive`, `wait_alive` (a service is
+  alive while its token `quill/alive/<service>` is visible) and `declare_ready`,
+  `watch_ready`, `wait_ready` (ready, able to serve: `quill/ready/<service>[/<char>]`).
 - `rpc`: `Endpoint` / `serve` (decode, validate, handle, reply or `ErrorReply`, `busy` when
   the queue is full, an `Event` per call), `error_reply(exc)`, `request(...)` and
   `RequestError`.
@@ -20,7 +21,15 @@ from __future__ import annotations
 
 from quill.transport.config import DEFAULT_ROUTER_ENDPOINT, embedded_endpoints, zenoh_config
 from quill.transport.events import MAX_EVENT_BODY_BYTES, MAX_EVENT_KEY, event_json, publish_event
-from quill.transport.liveliness import alive_services, declare_alive, wait_alive, watch_alive
+from quill.transport.liveliness import (
+    alive_services,
+    declare_alive,
+    declare_ready,
+    wait_alive,
+    wait_ready,
+    watch_alive,
+    watch_ready,
+)
 from quill.transport.rpc import (
     Call,
     Endpoint,
@@ -48,6 +57,7 @@ __all__ = [
     "WorkQueue",
     "alive_services",
     "declare_alive",
+    "declare_ready",
     "decoder",
     "embedded_endpoints",
     "error_reply",
@@ -60,8 +70,10 @@ __all__ = [
     "serve",
     "wait_alive",
     "wait_matching",
+    "wait_ready",
     "wait_until",
     "watch_alive",
+    "watch_ready",
     "zenoh_config",
 ]
 

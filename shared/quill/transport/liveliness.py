@@ -1,8 +1,12 @@
-"""Liveliness: a service is *ready* while its token `quill/alive/<service>` is visible.
+"""Liveliness: a service is *alive* while its token `quill/alive/<service>` is visible, and
+*ready* (able to serve what it is for) while `quill/ready/<service>` is.
 
-A service declares the token once it answers (see `ServiceRunner.ready`); zenoh withdraws it
-when the session closes or the process dies. Readiness is awaited through these tokens, never
-through a process's output: `wait_alive(session, service, timeout)`.
+A service declares `alive` once its keys answer (see `ServiceRunner.ready`) and `ready` once
+it can do its job: the controller and recorder at the same moment, the learner once every
+character it will train is trained, the synthesizer once it holds every model the learner has
+published (and at least one), plus `quill/ready/synthesizer/<char>` per character it can
+serve. zenoh withdraws the tokens when the session closes or the process dies. They are
+awaited through these tokens, never through a process's output: `wait_alive`, `wait_ready`.
 """
 
 from __future__ import annotations
@@ -15,7 +19,15 @@ import zenoh
 
 from quill import keys
 
-__all__ = ["alive_services", "declare_alive", "wait_alive", "watch_alive"]
+__all__ = [
+    "alive_services",
+    "declare_alive",
+    "declare_ready",
+    "wait_alive",
+    "wait_ready",
+    "watch_alive",
+    "watch_ready",
+]
 
 
 def declare_alive(session: zenoh.Session, service: str) -> zenoh.LivelinessToken:
@@ -66,6 +78,65 @@ def wait_alive(
                 done.set()
 
     subscriber = watch_alive(session, on_change)
+    try:
+        deadline = time.monotonic() + timeout
+        while not done.wait(min(0.1, max(0.0, deadline - time.monotonic()))):
+            if time.monotonic() >= deadline or (cancel is not None and cancel()):
+                break
+        return done.is_set()
+    finally:
+        subscriber.undeclare()
+
+
+def declare_ready(
+    session: zenoh.Session, service: str, char: str | None = None
+) -> zenoh.LivelinessToken:
+    """Declare `quill/ready/<service>` (or `.../<char>`): it serves now."""
+    return session.liveliness().declare_token(keys.ready(service, char))
+
+
+def watch_ready(
+    session: zenoh.Session, on_change: Callable[[str, str | None, bool], None]
+) -> zenoh.Subscriber:
+    """Call `on_change(service, char or None, ready)` for present readiness tokens and every
+    later change."""
+
+    def _on_sample(sample: zenoh.Sample) -> None:
+        try:
+            service, char = keys.ready_of(str(sample.key_expr))
+        except keys.KeyExprError:
+            return
+        on_change(service, char, sample.kind == zenoh.SampleKind.PUT)
+
+    return session.liveliness().declare_subscriber(keys.READY_ALL, _on_sample, history=True)
+
+
+def wait_ready(
+    session: zenoh.Session,
+    services: str | set[str] | list[str] | tuple[str, ...],
+    timeout: float,
+    *,
+    chars: str = "",
+    cancel: Callable[[], bool] | None = None,
+) -> bool:
+    """Wait until every one of `services` is ready and, with `chars`, every service among them
+    that serves characters can serve each of them (True), or `timeout` (False)."""
+    wanted = {services} if isinstance(services, str) else set(services)
+    for name in wanted:
+        keys.ready(name)
+    seen: set[tuple[str, str | None]] = set()
+    lock, done = threading.Lock(), threading.Event()
+    per_char = {"synthesizer"} & wanted
+
+    def on_change(service: str, char: str | None, ready: bool) -> None:
+        with lock:
+            (seen.add if ready else seen.discard)((service, char))
+            if all((s, None) in seen for s in wanted) and all(
+                (s, c) in seen for s in per_char for c in chars
+            ):
+                done.set()
+
+    subscriber = watch_ready(session, on_change)
     try:
         deadline = time.monotonic() + timeout
         while not done.wait(min(0.1, max(0.0, deadline - time.monotonic()))):

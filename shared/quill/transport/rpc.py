@@ -14,6 +14,8 @@ each query (or put) on its keys it
    `summarize(request)` gives it, when the full request must not be republished) and calls
    `on_outcome(outcome)`.
 
+`encode(request, reply) -> (payload, event JSON)` chooses the reply's wire form (default: its
+JSON, which the event splices in); a binary reply gives the event its JSON header instead.
 With `work=WorkQueue(...)` steps 1-4 run off the zenoh thread, and a full queue answers
 `busy` at once. Puts (`Endpoint.on_put`) go the same way with no reply. With `remember=N`,
 a request carrying a non-empty `request_id` that was seen among the last N is not handled
@@ -25,7 +27,8 @@ another), raising `RequestError` (`.code`: the first server's code when none ans
 `no_service` when no queryable matched the key within the timeout, so nothing was sent;
 `no_reply` when the query went out and nothing came back). A query that reached a queryable
 is never sent again (the server may have acted on it: a write, a demonstration); only
-`resend=True` (reads) re-sends after an empty answer.
+`resend=True` (reads) re-sends after an empty answer. `decode(payload)` replaces
+`reply_type.from_json` for replies the request asked in another encoding.
 """
 
 from __future__ import annotations
@@ -61,14 +64,20 @@ log = logging.getLogger("quill.transport")
 
 M = TypeVar("M", bound=Message)
 Handler = Callable[[Any, str], Message]
+Encoder = Callable[[Any, Message], tuple[bytes, bytes]]
 RETRY_UNMATCHED_S = 0.05  # pause between queries that found no queryable at all
 
 
 class RequestError(MessageError):
     """A request got an error reply (server's code), found no server (`no_service`: nothing
-    was sent) or got no reply after it was sent (`no_reply`: it may have been acted on)."""
+    was sent) or got no reply after it was sent (`no_reply`: it may have been acted on).
+    `retry_in_s`: the server's estimate of when asking again should work (`loading`)."""
 
     code = "no_reply"
+
+    def __init__(self, code: str, message: str, retry_in_s: float | None = None) -> None:
+        super().__init__(code, message)
+        self.retry_in_s = retry_in_s
 
 
 @dataclass(frozen=True)
@@ -86,7 +95,8 @@ class Call:
 
 @dataclass
 class Outcome:
-    """What became of one call: the decoded request, the reply (and its JSON) or the error."""
+    """What became of one call: the decoded request, the reply (its JSON for the event and
+    its wire `payload`, the same bytes unless the reply is binary) or the error."""
 
     call: Call
     request: Message | None = None
@@ -95,6 +105,7 @@ class Outcome:
     error: ErrorReply | None = None
     duration_ms: float = 0.0
     repeat: bool = False  # the request id was seen before: this is the first outcome again
+    payload: bytes | None = None  # what goes on the wire (None: reply_json)
 
     @property
     def ok(self) -> bool:
@@ -104,10 +115,17 @@ class Outcome:
 Decoder = Callable[[Call], Message]
 
 
+def json_encoder(_request: Any, reply: Message) -> tuple[bytes, bytes]:
+    """The default reply encoding: its JSON, on the wire and in the event."""
+    raw = reply.to_json()
+    return raw, raw
+
+
 def error_reply(exc: BaseException) -> ErrorReply:
     """The `ErrorReply` of an exception: a QuillError's code and message, else `internal`."""
     if isinstance(exc, QuillError):
-        return ErrorReply(code=exc.code, message=exc.message)
+        retry = getattr(exc, "retry_in_s", None)
+        return ErrorReply(code=exc.code, message=exc.message, retry_in_s=retry)
     return ErrorReply(code="internal", message=one_line(f"{type(exc).__name__}: {exc}"))
 
 
@@ -140,6 +158,7 @@ class Endpoint:
         busy_message: str | None = None,
         remember: int | None = None,
         summarize: Callable[[Message], Message] | None = None,
+        encode: Encoder | None = None,
     ) -> None:
         if decode is None:
             if request_type is None:
@@ -153,6 +172,7 @@ class Endpoint:
             None if remember is None else RecentOutcomes(remember)
         )
         self.summarize = summarize
+        self.encode = encode or json_encoder
 
     # -- the steps --
 
@@ -165,14 +185,14 @@ class Endpoint:
             log.exception("%s: %s on %s failed", self.service, self.what, call.key)
             outcome.error = error_reply(exc)
         if outcome.error is not None:
-            outcome.reply = outcome.reply_json = None
+            outcome.reply = outcome.reply_json = outcome.payload = None
 
     def _answer(self, call: Call, request: Message) -> Outcome:
         outcome = Outcome(call, request)
 
         def step() -> None:
             outcome.reply = self.handler(request, call.key)
-            outcome.reply_json = outcome.reply.to_json()
+            outcome.payload, outcome.reply_json = self.encode(request, outcome.reply)
 
         self._guard(call, outcome, step)
         return outcome
@@ -196,7 +216,13 @@ class Endpoint:
                     keep=lambda o: o.error is None or o.error.code not in TRANSIENT_CODES,
                 )
                 outcome = Outcome(
-                    call, request, first.reply, first.reply_json, first.error, repeat=repeat
+                    call,
+                    request,
+                    first.reply,
+                    first.reply_json,
+                    first.error,
+                    repeat=repeat,
+                    payload=first.payload,
                 )
             else:
                 outcome = self._answer(call, request)
@@ -248,8 +274,9 @@ class Endpoint:
 
         def answer(outcome: Outcome) -> None:
             try:
-                if outcome.reply_json is not None:
-                    query.reply(query.key_expr, outcome.reply_json)
+                wire = outcome.payload if outcome.payload is not None else outcome.reply_json
+                if wire is not None:
+                    query.reply(query.key_expr, wire)
                 else:
                     error = outcome.error or ErrorReply(code="internal", message="no reply")
                     query.reply_err(error.to_json())
@@ -293,10 +320,12 @@ def _reply_error(reply: Any) -> RequestError:
         err = ErrorReply.from_json(raw)
     except MessageError:
         return RequestError("error", raw.decode(errors="replace"))
-    return RequestError(err.code, err.message)
+    return RequestError(err.code, err.message, err.retry_in_s)
 
 
-def _first_reply(replies: Any, reply_type: type[M]) -> M | None:
+def _first_reply(
+    replies: Any, reply_type: type[M], decode: Callable[[bytes], M] | None = None
+) -> M | None:
     """The first good reply decoded as `reply_type`; None if no reply came at all.
 
     Replicas answering the same key (two synthesizers) may disagree: one still loading says
@@ -307,7 +336,8 @@ def _first_reply(replies: Any, reply_type: type[M]) -> M | None:
     for reply in replies:
         if reply.ok is not None:
             try:
-                return reply_type.from_json(reply.ok.payload.to_bytes())
+                raw = reply.ok.payload.to_bytes()
+                return decode(raw) if decode is not None else reply_type.from_json(raw)
             except MessageError as exc:
                 error = RequestError(exc.code or "invalid", f"a reply did not decode: {exc}")
         else:
@@ -337,6 +367,7 @@ def request(
     timeout: float = 5.0,
     *,
     resend: bool = False,
+    decode: Callable[[bytes], M] | None = None,
 ) -> M:
     """Query `key` (a key expression, optionally `?parameters`); return the first good reply
     decoded as `reply_type`, or raise RequestError (the first error reply, when every server
@@ -363,7 +394,7 @@ def request(
                 break
             replies = querier.get(payload=payload, parameters=parameters or None)
             sent = True
-            found = _first_reply(replies, reply_type)
+            found = _first_reply(replies, reply_type, decode)
         finally:
             querier.undeclare()
         if found is not None:

@@ -5,7 +5,9 @@ A context manager that opens the session (`.session`), turns SIGINT/SIGTERM into
 cleanups LIFO before the session closes, and announces readiness with the liveliness token
 `quill/alive/<service>`: on entry (`ready=True`, for processes that serve at once), or when
 the service calls `.ready()` once its queryables are declared (`ready=False`; `.wait()`
-announces it at the latest).
+announces it at the latest). With it comes the readiness token `quill/ready/<service>`
+(quill.transport.liveliness), unless `serving_later=True`: then the service declares it
+itself with `.serving()` once it can do its job (`.serving(char)`: it can serve `char`).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import zenoh
 
 from quill import keys
 from quill.config import Settings, load_settings
-from quill.transport.liveliness import declare_alive
+from quill.transport.liveliness import declare_alive, declare_ready
 from quill.transport.session import open_session
 
 __all__ = ["ServiceRunner"]
@@ -43,6 +45,7 @@ class ServiceRunner:
         *,
         signals: bool = True,
         ready: bool = True,
+        serving_later: bool = False,
     ) -> None:
         keys.alive(service)  # validates the name early
         self.service = service
@@ -52,6 +55,9 @@ class ServiceRunner:
         self._signals = signals
         self._ready_on_enter = ready
         self._token: zenoh.LivelinessToken | None = None
+        self._serving_later = serving_later
+        self._ready_tokens: dict[str | None, zenoh.LivelinessToken] = {}
+        self._tokens_lock = threading.Lock()
         self._closers: list[Callable[[], None]] = []
         self._previous: dict[int, Any] = {}
         self._closed = False
@@ -74,6 +80,21 @@ class ServiceRunner:
         """Declare the liveliness token: the service answers now (idempotent)."""
         if self._token is None and self.session is not None and not self._closed:
             self._token = declare_alive(self.session, self.service)
+            if not self._serving_later:
+                self.serving()
+
+    def serving(self, char: str | None = None) -> bool:
+        """Declare `quill/ready/<service>` (with `char`: `.../<char>`), idempotent; False if
+        the runner is closed (nothing declared)."""
+        with self._tokens_lock:
+            if self._closed or self.session is None:
+                return False
+            if char not in self._ready_tokens:
+                self._ready_tokens[char] = declare_ready(self.session, self.service, char)
+            return True
+
+    def is_serving(self, char: str | None = None) -> bool:
+        return char in self._ready_tokens
 
     def _on_signal(self, signum: int, _frame: object) -> None:
         now = time.monotonic()
@@ -112,6 +133,10 @@ class ServiceRunner:
                 closer()
             except Exception:
                 log.exception("%s: closer failed", self.service)
+        with self._tokens_lock:
+            tokens, self._ready_tokens = list(self._ready_tokens.values()), {}
+        for token in tokens:
+            token.undeclare()
         if self._token is not None:
             self._token.undeclare()
         if self.session is not None and not self.session.is_closed():
