@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import sys
 import threading
 import time
@@ -417,6 +418,7 @@ class Learner:
         except zenoh.ZError as exc:  # the session is closing (or closed)
             if not self._closed:
                 log.warning("could not publish %r: %s", char, exc)
+        self.plan.held(char)
 
     def _load_file(self, path: Path) -> tuple[LoadedModel, bytes, bool]:
         """(model, signed payload, adopted) of one file; SnapshotError/OSError if refused."""
@@ -499,10 +501,12 @@ class Learner:
         for path, why in errors.items():
             print(f"{SERVICE}: skipped demonstration {path}: {why}", file=sys.stderr, flush=True)
         self.state.load()
+        self.plan.loading(_chars_on_disk(self.model_dir))
         self._load_dir()
         loaded = "".join(sorted(self.models))
         say(f"loaded {len(self.models)} snapshots from {self.model_dir} ({loaded})")
         self.plan.held(*self.models)
+        self.plan.loaded_all()
         if self.options.chars or self.models:  # what it will train is known without the data
             self.plan.queued(self._to_train())
             self.plan.finish()
@@ -679,6 +683,16 @@ class Learner:
             self.session.put(keys.event(SERVICE, what), message.to_json())
         except zenoh.ZError as exc:
             log.debug("event %s not published: %s", what, exc)
+
+
+def _chars_on_disk(folder: Path) -> list[str]:
+    """The characters the snapshot files in `folder` are named after (`char-0061.json`)."""
+    out = []
+    for path in sorted(folder.glob("char-*")):
+        m = re.fullmatch(r"char-([0-9a-f]{4,6})\..+", path.name)
+        if m and (char := chr(int(m.group(1), 16))).isprintable() and not char.isspace():
+            out.append(char)
+    return list(dict.fromkeys(out))
 
 
 def summarize_demo(demo: Message) -> Message:

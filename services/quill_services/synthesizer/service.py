@@ -21,9 +21,9 @@ learner is down. A request with `encoding="binary"` is answered in quill.message
 Readiness: its liveliness token `quill/alive/<name>` is visible once every key above is
 declared; `quill/ready/<name>/<char>` once it can serve `char` (declared after the model is
 held), and `quill/ready/<name>` once it holds at least one model and every model the learner
-says it holds (its `LoadPlan` on `quill/learner/plan`; with no plan PLAN_GRACE_S after the
-first model, say from an older learner or a replay, what it holds then). A
-request for a character the plan says is on its way (or whose snapshot is being verified) is
+holds or is reading from disk (its `LoadPlan` on `quill/learner/plan`; with no plan,
+PLAN_GRACE_S after the first model: an older learner or a replay). A request for a character
+the plan says is on its way (or whose snapshot is being verified) is
 answered `loading` with `retry_in_s`, the estimate of when it will be served.
 """
 
@@ -173,7 +173,7 @@ class Synthesizer:
                 first = self._first_model_at = self._first_model_at or time.monotonic()
                 if time.monotonic() - first < PLAN_GRACE_S:
                     return
-            elif not set(plan.by_state("held")) <= set(self.cache.chars()):
+            elif not {*plan.by_state("held"), *plan.by_state("loading")} <= set(self.cache.chars()):
                 return
             self._ready = self.serving(None)
         if self._ready:
@@ -207,6 +207,7 @@ class Synthesizer:
             state = next(c.state for c in plan.chars if c.char == char) if plan else "held"
             why = {
                 "held": "the learner has published it",
+                "loading": "the learner is reading it from disk",
                 "training": "the learner is training it",
             }.get(state, "queued for training at the learner")
             return ModelLoading(char, left, why)

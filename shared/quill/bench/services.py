@@ -2,9 +2,12 @@
 
 Metrics: round-trip time of a 1-letter synthesis query in embedded (peer) mode and through a
 Python zenoh router (client mode), with the in-process `synthesize` time and a no-compute
-query (`models`) as baselines in the same run (overhead = RTT - server compute); throughput
-with 8 concurrent clients; time from a new demonstration to the new snapshot held by the
-synthesizer; time for a late synthesizer to hold every snapshot. Trains a few UJI v1
+query (a refused one) as baselines in the same run (overhead = RTT - server compute):
+`synth_rtt_p50_ms` / `synth_rtt_p99_ms` for the binary reply quill.client asks by default
+(quill.messages.synth_binary), `*_json` for the JSON reply; throughput with 8 concurrent
+clients; time from a new demonstration to the new snapshot held by the synthesizer; time for
+a late synthesizer to hold every snapshot; `up_ready_s`, from the start of `quill up` (all
+four services) to the first successful synthesis of every trained letter. Trains five UJI v1
 characters into a temporary model folder first.
 """
 
@@ -27,6 +30,7 @@ from quill.benchmark import BenchOptions, row
 from quill.ports import free_port_range
 
 CHARS, CHARS_QUICK = "abc", "ab"
+UP_CHARS = "abdeg"  # up_ready_s: five trained letters
 TRAIN_PARAMS = {"kinematics": True, "n_estimators": 4, "random_state": 0}
 
 
@@ -279,6 +283,43 @@ def _start_pair(env: dict, tmp: Path, tag: str) -> tuple[Child, Child]:
     return learner, synth
 
 
+def _up_ready(model_dir: Path, data: list[Path], tmp: Path, chars: str) -> tuple[float, dict]:
+    """Seconds from spawning `quill up` to a successful synthesis of every letter in `chars`
+    (asked over and over by a client of its own), and what else was seen on the way."""
+    from quill.client import QuillClient, RequestError
+    from quill.config import load_settings
+
+    env = _env(
+        QUILL_MODE="peer",
+        QUILL_PORT_BASE=str(free_port_range(16)),
+        QUILL_PEER_SLOTS="16",
+        QUILL_MODEL_DIR=str(model_dir),
+        QUILL_RECORDINGS_DIR=str(tmp / "up-recordings"),
+        QUILL_DATA=os.pathsep.join(map(str, data)),
+    )
+    codes: dict[str, int] = {}
+    with QuillClient(load_settings(env), timeout=2.0) as quill:
+        up = Child(["-m", "quill.cli", "up"], env, tmp / "up.log")
+        t0 = time.monotonic()
+        try:
+            served: dict[str, float] = {}
+            while set(served) != set(chars):
+                if up.proc.poll() is not None or time.monotonic() - t0 > 300:
+                    raise RuntimeError(f"quill up: not every letter served: {up.lines[-5:]}")
+                for char in sorted(set(chars) - set(served)):
+                    try:
+                        quill.synth(char, seed=1, timeout=2.0)
+                        served[char] = time.monotonic() - t0
+                    except RequestError as exc:
+                        codes[exc.code] = codes.get(exc.code, 0) + 1
+                        time.sleep(0.02)
+            total = max(served.values())
+            said = next((ln for ln in up.lines if "services ready in" in ln), "")
+        finally:
+            up.stop(signal.SIGINT)
+    return total, {"codes_before": codes, "up_said": said[:120], "letters": len(chars)}
+
+
 def _rtt_rows(quill, n: int, suffix: str, inproc_p50: float) -> Iterator[dict]:
     rtt, compute, refused = _rtt(quill, n)
     p50, p99 = _percentiles(rtt)
@@ -306,6 +347,10 @@ def run(args: BenchOptions) -> Iterator[dict]:
         t0 = time.perf_counter()
         _train(data, chars, model_dir)
         train_s = time.perf_counter() - t0
+        up_dir = tmp / "up-models"
+        _train(data, UP_CHARS, up_dir)
+        up_s, seen = _up_ready(up_dir, data, tmp, UP_CHARS)
+        yield row("up_ready_s", up_s, "s", **seen)
         inproc = _inprocess(model_dir, 200 if quick else 1000)
         i50, i99 = _percentiles(inproc)
         yield row("synth_inprocess_p50_ms", i50, "ms", n=len(inproc), p99_ms=round(i99, 3))
@@ -326,6 +371,8 @@ def run(args: BenchOptions) -> Iterator[dict]:
             events = EventLog(quill.session)
             quill.wait_for_models(chars, timeout=60)
             yield from _rtt_rows(quill, n_rtt, "", round(i50, 3))
+            with QuillClient(settings, timeout=15.0, encoding="json") as as_json:
+                yield from _rtt_rows(as_json, n_rtt, "_json", round(i50, 3))
             qps, done, errors = _throughput(settings, 8, 3.0 if quick else 8.0)
             yield row("synth_throughput_qps_8clients", qps, "1/s", n=done, errors=errors, clients=8)
             totals, retrains = _demo_to_snapshot(quill, events, 1 if quick else 3)

@@ -1,6 +1,9 @@
 """`quill demo`: the main job, end to end through the running services.
 
-1. load the data and train (or load) a model per demo letter, sigma-lognormal stage included;
+1. load the data and train (or load) a model per demo letter, sigma-lognormal stage included,
+   in the demo's own model folder (OUT/models unless --models), so nothing `quill train`
+   writes elsewhere changes what the demo serves; a letter the folder lacks (or holds without
+   the kinematic stage) is trained, with progress;
 2. start learner, synthesizer, controller and recorder as their own processes (embedded Zenoh);
 3. ask the synthesizer for natural and deformed letters, as a dialogue manager would;
 4. have the simulated Baxter arm write them with learned impedance (controller service);
@@ -12,6 +15,7 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 import typer
@@ -24,20 +28,18 @@ from quill.commands.options import (
     CharsOption,
     DataOption,
     ForceOption,
-    ModelOption,
     OutDirOption,
     SeedOption,
     refuse_overwrite,
 )
-from quill.commands.options import model_dir as resolve_model_dir
-from quill.commands.output import fail, say
+from quill.commands.output import fail, say, working
 from quill.commands.services import Fleet, watch_services
 from quill.datasets import NoDataError, load_paths
 from quill.messages.controller import Placement, WriteRequest, WriteResult
 from quill.messages.recorder import RecorderControl, RecorderStatus
 from quill.plotting import grid, sample_xy, trajectory_xy
 from quill.training import select, train
-from quill.transport import request
+from quill.transport import request, watch_ready
 
 DEMO_CHARS = "abdeg"
 DEFORMED = (
@@ -50,15 +52,41 @@ DEFORMED = (
 SERVICES = ("learner", "synthesizer", "controller", "recorder")
 HEIGHT_MM = 30.0
 MAX_PER_CHAR = 200  # demonstrations per demo letter (UNIPEN has ~1,500 of each)
+LETTERS_TIMEOUT_S = 300.0  # for the synthesizer to serve every demo letter
+
+DemoModelsOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--models",
+        "--model",
+        metavar="DIR",
+        show_default=False,
+        help="the demo's model folder (default OUT/models; QUILL_MODEL_DIR is not used, so "
+        "the models of `quill train` never change the demo); letters it lacks are trained",
+    ),
+]
 
 
 def _say(msg: str) -> None:
     say(f"demo: {msg}")
 
 
+def demo_model_dir(models: Path | None, out: Path) -> Path:
+    """The demo's model folder: `--models`, else OUT/models (never QUILL_MODEL_DIR)."""
+    return models if models is not None else out / "models"
+
+
+def missing_letters(model_dir: Path, chars: str) -> str:
+    """The letters of `chars` the folder lacks or holds without the kinematic stage."""
+    if not model_dir.is_dir():
+        return chars
+    with working(f"demo: reading the models in {model_dir}"):
+        have, _ = model_store.load_dir(model_dir)
+    return "".join(c for c in chars if c not in have or not have[c].model.kinematics_)
+
+
 def _train_missing(samples, chars: str, model_dir: Path) -> None:
-    have, _ = model_store.load_dir(model_dir)
-    todo = "".join(c for c in chars if c not in have or not have[c].model.kinematics_)
+    todo = missing_letters(model_dir, chars)
     if todo:
         _say(f"training {len(todo)} letters ({todo}) with the sigma-lognormal stage ...")
         out = train(
@@ -87,6 +115,7 @@ def _start(fleet, model_dir: Path, rec_dir: Path, timeout: float = 120.0) -> Non
     for name in SERVICES:
         fleet.start(name, [])
     session, _sub, alive = watch_services(list(SERVICES))
+    _say("waiting for the services to come up (each loads its libraries and models) ...")
     deadline = time.monotonic() + timeout
     while alive() != set(SERVICES):
         if fleet.exited() or time.monotonic() > deadline:
@@ -98,18 +127,33 @@ def _start(fleet, model_dir: Path, rec_dir: Path, timeout: float = 120.0) -> Non
     _say(f"services alive: {', '.join(SERVICES)}")
 
 
-def _wait_models(client, chars: str, timeout: float = 60.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while True:
-        try:
-            have = client.models(timeout=5.0)
-        except Exception:  # noqa: BLE001 - the synthesizer may not answer yet
-            have = {}
-        if all(c in have for c in chars):
-            return have
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"synthesizer holds only {sorted(have)} after {timeout:g} s")
-        time.sleep(0.2)
+def _wait_letters(client, chars: str, timeout: float = LETTERS_TIMEOUT_S) -> None:
+    """Until the synthesizer serves every letter (its readiness tokens), saying each one."""
+    served: set[str] = set()
+    watcher = watch_ready(
+        client.session,
+        lambda svc, char, up: served.add(char) if svc == "synthesizer" and up and char else None,
+    )
+    try:
+        deadline, said = time.monotonic() + timeout, ""
+        while not set(chars) <= served:
+            now = "".join(c for c in chars if c in served)
+            if now != said:
+                waiting = "".join(c for c in chars if c not in served)
+                _say(f"synthesizer serves {now or 'nothing yet'} (waiting for {waiting})")
+                said = now
+            if time.monotonic() > deadline:
+                late = "".join(c for c in chars if c not in served)
+                why = ""
+                try:
+                    client.synth(late[0], timeout=5.0)
+                except Exception as exc:  # noqa: BLE001 - what the synthesizer says of it
+                    why = f": {exc}"
+                raise RuntimeError(f"no model of {late} served after {timeout:g} s{why}")
+            time.sleep(0.1)
+    finally:
+        watcher.undeclare()
+    _say(f"synthesizer serves every letter: {chars}")
 
 
 def _write(client, traj, slot: int):
@@ -142,7 +186,7 @@ app = command_app()
 @app.command()
 def demo(
     data: DataOption = None,
-    models: ModelOption = None,
+    models: DemoModelsOption = None,
     out: OutDirOption = Path("out/demo"),
     chars: CharsOption = DEMO_CHARS,
     seed: SeedOption = 7,
@@ -151,11 +195,12 @@ def demo(
     """The main job, end to end through the running services: train (or load) a model per
     letter, start the four services, synthesize natural and deformed letters, have the
     simulated arm write them, read the recording back and draw everything to OUT/demo.png."""
-    model_dir = resolve_model_dir(models)
+    model_dir = demo_model_dir(models, out)
     refuse_overwrite(out / "demo.png", force=force)
     seed = 7 if seed is None else seed
     try:
-        samples = load_paths(data).samples
+        with working("demo: reading the data"):
+            samples = load_paths(data).samples
     except (NoDataError, FileNotFoundError) as exc:
         fail(str(exc))
     # The paper's data (UJI) when it is there: mixing datasets mixes pen resolutions and styles.
@@ -169,7 +214,7 @@ def demo(
     try:
         _start(fleet, model_dir.resolve(), (out / "recordings").resolve())
         with QuillClient() as client:
-            _wait_models(client, chars)
+            _wait_letters(client, chars)
             natural = [
                 client.synthesize(c, seed=seed, height_mm=HEIGHT_MM, cov=True)[0] for c in chars
             ]

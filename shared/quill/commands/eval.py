@@ -17,13 +17,20 @@ from quill.commands.options import (
     SeedOption,
     refuse_overwrite,
 )
-from quill.commands.output import fail, say
-from quill.datasets import NoDataError, resolve_paths
+from quill.commands.output import fail, say, working
+from quill.datasets import NoDataError, load_paths, resolve_paths
 from quill.evaluation.judge import PANEL
 from quill.evaluation.runner import EvalConfig, run
 from quill.samples import DataFormatError
 
 app = command_app()
+
+
+def _load(paths):
+    """`load_paths`, saying what it reads when that takes more than a second."""
+    where = ", ".join(str(p) for p in paths) if paths else "the configured data"
+    with working(f"eval: reading {where}"):
+        return load_paths(paths)
 
 
 def eval_config(
@@ -128,7 +135,7 @@ def eval_command(
     try:
         paths = resolve_paths(data)
         rec = resolve_paths(recognizer_data) if recognizer_data else None
-        ev = run(paths, out, config, progress=sys.stderr.isatty(), recognizer_paths=rec)
+        ev = run(paths, out, config, progress=sys.stderr.isatty(), load=_load, recognizer_paths=rec)
     except (NoDataError, FileNotFoundError, DataFormatError, ValueError) as exc:
         fail(str(exc))
     h, t = ev.report.headline, ev.report.targets

@@ -103,7 +103,10 @@ class LazyGroup(TyperGroup):
             return None
         if self._summaries_only:
             return TyperCommand(cmd_name, help=spec.summary, short_help=spec.summary)
-        module = importlib.import_module(spec.module)
+        from quill.commands.output import working
+
+        with working(f"quill {cmd_name}: loading its libraries (numpy, scipy, scikit-learn)"):
+            module = importlib.import_module(spec.module)
         command = typer.main.get_group(module.app).commands[cmd_name]
         command.short_help = spec.summary
         self.commands[cmd_name] = command

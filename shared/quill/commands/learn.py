@@ -27,7 +27,7 @@ from quill.commands.options import (
     model_dir,
     refuse_overwrite,
 )
-from quill.commands.output import emit, fail, say, warn
+from quill.commands.output import emit, fail, say, warn, working
 from quill.datasets import NoDataError, load_paths
 from quill.deformities import KINDS, Deformity, normalize
 from quill.plotting import grid, speed_overlay, trajectory_xy
@@ -36,6 +36,10 @@ from quill.synthesis import draw, synthesize
 from quill.training import select, train
 
 app = command_app()
+
+
+def _where(data: list[Path] | None) -> str:
+    return ", ".join(str(p) for p in data) if data else "the configured data (QUILL_DATA)"
 
 
 @app.command("train")
@@ -73,7 +77,8 @@ def train_command(
     if out.exists() and not out.is_dir():
         fail(f"--out {out}: is a file; give a folder for the model snapshots")
     try:
-        res = load_paths(data)
+        with working(f"train: reading {_where(data)}"):
+            res = load_paths(data)
     except (NoDataError, OSError, DataFormatError) as exc:
         fail(str(exc))
     samples = select(res.samples, chars, writers)

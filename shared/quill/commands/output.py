@@ -5,6 +5,8 @@
 - `show(renderable)`: a rich table or other renderable, on stdout;
 - `emit(text)`: machine-readable output (JSON), written to stdout byte for byte;
 - `warn(text)`: a note about something skipped or late, on stderr;
+- `working(text)`: a block that says `text ...` on stderr if it still runs after a second
+  (imports, data loading), and how long it took, so no command is silent for long;
 - `fail(message)` raises `CommandError`; `quill.cli.main` turns it (and every other
   `QuillError`) into one line on stderr (`error`) and a non-zero exit, never a traceback.
 
@@ -15,8 +17,12 @@ since its log is what it is watched through.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import sys
+import threading
+import time
+from collections.abc import Iterator
 from functools import cache
 from typing import TYPE_CHECKING, Any, NoReturn
 
@@ -35,7 +41,10 @@ __all__ = [
     "setup_logging",
     "show",
     "warn",
+    "working",
 ]
+
+WORKING_AFTER_S = 1.0
 
 COMMAND_FORMAT = "%(levelname)s %(name)s: %(message)s"
 SERVICE_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"
@@ -96,6 +105,30 @@ def error(where: str, message: str, *, kind: str = "error") -> None:
 def warn(text: str) -> None:
     """A note for a person on stderr (something skipped, a service that exited)."""
     _console(True).print(text)
+
+
+@contextlib.contextmanager
+def working(text: str, after: float = WORKING_AFTER_S) -> Iterator[None]:
+    """Run the block; if it is still running after `after` s, say `text ...` on stderr, and
+    at its end how long it took (plain lines: no rich import, safe in any thread)."""
+    started = time.monotonic()
+    said = threading.Event()
+
+    def note() -> None:
+        said.set()
+        sys.stderr.write(f"{text} ...\n")
+        sys.stderr.flush()
+
+    timer = threading.Timer(after, note)
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    finally:
+        timer.cancel()
+        if said.is_set():
+            sys.stderr.write(f"{text}: done in {time.monotonic() - started:.1f} s\n")
+            sys.stderr.flush()
 
 
 _state: dict[str, Any] = {"verbosity": 0, "handler": None}

@@ -260,7 +260,10 @@ class ReadyWatch:
                 len(plan.coming()) + len(plan.by_state("failed")),
             )
             training = "".join(plan.by_state("training"))
+            reading = "".join(plan.by_state("loading"))
             what = f"training {training!r}" if training else ("ready" if ready else "loading")
+            if reading:
+                what = f"reading snapshots {reading}"
             if not plan.complete:
                 what = "reading its data"
             return held + len(plan.by_state("failed")), max(total, 1), what
@@ -277,49 +280,52 @@ class ReadyWatch:
                 entity.undeclare()
 
 
-def _wait_serving(fleet: Fleet, watch: ReadyWatch, stop: threading.Event, timeout: float) -> bool:
-    """Progress bars until every service is ready and every planned letter served (True), or
-    one exits, a stop is asked, or `timeout` passes without a letter still training."""
+def _wait_up(fleet: Fleet, alive, watch: ReadyWatch, stop: threading.Event, timeout: float) -> str:
+    """Progress bars (one per service: starting, alive, ready, its letters) until every
+    service is ready and every letter of the learner's plan served: "ready"; or "not_alive" /
+    "not_ready" when `timeout` passes first (in each phase; a letter still training extends
+    it), "exited" when a service exits, "stopped" on Ctrl-C."""
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
+    names = watch.names
     deadline = time.monotonic() + timeout
-    columns = (TextColumn("{task.fields[name]:<12}"), BarColumn(), MofNCompleteColumn())
+    reported: set[str] = set()
+    all_alive = False
     said: dict[str, str] = {}
     console = Console(stderr=True)
+    columns = (TextColumn("{task.fields[name]:<12}"), BarColumn(), MofNCompleteColumn())
     with Progress(*columns, TextColumn("{task.description}"), console=console) as bars:
-        tasks = {n: bars.add_task("", total=1, name=n) for n in watch.names}
-        while not stop.is_set() and not fleet.exited():
+        tasks = {n: bars.add_task("starting", total=1, name=n) for n in names}
+        while not stop.is_set():
+            if fleet.exited():
+                return "exited"
+            up = alive()
+            for name in sorted(up - reported):
+                say(f"up: {name} alive pid={fleet.procs[name].pid}")
+            reported |= up
+            if not all_alive and up == set(names):
+                all_alive, deadline = True, time.monotonic() + timeout
+                say(
+                    f"up: all {len(names)} services alive ({', '.join(names)}); waiting until ready"
+                )
             for name, task in tasks.items():
                 done, total, what = watch.progress(name)
+                if name not in up and name not in watch.ready:
+                    done, what = 0, "starting"
                 bars.update(task, completed=done, total=total, description=what)
-                if not console.is_terminal and said.get(name) != what:
+                if all_alive and not console.is_terminal and said.get(name) != what:
                     say(f"up: {name}: {what} ({done}/{total})")
-                said[name] = what
-            if watch.done():
-                return True
+                    said[name] = what
+            if all_alive and watch.done():
+                return "ready"
             plan = watch.plan
             if plan is not None and (plan.by_state("training") or plan.by_state("queued")):
                 deadline = max(deadline, time.monotonic() + 10.0)  # training is progress
             if time.monotonic() > deadline:
-                return False
+                return "not_ready" if all_alive else "not_alive"
             time.sleep(0.05)
-    return False
-
-
-def _wait_ready(fleet: Fleet, alive, names: list[str], stop: threading.Event, timeout: float):
-    """Block until every service is alive (True), one exits, a stop is asked, or timeout."""
-    deadline = time.monotonic() + timeout
-    reported: set[str] = set()
-    while time.monotonic() < deadline and not stop.is_set() and not fleet.exited():
-        up = alive()
-        for name in sorted(up - reported):
-            say(f"up: {name} alive pid={fleet.procs[name].pid}")
-        reported |= up
-        if up == set(names):
-            return True
-        time.sleep(0.05)
-    return False
+    return "stopped"
 
 
 @app.command()
@@ -365,18 +371,18 @@ def up(
             )
         session, subscriber, alive = watch_services(names)
         watch = ReadyWatch(session, names)
-        if _wait_ready(fleet, alive, names, stop, ready_timeout):
-            say(f"up: all {len(names)} services alive ({', '.join(names)}); waiting until ready")
-            if _wait_serving(fleet, watch, stop, ready_timeout):
-                letters = "".join(sorted(watch.letters)) or "none"
-                say(
-                    f"up: all {len(names)} services ready in {time.monotonic() - started:.1f} s; "
-                    f"letters loaded: {letters}; Ctrl-C stops them"
-                )
-            elif not stop.is_set() and not fleet.exited():
-                late = sorted(set(names) - watch.ready)
-                warn(f"up: not ready: {', '.join(late)}; letters loaded: {sorted(watch.letters)}")
-        elif not stop.is_set():
+        outcome = _wait_up(fleet, alive, watch, stop, ready_timeout)
+        if outcome == "ready":
+            letters = "".join(sorted(watch.letters)) or "none"
+            say(
+                f"up: all {len(names)} services ready in {time.monotonic() - started:.1f} s; "
+                f"letters loaded: {letters}; Ctrl-C stops them"
+            )
+        elif outcome == "not_ready":
+            late = sorted(set(names) - watch.ready)
+            letters = "".join(sorted(watch.letters)) or "none"
+            warn(f"up: not ready yet: {', '.join(late) or 'letters'}; letters loaded: {letters}")
+        elif outcome in ("not_alive", "exited"):
             late = sorted(set(names) - alive())
             warn(f"up: not alive: {', '.join(late)} (exited: {fleet.exited()})")
             status = 1

@@ -1,8 +1,9 @@
 """What the learner will make available, and when: its `LoadPlan` on `quill/learner/plan`.
 
 The learner publishes a new `LoadPlan` whenever a character's state changes (late joiners get
-the latest one: the publisher keeps it). Per character: `held` (trained or loaded, published
-on `quill/model/<char>`), `training` or `queued` with `eta_s`, the learner's estimate of
+the latest one: the publisher keeps it). Per character: `loading` (its snapshot file is being
+read at start), `held` (trained or loaded, published on `quill/model/<char>`), `training` or
+`queued`, each on its way with `eta_s`, the learner's estimate of
 seconds from `time_ns` until it is published, or `failed`. `complete` is false while the
 learner does not know yet which characters it will train (it is still reading its data).
 The synthesizer answers a request for a character on its way `loading` with an estimate
@@ -22,7 +23,7 @@ from quill.messages.synth import check_char
 
 __all__ = ["CHAR_STATES", "CharPlan", "LoadPlan", "ModelLoading"]
 
-CHAR_STATES = ("held", "training", "queued", "failed")
+CHAR_STATES = ("loading", "held", "training", "queued", "failed")
 
 
 class CharPlan(BaseModel):
@@ -30,7 +31,7 @@ class CharPlan(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     char: str = Field(min_length=1, max_length=1)
-    state: Literal["held", "training", "queued", "failed"]
+    state: Literal["loading", "held", "training", "queued", "failed"]
     eta_s: float | None = Field(default=None, ge=0.0, le=1e6)
 
     @field_validator("char")
