@@ -90,11 +90,18 @@ def is_binary(payload: bytes) -> bool:
     return payload[:4] == MAGIC
 
 
-def _stroke_arrays(stroke: StrokeMsg, cov: bool) -> list[np.ndarray]:
-    parts = [np.asarray(stroke.t, _F32), np.asarray(stroke.x, _F32), np.asarray(stroke.y, _F32)]
-    if cov:
-        parts.append(np.asarray(stroke.cov, _F32).reshape(-1))
-    return parts
+def _letter_arrays(traj: Trajectory, cov: bool) -> list:
+    """t, x, y (and cov rows) of every stroke: the arrays the letter was built from when it
+    has them (the synthesizer's letters), else its lists."""
+    points = traj._points
+    if points is None or len(points) != len(traj.strokes):
+        points = [(s.t, s.x, s.y, s.cov) for s in traj.strokes]
+    out = []
+    for t, x, y, c in points:
+        out += [t, x, y]
+        if cov:
+            out.append(np.ravel(c))
+    return out
 
 
 def encode(reply: SynthReply, cov: bool = False) -> tuple[bytes, bytes]:
@@ -119,8 +126,8 @@ def encode(reply: SynthReply, cov: bool = False) -> tuple[bytes, bytes]:
     )
     head = header.model_dump_json(by_alias=True).encode()
     pad = b"\0" * (-(len(head) + _PREFIX.size) % 4)
-    parts = [a for tr in reply.trajectories for s in tr.strokes for a in _stroke_arrays(s, cov)]
-    body = np.concatenate(parts).tobytes() if parts else b""
+    parts = [a for tr in reply.trajectories for a in _letter_arrays(tr, cov)]
+    body = np.concatenate(parts).astype(_F32).tobytes() if parts else b""
     return b"".join([_PREFIX.pack(MAGIC, len(head)), head, pad, body]), head
 
 
@@ -154,24 +161,31 @@ def decode(payload: bytes) -> SynthReply:
     want = 4 * width * int(sizes.sum())
     if len(payload) - start != want:
         raise _bad(f"the header declares {want} bytes of arrays, {len(payload) - start} came")
-    values = np.frombuffer(payload, _F32, offset=start).astype(float)
+    values = np.frombuffer(payload, _F32, offset=start)
     if not np.isfinite(values).all():
         raise _bad("the arrays hold values that are not finite")
-    ends = np.cumsum(sizes * width)
+    floats = values.tolist()  # one conversion; strokes are slices of it
     strokes_of: list[list[StrokeMsg]] = []
-    k = 0
+    at = k = 0
     for letter in header.letters:
         strokes = []
         for n in letter.points:
-            at = int(ends[k] - n * width)
-            block = values[at : at + 3 * n].reshape(3, n)
-            if np.any(np.diff(block[0]) < 0):
+            if (values[at + 1 : at + n] < values[at : at + n - 1]).any():
                 raise _bad(f"stroke {k}: time stamps decrease")
             cov = None
             if header.cov:
-                cov = [tuple(r) for r in values[at + 3 * n : at + 6 * n].reshape(n, 3).tolist()]
-            t, x, y = block.tolist()
-            strokes.append(StrokeMsg.model_construct(t=t, x=x, y=y, pressure=None, cov=cov))
+                flat = floats[at + 3 * n : at + 6 * n]
+                cov = list(zip(flat[0::3], flat[1::3], flat[2::3], strict=True))
+            strokes.append(
+                StrokeMsg.model_construct(
+                    t=floats[at : at + n],
+                    x=floats[at + n : at + 2 * n],
+                    y=floats[at + 2 * n : at + 3 * n],
+                    pressure=None,
+                    cov=cov,
+                )
+            )
+            at += width * n
             k += 1
         strokes_of.append(strokes)
     letters = []

@@ -10,7 +10,7 @@ Limits of a decoded `Trajectory` (reply codes in quill.messages.base):
 from __future__ import annotations
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
 
 from quill.messages.base import Message, limit_error
 
@@ -109,6 +109,9 @@ class Trajectory(Message):
     SCHEMA = "quill.Trajectory"
     char: str = ""
     strokes: list[StrokeMsg] = Field(min_length=1, max_length=MAX_STROKES)
+    # The arrays `from_points` built it from, so a binary encoder (quill.messages.synth_binary)
+    # packs them as they are instead of converting the lists back; None otherwise.
+    _points: list | None = PrivateAttr(default=None)
 
     @model_validator(mode="after")
     def _bounded(self) -> Trajectory:
@@ -139,6 +142,8 @@ class Trajectory(Message):
             )
             for t, x, y, c in strokes
         ]
-        return cls.model_construct(
+        traj = cls.model_construct(
             schema_=cls.SCHEMA, schema_version=cls.SCHEMA_VERSION, char=char, strokes=out
         )
+        traj._points = strokes
+        return traj
