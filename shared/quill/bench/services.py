@@ -14,6 +14,7 @@ characters into a temporary model folder first.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -150,16 +151,24 @@ def _error_query(quill) -> None:
 
 def _rtt(quill, n: int) -> tuple[list[float], list[float], list[float]]:
     """Synthesis RTT, server compute, and RTT of a refused query (no compute), in ms."""
-    compute: list[float] = []
-
-    def one(i: int) -> None:
-        compute.append(quill.synth("a", count=1, seed=i).compute_ms)
-
-    _timed(one, max(20, n // 20))  # warm-up
-    compute.clear()
-    rtt = _timed(one, n)
-    refused = _timed(lambda _i: _error_query(quill), max(100, n // 3))
+    ((rtt, compute, refused),) = _rtt_interleaved([quill], n)
     return rtt, compute, refused
+
+
+def _rtt_interleaved(clients: list, n: int) -> list[tuple[list[float], list[float], list[float]]]:
+    """`_rtt` of each client, their queries taking turns (one of each, then again), so that
+    a machine whose load changes during the run weighs on every client alike."""
+    out = [([], [], []) for _ in clients]
+    for i in range(max(20, n // 20) + n):  # warm-up first
+        for (rtt, compute, refused), quill in zip(out, clients, strict=True):
+            t0 = time.perf_counter()
+            reply = quill.synth("a", count=1, seed=i)
+            if i >= max(20, n // 20):
+                rtt.append((time.perf_counter() - t0) * 1e3)
+                compute.append(reply.compute_ms)
+                if i % 3 == 0:
+                    refused += _timed(lambda _i, q=quill: _error_query(q), 1)
+    return out
 
 
 def _throughput(settings, clients: int, seconds: float) -> tuple[float, int, int]:
@@ -314,14 +323,21 @@ def _up_ready(model_dir: Path, data: list[Path], tmp: Path, chars: str) -> tuple
                         codes[exc.code] = codes.get(exc.code, 0) + 1
                         time.sleep(0.02)
             total = max(served.values())
-            said = next((ln for ln in up.lines if "services ready in" in ln), "")
+            said = ""
+            while not said and up.proc.poll() is None and time.monotonic() - t0 < total + 60:
+                said = next((ln for ln in up.lines if "services ready in" in ln), "")
+                time.sleep(0.05)
         finally:
             up.stop(signal.SIGINT)
-    return total, {"codes_before": codes, "up_said": said[:120], "letters": len(chars)}
+    m = re.search(r"ready in ([0-9.]+) s", said)
+    says = float(m.group(1)) if m else None
+    return total, {"codes_before": codes, "up_says_ready_s": says, "letters": len(chars)}
 
 
-def _rtt_rows(quill, n: int, suffix: str, inproc_p50: float) -> Iterator[dict]:
-    rtt, compute, refused = _rtt(quill, n)
+def _rtt_rows(
+    quill, n: int, suffix: str, inproc_p50: float, measured: tuple | None = None
+) -> Iterator[dict]:
+    rtt, compute, refused = measured or _rtt(quill, n)
     p50, p99 = _percentiles(rtt)
     c50 = float(np.median(compute))
     e50, e99 = _percentiles(refused)
@@ -370,9 +386,10 @@ def run(args: BenchOptions) -> Iterator[dict]:
         with QuillClient(settings, timeout=15.0) as quill:
             events = EventLog(quill.session)
             quill.wait_for_models(chars, timeout=60)
-            yield from _rtt_rows(quill, n_rtt, "", round(i50, 3))
             with QuillClient(settings, timeout=15.0, encoding="json") as as_json:
-                yield from _rtt_rows(as_json, n_rtt, "_json", round(i50, 3))
+                binary, json_ = _rtt_interleaved([quill, as_json], n_rtt)
+            yield from _rtt_rows(quill, n_rtt, "", round(i50, 3), binary)
+            yield from _rtt_rows(as_json, n_rtt, "_json", round(i50, 3), json_)
             qps, done, errors = _throughput(settings, 8, 3.0 if quick else 8.0)
             yield row("synth_throughput_qps_8clients", qps, "1/s", n=done, errors=errors, clients=8)
             totals, retrains = _demo_to_snapshot(quill, events, 1 if quick else 3)

@@ -6,7 +6,9 @@
 - `emit(text)`: machine-readable output (JSON), written to stdout byte for byte;
 - `warn(text)`: a note about something skipped or late, on stderr;
 - `working(text)`: a block that says `text ...` on stderr if it still runs after a second
-  (imports, data loading), and how long it took, so no command is silent for long;
+  (imports, data loading), and how long it took, so no command is silent for long at a
+  terminal (with stderr not a terminal it says nothing: a failed command's stderr stays one
+  line);
 - `fail(message)` raises `CommandError`; `quill.cli.main` turns it (and every other
   `QuillError`) into one line on stderr (`error`) and a non-zero exit, never a traceback.
 
@@ -109,8 +111,12 @@ def warn(text: str) -> None:
 
 @contextlib.contextmanager
 def working(text: str, after: float = WORKING_AFTER_S) -> Iterator[None]:
-    """Run the block; if it is still running after `after` s, say `text ...` on stderr, and
-    at its end how long it took (plain lines: no rich import, safe in any thread)."""
+    """Run the block; if it is still running after `after` s and stderr is a terminal, say
+    `text ...` on stderr, and at its end how long it took (plain lines: no rich import, safe
+    in any thread)."""
+    if not sys.stderr.isatty():
+        yield
+        return
     started = time.monotonic()
     said = threading.Event()
 
