@@ -24,14 +24,12 @@ from typing import Annotated
 
 import typer
 from quill_services.learner.options import DEFAULT_MAX_PER_CHAR, LearnerOptions
-from quill_services.learner.service import run as run_learner
 from quill_services.synthesizer.options import (
     DEFAULT_NAME,
     DEFAULT_QUEUE,
     DEFAULT_WORKERS,
     SynthOptions,
 )
-from quill_services.synthesizer.service import run as run_synthesizer
 
 from quill.commands.lazy import command_app
 from quill.commands.options import (
@@ -76,6 +74,9 @@ def learner(
     ] = DEFAULT_MAX_PER_CHAR,
 ) -> int:
     """Run the learner service in the foreground (Ctrl-C stops it)."""
+    # here, not at the top: `quill up` starts the services without importing them itself
+    from quill_services.learner.service import run as run_learner
+
     params: dict = {"kinematics": not no_kinematics}
     if n_estimators is not None:
         params["n_estimators"] = n_estimators
@@ -112,6 +113,8 @@ def synthesizer(
     ] = DEFAULT_QUEUE,
 ) -> int:
     """Run the synthesizer service in the foreground (Ctrl-C stops it)."""
+    from quill_services.synthesizer.service import run as run_synthesizer
+
     service_logging()
     try:
         return run_synthesizer(SynthOptions(name=name, workers=workers, queue=queue))
