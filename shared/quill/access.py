@@ -16,8 +16,10 @@ once, on the link it came in by.
 | tablet | also: announce itself, publish its events and the study's `quill/study/response` |
 | anyone else | read: subscribe to anything, query synthesis and the model listings |
 
-Each service also announces `quill/alive/<name>` and publishes `quill/events/<name>/...` for its
-own name only (synthesizer replicas: any name starting with `synthesizer`).
+Each service also announces `quill/alive/<name>` and `quill/ready/<name>[/<char>]` and
+publishes `quill/events/<name>/...` for its own name only (synthesizer replicas: any name
+starting with `synthesizer`); the learner also publishes its `LoadPlan` on
+`quill/learner/plan` (with its history for late joiners).
 
 Identities: `RoleMap` (from a YAML file `role: {usernames: [...], cert_common_names: [...]}`;
 by default each role's user name is the role name). `access_control(roles)` is the zenoh
@@ -75,6 +77,7 @@ MODELS = f"{keys.ROOT}/model/*"
 # zenoh-ext advanced publishers/subscribers (the models' history and miss detection) talk on
 # `<key>/@adv/...`; a verbatim `@adv` chunk is matched by no wildcard, so it is named here.
 MODELS_ADV = f"{MODELS}/@adv/**"
+PLAN_ADV = f"{keys.LEARNER_PLAN}/@adv/**"  # the learner's LoadPlan, kept for late joiners
 DEMOS = f"{keys.ROOT}/demo/*"
 WRITE = keys.controller("write")
 CANCEL = keys.controller("cancel")
@@ -90,9 +93,10 @@ class Grant:
 
 
 def _service(name: str) -> tuple[Grant, ...]:
-    """What every service does under its own name: liveliness token and events."""
+    """What every service does under its own name: liveliness and readiness tokens, events."""
+    ready = f"{keys.ROOT}/ready/{name}"
     return (
-        Grant((TOKEN,), (f"{keys.ROOT}/alive/{name}",)),
+        Grant((TOKEN,), (f"{keys.ROOT}/alive/{name}", ready, f"{ready}/*")),
         Grant((PUT,), (f"{keys.ROOT}/events/{name}/**",)),
     )
 
@@ -104,10 +108,11 @@ GRANTS: dict[str, tuple[Grant, ...]] = {
     "*": (
         Grant((SUB, LIVELINESS_SUB, LIVELINESS_QUERY), ("**", MODELS_ADV)),
         Grant((QUERY,), (keys.SYNTH, SYNTH_CHAR, keys.SYNTH_MODELS, keys.LEARNER_MODELS)),
-        Grant((QUERY,), (MODELS_ADV,)),  # a late subscriber asks for the models' history
+        Grant((QUERY,), (MODELS_ADV, PLAN_ADV)),  # a late subscriber asks for the history
     ),
     "learner": (
         Grant((PUT, DELETE, QUERYABLE, REPLY, TOKEN), (MODELS, MODELS_ADV)),
+        Grant((PUT, QUERYABLE, REPLY, TOKEN), (keys.LEARNER_PLAN, PLAN_ADV)),
         Grant((QUERYABLE, REPLY), (DEMOS, keys.LEARNER_MODELS)),
         *_service("learner"),
     ),

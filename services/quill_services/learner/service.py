@@ -44,7 +44,9 @@ of the source they name are taken (`unauthorized` otherwise). Each source is rat
 
 Readiness: the liveliness token `quill/alive/learner` appears once the storage check passed,
 the stored snapshots are published and the keys above answer; once the characters it lacked
-are trained too, the learner publishes its `ModelsReply` on `quill/events/learner/ready`.
+are trained too, the learner declares `quill/ready/learner` and publishes its `ModelsReply` on
+`quill/events/learner/ready`. Meanwhile its `LoadPlan` on `quill/learner/plan` (plan.py;
+kept for late joiners) says which characters it holds, trains and queues, with estimates.
 Demonstrations go through the request/reply helper of quill.transport.rpc (`Endpoint`), puts
 and queries alike.
 """
@@ -53,6 +55,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import sys
 import threading
 import time
@@ -85,6 +88,7 @@ from quill.wire import model_info, snapshot_message
 
 from quill_services.learner.demonstrations import DemoError, DemoStore, check
 from quill_services.learner.options import LearnerOptions
+from quill_services.learner.plan import PlanTracker
 from quill_services.learner.rate_limit import RateLimiter
 from quill_services.learner.retrain import Retrainer, RetryLater
 from quill_services.learner.sources import SourceKeys
@@ -245,6 +249,8 @@ class Learner:
         )
         self.work = WorkQueue("learner-demo", maxsize=DEMO_QUEUE, workers=1)
         self._entities: list = []
+        self.plan = PlanTracker(self._publish_plan)
+        self._plan_pub: zext.AdvancedPublisher | None = None
 
     # -- wiring --
 
@@ -277,6 +283,27 @@ class Learner:
             pubs, self._pubs = list(self._pubs.values()), {}
         for pub in pubs:
             pub.undeclare()
+        if self._plan_pub is not None:
+            self._plan_pub.undeclare()
+            self._plan_pub = None
+
+    def _publish_plan(self, plan: Message) -> None:
+        """Put the plan on `quill/learner/plan` (the publisher keeps it for late joiners)."""
+        with self._lock:
+            if self._closed:
+                return
+            if self._plan_pub is None:
+                self._plan_pub = zext.declare_advanced_publisher(
+                    self.session,
+                    keys.LEARNER_PLAN,
+                    cache=zext.CacheConfig(1),
+                    publisher_detection=True,
+                )
+            pub = self._plan_pub
+        try:
+            pub.put(plan.to_json())
+        except zenoh.ZError as exc:
+            log.debug("plan not published: %s", exc)
 
     # -- storage --
 
@@ -403,6 +430,7 @@ class Learner:
         except zenoh.ZError as exc:  # the session is closing (or closed)
             if not self._closed:
                 log.warning("could not publish %r: %s", char, exc)
+        self.plan.held(char)
 
     def _load_file(self, path: Path) -> tuple[LoadedModel, bytes, bool]:
         """(model, signed payload, adopted) of one file; SnapshotError/OSError if refused."""
@@ -466,6 +494,8 @@ class Learner:
                 if stopping.is_set():
                     break
                 bar.update(task, description=f"training {char!r}")
+                self.plan.training(char)
+                ok = False
                 try:
                     samples = self.data.samples(char) + self.store.samples(char)
                     version = self.state.version_floor(char) + 1
@@ -482,6 +512,8 @@ class Learner:
                 else:
                     self.install(char, loaded, payload)
                     trained += 1
+                    ok = True
+                self.plan.done(char, ok)
                 bar.advance(task)
         return trained
 
@@ -491,23 +523,37 @@ class Learner:
         for path, why in errors.items():
             print(f"{SERVICE}: skipped demonstration {path}: {why}", file=sys.stderr, flush=True)
         self.state.load()
+        self.plan.loading(_chars_on_disk(self.model_dir))
         self._load_dir()
         loaded = "".join(sorted(self.models))
         say(f"loaded {len(self.models)} snapshots from {self.model_dir} ({loaded})")
+        self.plan.held(*self.models)
+        self.plan.loaded_all()
+        if self.options.chars or self.models:  # what it will train is known without the data
+            self.plan.queued(self._to_train())
+            self.plan.finish()
 
-    def start(self, stopping: threading.Event) -> None:
-        """Train what is missing, queue demonstrations not yet in a model, preload the data."""
+    def start(self, stopping: threading.Event, on_ready=None) -> None:
+        """Train what is missing, queue demonstrations not yet in a model, preload the data;
+        then `on_ready()` (declares `quill/ready/learner`)."""
         loaded = len(self.models)
         todo = self._to_train()
         if todo and not self.data.ensure():
             print(f"{SERVICE}: cannot train {''.join(todo)}: {self.data.error}", file=sys.stderr)
+            for char in todo:
+                self.plan.done(char, ok=False)
             todo = []
+        if todo:
+            self.plan.queued(todo, {c: len(self.data.samples(c)) for c in todo})
+        self.plan.finish()
         trained = self._train_missing(todo, stopping) if todo else 0
         for char in self.store.chars():
             lm = self.models.get(char)
             if lm is not None and set(self.store.ids(char)) - self.state.demos_in(char, lm):
                 self.retrainer.request(char)
         self.ready.set()
+        if on_ready is not None:
+            on_ready()
         self._event("ready", self._models(ModelsQuery(), LEARNER_MODELS_KEY))
         self._event("status", ServiceStatus(service=SERVICE, ready=True))
         say(f"ready models={len(self.models)} loaded={loaded} trained={trained}")
@@ -662,6 +708,16 @@ class Learner:
             log.debug("event %s not published: %s", what, exc)
 
 
+def _chars_on_disk(folder: Path) -> list[str]:
+    """The characters the snapshot files in `folder` are named after (`char-0061.json`)."""
+    out = []
+    for path in sorted(folder.glob("char-*")):
+        m = re.fullmatch(r"char-([0-9a-f]{4,6})\..+", path.name)
+        if m and (char := chr(int(m.group(1), 16))).isprintable() and not char.isspace():
+            out.append(char)
+    return list(dict.fromkeys(out))
+
+
 def summarize_demo(demo: Message) -> Message:
     """What the event of a demonstration request says of it: ids and sizes, no strokes, no
     writer name."""
@@ -679,7 +735,7 @@ def summarize_demo(demo: Message) -> Message:
 def run(options: LearnerOptions | None = None, settings: Settings | None = None) -> int:
     """Serve until SIGINT/SIGTERM (module docstring)."""
     settings = settings or load_settings()
-    with ServiceRunner(SERVICE, settings, ready=False) as runner:
+    with ServiceRunner(SERVICE, settings, ready=False, serving_later=True) as runner:
         learner = Learner(runner.session, settings, options or LearnerOptions())
         runner.add_closer(learner.close)
         if not learner.wait_storage(runner.stopping):
@@ -688,7 +744,10 @@ def run(options: LearnerOptions | None = None, settings: Settings | None = None)
         learner.declare()
         runner.ready()  # serving what it loaded; training what is missing goes on meanwhile
         threading.Thread(
-            target=learner.start, args=(runner.stopping,), name="learner-start", daemon=True
+            target=learner.start,
+            args=(runner.stopping, runner.serving),
+            name="learner-start",
+            daemon=True,
         ).start()
         runner.wait()
     return 0

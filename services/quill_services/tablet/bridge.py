@@ -42,7 +42,7 @@ from quill.messages.tablet import (
     TabletWritten,
 )
 from quill.messages.trajectory import StrokeMsg
-from quill.transport import declare_alive, request
+from quill.transport import declare_alive, declare_ready, request
 
 log = logging.getLogger("quill.tablet")
 SERVICE = "tablet"
@@ -149,6 +149,7 @@ class Bridge:
         self._lock = threading.Lock()
         self._entities: list = []
         self._token: zenoh.LivelinessToken | None = None
+        self._ready: zenoh.LivelinessToken | None = None
 
     # -- lifetime --
 
@@ -167,17 +168,19 @@ class Bridge:
         self.client.session.put(key, payload)
 
     def ready(self) -> None:
-        """Declare `quill/alive/tablet`: the pages are served now."""
+        """Declare `quill/alive/tablet` and `quill/ready/tablet`: the pages are served now."""
         if self._token is None:
             self._token = declare_alive(self.client.session, SERVICE)
+            self._ready = declare_ready(self.client.session, SERVICE)
 
     def close(self) -> None:
         for entity in self._entities:
             entity.undeclare()
         self._entities = []
-        if self._token is not None:
-            self._token.undeclare()
-            self._token = None
+        for token in (self._ready, self._token):
+            if token is not None:
+                token.undeclare()
+        self._token = self._ready = None
         self.client.close()
 
     def connect(self, conn: Connection) -> None:

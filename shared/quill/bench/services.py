@@ -2,15 +2,19 @@
 
 Metrics: round-trip time of a 1-letter synthesis query in embedded (peer) mode and through a
 Python zenoh router (client mode), with the in-process `synthesize` time and a no-compute
-query (`models`) as baselines in the same run (overhead = RTT - server compute); throughput
-with 8 concurrent clients; time from a new demonstration to the new snapshot held by the
-synthesizer; time for a late synthesizer to hold every snapshot. Trains a few UJI v1
+query (a refused one) as baselines in the same run (overhead = RTT - server compute):
+`synth_rtt_p50_ms` / `synth_rtt_p99_ms` for the binary reply quill.client asks by default
+(quill.messages.synth_binary), `*_json` for the JSON reply; throughput with 8 concurrent
+clients; time from a new demonstration to the new snapshot held by the synthesizer; time for
+a late synthesizer to hold every snapshot; `up_ready_s`, from the start of `quill up` (all
+four services) to the first successful synthesis of every trained letter. Trains five UJI v1
 characters into a temporary model folder first.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -27,6 +31,7 @@ from quill.benchmark import BenchOptions, row
 from quill.ports import free_port_range
 
 CHARS, CHARS_QUICK = "abc", "ab"
+UP_CHARS = "abdeg"  # up_ready_s: five trained letters
 TRAIN_PARAMS = {"kinematics": True, "n_estimators": 4, "random_state": 0}
 
 
@@ -146,16 +151,24 @@ def _error_query(quill) -> None:
 
 def _rtt(quill, n: int) -> tuple[list[float], list[float], list[float]]:
     """Synthesis RTT, server compute, and RTT of a refused query (no compute), in ms."""
-    compute: list[float] = []
-
-    def one(i: int) -> None:
-        compute.append(quill.synth("a", count=1, seed=i).compute_ms)
-
-    _timed(one, max(20, n // 20))  # warm-up
-    compute.clear()
-    rtt = _timed(one, n)
-    refused = _timed(lambda _i: _error_query(quill), max(100, n // 3))
+    ((rtt, compute, refused),) = _rtt_interleaved([quill], n)
     return rtt, compute, refused
+
+
+def _rtt_interleaved(clients: list, n: int) -> list[tuple[list[float], list[float], list[float]]]:
+    """`_rtt` of each client, their queries taking turns (one of each, then again), so that
+    a machine whose load changes during the run weighs on every client alike."""
+    out = [([], [], []) for _ in clients]
+    for i in range(max(20, n // 20) + n):  # warm-up first
+        for (rtt, compute, refused), quill in zip(out, clients, strict=True):
+            t0 = time.perf_counter()
+            reply = quill.synth("a", count=1, seed=i)
+            if i >= max(20, n // 20):
+                rtt.append((time.perf_counter() - t0) * 1e3)
+                compute.append(reply.compute_ms)
+                if i % 3 == 0:
+                    refused += _timed(lambda _i, q=quill: _error_query(q), 1)
+    return out
 
 
 def _throughput(settings, clients: int, seconds: float) -> tuple[float, int, int]:
@@ -279,8 +292,52 @@ def _start_pair(env: dict, tmp: Path, tag: str) -> tuple[Child, Child]:
     return learner, synth
 
 
-def _rtt_rows(quill, n: int, suffix: str, inproc_p50: float) -> Iterator[dict]:
-    rtt, compute, refused = _rtt(quill, n)
+def _up_ready(model_dir: Path, data: list[Path], tmp: Path, chars: str) -> tuple[float, dict]:
+    """Seconds from spawning `quill up` to a successful synthesis of every letter in `chars`
+    (asked over and over by a client of its own), and what else was seen on the way."""
+    from quill.client import QuillClient, RequestError
+    from quill.config import load_settings
+
+    env = _env(
+        QUILL_MODE="peer",
+        QUILL_PORT_BASE=str(free_port_range(16)),
+        QUILL_PEER_SLOTS="16",
+        QUILL_MODEL_DIR=str(model_dir),
+        QUILL_RECORDINGS_DIR=str(tmp / "up-recordings"),
+        QUILL_DATA=os.pathsep.join(map(str, data)),
+    )
+    codes: dict[str, int] = {}
+    with QuillClient(load_settings(env), timeout=2.0) as quill:
+        up = Child(["-m", "quill.cli", "up"], env, tmp / "up.log")
+        t0 = time.monotonic()
+        try:
+            served: dict[str, float] = {}
+            while set(served) != set(chars):
+                if up.proc.poll() is not None or time.monotonic() - t0 > 300:
+                    raise RuntimeError(f"quill up: not every letter served: {up.lines[-5:]}")
+                for char in sorted(set(chars) - set(served)):
+                    try:
+                        quill.synth(char, seed=1, timeout=2.0)
+                        served[char] = time.monotonic() - t0
+                    except RequestError as exc:
+                        codes[exc.code] = codes.get(exc.code, 0) + 1
+                        time.sleep(0.02)
+            total = max(served.values())
+            said = ""
+            while not said and up.proc.poll() is None and time.monotonic() - t0 < total + 60:
+                said = next((ln for ln in up.lines if "services ready in" in ln), "")
+                time.sleep(0.05)
+        finally:
+            up.stop(signal.SIGINT)
+    m = re.search(r"ready in ([0-9.]+) s", said)
+    says = float(m.group(1)) if m else None
+    return total, {"codes_before": codes, "up_says_ready_s": says, "letters": len(chars)}
+
+
+def _rtt_rows(
+    quill, n: int, suffix: str, inproc_p50: float, measured: tuple | None = None
+) -> Iterator[dict]:
+    rtt, compute, refused = measured or _rtt(quill, n)
     p50, p99 = _percentiles(rtt)
     c50 = float(np.median(compute))
     e50, e99 = _percentiles(refused)
@@ -306,6 +363,10 @@ def run(args: BenchOptions) -> Iterator[dict]:
         t0 = time.perf_counter()
         _train(data, chars, model_dir)
         train_s = time.perf_counter() - t0
+        up_dir = tmp / "up-models"
+        _train(data, UP_CHARS, up_dir)
+        up_s, seen = _up_ready(up_dir, data, tmp, UP_CHARS)
+        yield row("up_ready_s", up_s, "s", **seen)
         inproc = _inprocess(model_dir, 200 if quick else 1000)
         i50, i99 = _percentiles(inproc)
         yield row("synth_inprocess_p50_ms", i50, "ms", n=len(inproc), p99_ms=round(i99, 3))
@@ -325,7 +386,10 @@ def run(args: BenchOptions) -> Iterator[dict]:
         with QuillClient(settings, timeout=15.0) as quill:
             events = EventLog(quill.session)
             quill.wait_for_models(chars, timeout=60)
-            yield from _rtt_rows(quill, n_rtt, "", round(i50, 3))
+            with QuillClient(settings, timeout=15.0, encoding="json") as as_json:
+                binary, json_ = _rtt_interleaved([quill, as_json], n_rtt)
+            yield from _rtt_rows(quill, n_rtt, "", round(i50, 3), binary)
+            yield from _rtt_rows(as_json, n_rtt, "_json", round(i50, 3), json_)
             qps, done, errors = _throughput(settings, 8, 3.0 if quick else 8.0)
             yield row("synth_throughput_qps_8clients", qps, "1/s", n=done, errors=errors, clients=8)
             totals, retrains = _demo_to_snapshot(quill, events, 1 if quick else 3)

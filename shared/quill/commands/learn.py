@@ -32,7 +32,7 @@ from quill.commands.options import (
     model_dir,
     refuse_overwrite,
 )
-from quill.commands.output import emit, fail, say, warn
+from quill.commands.output import emit, fail, say, warn, working
 from quill.deformities import KINDS, Deformity, LetterDeformity, normalize
 from quill.samples import DataFormatError
 from quill.synthesis import draw, synthesize
@@ -43,6 +43,10 @@ from quill.word_synthesis import MAX_WORD_LETTERS, WordError, WordResult, synthe
 # and matplotlib are imported by the code that needs them, not by every command of this module.
 
 app = command_app()
+
+
+def _where(data: list[Path] | None) -> str:
+    return ", ".join(str(p) for p in data) if data else "the configured data (QUILL_DATA)"
 
 
 @app.command("train")
@@ -83,7 +87,8 @@ def train_command(
     if out.exists() and not out.is_dir():
         fail(f"--out {out}: is a file; give a folder for the model snapshots")
     try:
-        res = load_paths(data)
+        with working(f"train: reading {_where(data)}"):
+            res = load_paths(data)
     except (NoDataError, OSError, DataFormatError) as exc:
         fail(str(exc))
     samples = select(res.samples, chars, writers)
