@@ -10,8 +10,8 @@ once, on the link it came in by.
 |---|---|
 | learner | publish `quill/model/*` (and its history), answer demos and `quill/learner/models` |
 | synthesizer | answer `quill/synth`, `quill/synth/<c>`, `quill/synthesizer/models` |
-| controller | answer and take `quill/controller/write`; publish its state, pen, ink, result |
-| recorder | answer `quill/recorder/control` |
+| controller | answer and take `quill/controller/write`; publish state, pen, ink, result, frames |
+| recorder | answer `quill/recorder/control`; hold `quill/recorder/recording/<id>` (recording) |
 | tablet, dialogue | send demos, ask `quill/controller/write` and `quill/recorder/control` |
 | anyone else | read: subscribe to anything, query synthesis and the model listings |
 
@@ -120,11 +120,15 @@ GRANTS: dict[str, tuple[Grant, ...]] = {
     ),
     "controller": (
         Grant((QUERYABLE, REPLY), (WRITE,)),
-        Grant((PUT,), tuple(keys.controller(t) for t in ("state", "pen", "ink", "result"))),
+        Grant(
+            (PUT,),
+            tuple(keys.controller(t) for t in ("state", "pen", "ink", "result", "frames")),
+        ),
         *_service("controller"),
     ),
     "recorder": (
         Grant((QUERYABLE, REPLY), (keys.RECORDER_CONTROL,)),
+        Grant((TOKEN,), (keys.RECORDER_RECORDING_ALL,)),
         *_service("recorder"),
     ),
     "tablet": (_SENDER,),

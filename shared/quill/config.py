@@ -58,6 +58,10 @@ ENV_VARS: dict[str, str] = {
     "QUILL_DATA": "dataset files or folders, separated by the OS path separator (':')",
     "QUILL_RECORD_INCLUDE": "comma-separated key expressions the recorder records (quill/**)",
     "QUILL_RECORD_EXCLUDE": "comma-separated key expressions the recorder skips",
+    "QUILL_RECORD_DEMOS": "recorder: summary (default: char, point counts, source; no strokes, "
+    "no writer name) | full (demonstrations verbatim)",
+    "QUILL_CONTROLLER_PACE": "controller: auto (default: real time while a recorder records) "
+    "| realtime | fast (as fast as the simulation runs)",
     "QUILL_CACHE": "folder of the parsed-dataset cache (default ~/.cache/quill)",
     "QUILL_TRACEBACK": "set (non-empty) to print the full traceback of an unexpected CLI error",
     "QUILL_SNAPSHOT_KEY": "learner: Ed25519 private key file signing snapshots "
@@ -98,6 +102,8 @@ class RecorderSettings(BaseModel):
     flush_s: float = Field(default=0.5, gt=0.0, le=1.0)
     queue_max_msgs: int = Field(default=200_000, ge=16)
     queue_max_bytes: int = Field(default=256 * 1024 * 1024, ge=1024 * 1024)
+    # quill/demo/*: children's handwriting with their names; recorded as a summary by default
+    demos: Literal["summary", "full"] = "summary"
 
 
 class Settings(BaseModel):
@@ -134,6 +140,7 @@ class Settings(BaseModel):
     demo_rate_per_s: float = Field(default=2.0, gt=0.0, le=1e6)
     demo_burst: int = Field(default=30, ge=1, le=1_000_000)
     recorder: RecorderSettings = Field(default_factory=RecorderSettings)
+    controller_pace: Literal["auto", "realtime", "fast"] = "auto"
     zenoh: dict[str, Any] = Field(default_factory=dict)
 
     def redacted(self) -> dict[str, Any]:
@@ -200,6 +207,7 @@ def _from_env(env: Mapping[str, str]) -> dict[str, Any]:
         "QUILL_SNAPSHOT_TRUSTED_KEY": "snapshot_trusted_key",
         "QUILL_DEMO_RATE": "demo_rate_per_s",
         "QUILL_DEMO_BURST": "demo_burst",
+        "QUILL_CONTROLLER_PACE": "controller_pace",
     }
     out: dict[str, Any] = {field: env[name] for name, field in scalar.items() if env.get(name)}
     for name, field in (("QUILL_CONNECT", "connect"), ("QUILL_LISTEN", "listen")):
@@ -223,6 +231,8 @@ def _from_env(env: Mapping[str, str]) -> dict[str, Any]:
     for name, field in (("QUILL_RECORD_INCLUDE", "include"), ("QUILL_RECORD_EXCLUDE", "exclude")):
         if name in env:
             recorder[field] = _split(env[name])
+    if env.get("QUILL_RECORD_DEMOS"):
+        recorder["demos"] = env["QUILL_RECORD_DEMOS"]
     if recorder:
         out["recorder"] = recorder
     return out

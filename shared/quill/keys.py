@@ -15,6 +15,10 @@ __all__ = [
     "ALL",
     "SYNTH",
     "RECORDER_CONTROL",
+    "RECORDER_RECORDING",
+    "RECORDER_RECORDING_ALL",
+    "recording",
+    "FOXGLOVE_TOPICS",
     "SYNTH_MODELS",
     "LEARNER_MODELS",
     "ALIVE_ALL",
@@ -37,11 +41,19 @@ ROOT = "quill"
 ALL = f"{ROOT}/**"
 SYNTH = f"{ROOT}/synth"
 RECORDER_CONTROL = f"{ROOT}/recorder/control"
+RECORDER_RECORDING = f"{ROOT}/recorder/recording"  # + /<id>: liveliness while a file is open
+RECORDER_RECORDING_ALL = f"{RECORDER_RECORDING}/*"
+# Channels only in recordings (never on the bus): Foxglove views derived by the recorder.
+FOXGLOVE_TOPICS = {
+    "scene": f"{ROOT}/foxglove/scene",  # foxglove.SceneUpdate: sheet, ink, commanded path
+    "tf": f"{ROOT}/foxglove/tf",  # foxglove.FrameTransforms: the arm's link frames, paper
+    "plot": f"{ROOT}/foxglove/plot",  # quill.PenPlot (JSON): force and stiffness
+}
 SYNTH_MODELS = f"{ROOT}/synthesizer/models"
 LEARNER_MODELS = f"{ROOT}/learner/models"
 ALIVE_ALL = f"{ROOT}/alive/*"
 EVENTS_ALL = f"{ROOT}/events/**"
-CONTROLLER_TOPICS = ("write", "state", "pen", "ink", "result")
+CONTROLLER_TOPICS = ("write", "state", "pen", "ink", "result", "frames")
 
 _RESERVED = "/*$#?%"
 _NAME = re.compile(r"^[a-z][a-z0-9_-]{0,63}$")
@@ -97,11 +109,18 @@ def demo(char: str) -> str:
 
 
 def controller(topic: str) -> str:
-    """`quill/controller/{write,state,pen,ink,result}`."""
+    """`quill/controller/{write,state,pen,ink,result,frames}`."""
     if topic not in CONTROLLER_TOPICS:
         known = ", ".join(CONTROLLER_TOPICS)
         raise KeyExprError(f"controller topic {topic!r} unknown; one of {known}")
     return f"{ROOT}/controller/{topic}"
+
+
+def recording(recorder_id: str) -> str:
+    """Liveliness token of a recorder while it records: `quill/recorder/recording/<id>`."""
+    if not re.fullmatch(r"[A-Za-z0-9_-]{1,64}", recorder_id):
+        raise KeyExprError(f"recorder id {recorder_id!r}: 1-64 letters, digits, '-' or '_'")
+    return f"{RECORDER_RECORDING}/{recorder_id}"
 
 
 def alive(service: str) -> str:

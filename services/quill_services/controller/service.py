@@ -3,9 +3,21 @@
 - `quill/controller/write`: queryable (WriteRequest → WriteResult; bad input → ErrorReply) and
   subscriber (a put of a WriteRequest is written too; its result is only published), both
   through the request/reply helper of quill.transport.rpc (an `Event` per write).
-- `quill/controller/state` (JointState), `quill/controller/pen` (PenState) every 10 ms of
-  simulated time (100 Hz), `quill/controller/ink` (InkChunk) when new ink was laid,
-  `quill/controller/result` (WriteResult) after every write.
+- `quill/controller/state` (JointState), `quill/controller/pen` (PenState, with the
+  commanded stiffness) every 10 ms of simulated time (100 Hz), `quill/controller/frames`
+  (LinkFrames: the URDF's link poses from Pinocchio, frames.py) every 40 ms,
+  `quill/controller/ink` (InkChunk) when new ink was laid, `quill/controller/result`
+  (WriteResult) after every write.
+
+Pace (`controller_pace`, QUILL_CONTROLLER_PACE; `--realtime` forces `realtime`): the
+simulation runs 8-19x faster than the arm would, so a recording of it would squeeze a 5 s
+letter into 0.3-0.6 s. `auto` (the default) paces every write to the wall clock while a
+recorder records (a liveliness token `quill/recorder/recording/<id>` is visible), so what is
+recorded, and replayed, is the letter as long as the robot takes to write it, on the one clock
+every other recorded message has (synthesis requests, events, corrections). Stamping the
+robot's messages in simulated time instead would keep each letter's own duration but not the
+session's: a letter would still be "written" in the recording after its result and the next
+request. Without a recorder, writes run as fast as they simulate (tests, benchmarks).
 One arm: writes run one at a time on a worker thread; up to WRITE_QUEUE more wait their turn
 and a write beyond that is answered `busy`. Letters and plans over the limits of
 quill.messages.trajectory / writing_plan.PlanParams (`too_long`, `too_large`) are refused
@@ -30,21 +42,31 @@ import zenoh
 from quill import keys
 from quill.config import Settings, load_settings
 from quill.messages.base import MessageError
-from quill.messages.controller import InkChunk, JointState, PenState, WriteRequest, WriteResult
+from quill.messages.controller import (
+    InkChunk,
+    JointState,
+    LinkFrames,
+    PenState,
+    WriteRequest,
+    WriteResult,
+)
 from quill.transport import Endpoint, Outcome, ServiceRunner, WorkQueue
 
 from quill_services.controller.faults import REFUSALS
+from quill_services.controller.frames import LinkFrameTree
 from quill_services.controller.simulation import StepView
 from quill_services.controller.writer import Writer
 
 SERVICE = "controller"
 WRITE_QUEUE = 4  # writes waiting behind the one in progress; more are refused `busy`
 REMEMBERED_WRITES = 1024  # request ids answered again with their first result
+FRAMES_EVERY = 4  # observer calls (10 ms each) per LinkFrames message
 log = logging.getLogger("quill.controller")
 
 
 class StatePublisher:
-    """Observer of a write: publishes joint state, pen state and new ink; may pace real time."""
+    """Observer of a write: publishes joint state, pen state, frames and new ink; may pace it
+    to the wall clock (from the first step on: planning time is not eaten into the letter)."""
 
     def __init__(
         self,
@@ -53,17 +75,28 @@ class StatePublisher:
         request_id: str,
         stopping: threading.Event,
         realtime: bool = False,
+        frames: LinkFrameTree | None = None,
     ) -> None:
         self.session, self.request_id, self.stopping = session, request_id, stopping
         self.names = list(writer.robot.joint_names)
+        self.paper_mm = (writer.plane.width_mm, writer.plane.height_mm)
         self.realtime = realtime
+        self.frames = frames
+        self._calls = 0
         self._sent: dict[int, int] = {}  # ink stroke index -> points already published
-        self._t0 = time.monotonic()
+        self._t0: float | None = None
         self._k_state = keys.controller("state")
         self._k_pen = keys.controller("pen")
         self._k_ink = keys.controller("ink")
+        self._k_frames = keys.controller("frames")
 
     def __call__(self, view: StepView) -> bool:
+        if self.realtime:
+            if self._t0 is None:
+                self._t0 = time.monotonic() - view.t
+            ahead = view.t - (time.monotonic() - self._t0)
+            if ahead > 0:
+                self.stopping.wait(ahead)
         rid = self.request_id
         self.session.put(
             self._k_state,
@@ -77,6 +110,7 @@ class StatePublisher:
             ).to_json(),
         )
         x, y, z = view.tip_mm
+        kxx, kxy, kyy = view.stiffness
         self.session.put(
             self._k_pen,
             PenState(
@@ -88,13 +122,26 @@ class StatePublisher:
                 force_n=view.force_n,
                 inking=view.inking,
                 planned_down=view.planned_down,
+                k_xx=kxx,
+                k_xy=kxy,
+                k_yy=kyy,
             ).to_json(),
         )
         self._publish_ink(view)
-        if self.realtime:
-            ahead = view.t - (time.monotonic() - self._t0)
-            if ahead > 0:
-                self.stopping.wait(ahead)
+        if self.frames is not None and self._calls % FRAMES_EVERY == 0:
+            first = self._calls == 0
+            poses = self.frames.complete(view.q) if first else self.frames.moving(view.q)
+            self.session.put(
+                self._k_frames,
+                LinkFrames(
+                    request_id=rid,
+                    t=view.t,
+                    complete=first,
+                    paper_mm=self.paper_mm,
+                    frames=poses,
+                ).to_json(),
+            )
+        self._calls += 1
         return self.stopping.is_set()
 
     def _publish_ink(self, view: StepView) -> None:
@@ -122,18 +169,39 @@ class ControllerService:
         session: zenoh.Session,
         writer: Writer,
         stopping: threading.Event,
-        realtime: bool = False,
+        pace: str = "fast",
     ) -> None:
         self.session, self.writer, self.stopping = session, writer, stopping
-        self.realtime = realtime
+        self.pace = pace
+        self.recorders: set[str] = set()  # recording recorders seen (liveliness token keys)
+        self.frames = LinkFrameTree(writer.robot, writer.plane)
         self._lock = threading.Lock()  # one arm: one write at a time
         self._k_result = keys.controller("result")
+
+    @property
+    def realtime(self) -> bool:
+        """Pace this write to the wall clock (module docstring)."""
+        return self.pace == "realtime" or (self.pace == "auto" and bool(self.recorders))
+
+    def on_recording(self, sample: zenoh.Sample) -> None:
+        """Liveliness of `quill/recorder/recording/<id>` tokens: one per recording recorder."""
+        key = str(sample.key_expr)
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.recorders.add(key)
+        else:
+            self.recorders.discard(key)
+        log.info("%s: writes %s", key, "in real time" if self.realtime else "as fast as simulated")
 
     def write(self, request: WriteRequest) -> WriteResult:
         """Run one write, streaming state; publish and return the result."""
         with self._lock:
             observer = StatePublisher(
-                self.session, self.writer, request.request_id, self.stopping, self.realtime
+                self.session,
+                self.writer,
+                request.request_id,
+                self.stopping,
+                self.realtime,
+                self.frames,
             )
             result = self.writer.handle(request, observer=observer)
         if result.fault in REFUSALS:  # nothing moved: an error reply with the fault's code
@@ -158,12 +226,16 @@ class ControllerService:
 
 
 def run(settings: Settings | None = None, *, realtime: bool = False) -> int:
-    """Serve until SIGINT/SIGTERM (module docstring)."""
+    """Serve until SIGINT/SIGTERM (module docstring); `realtime` forces real-time pacing."""
     settings = settings or load_settings()
     writer = Writer()  # loads the model and checks the sheet before going on the network
+    pace = "realtime" if realtime else settings.controller_pace
     with ServiceRunner(SERVICE, settings, ready=False) as runner:
         session = runner.session
-        svc = ControllerService(session, writer, runner.stopping, realtime)
+        svc = ControllerService(session, writer, runner.stopping, pace)
+        recording = session.liveliness().declare_subscriber(
+            keys.RECORDER_RECORDING_ALL, svc.on_recording, history=True
+        )
         work = WorkQueue("controller-write", maxsize=WRITE_QUEUE, workers=1)
         key = keys.controller("write")
         writes = Endpoint(
@@ -179,7 +251,7 @@ def run(settings: Settings | None = None, *, realtime: bool = False) -> int:
         entities = writes.declare(key, puts=True)
 
         def close() -> None:
-            for entity in entities:
+            for entity in [*entities, recording]:
                 entity.undeclare()
             work.close(timeout=10.0)
 

@@ -45,6 +45,7 @@ class StepView:
     inking: bool
     planned_down: bool
     ink: InkRecorder
+    stiffness: tuple[float, float, float] = (0.0, 0.0, 0.0)  # commanded k_xx, k_xy, k_yy N/m
 
 
 @dataclass
@@ -185,8 +186,8 @@ def simulate(
         p, xd = ctrl.p, ctrl.xdot
         fx, fy, fn = contact_force(p[2], xd[0], xd[1], xd[2], cp)
         if fault is None:  # follow the plan
-            pd, planned, fon = pos[i], down[i], force_on[i]
-            tau = ctrl.command(q, v, pd, vel[i], acc[i], kk[i], fon, fn, dt)
+            pd, planned, fon, k_now = pos[i], down[i], force_on[i], kk[i]
+            tau = ctrl.command(q, v, pd, vel[i], acc[i], k_now, fon, fn, dt)
             load = monitor.torque_load(tau.tolist())
             if not monitor.within(load, fn, p, pd, fon):
                 if (fault := monitor.state_fault(q, v, t)) is not None:
@@ -200,8 +201,8 @@ def simulate(
                 break
             if j == 0:
                 i_retract = i
-            pd, planned, fon = retract.pos[j], False, False
-            tau = ctrl.command(q, v, pd, retract.vel[j], retract.acc[j], k_retract, False, fn, dt)
+            pd, planned, fon, k_now = retract.pos[j], False, False, k_retract
+            tau = ctrl.command(q, v, pd, retract.vel[j], retract.acc[j], k_now, False, fn, dt)
             j += 1
             if not math.isfinite(tau.dot(tau)):  # cannot even retract: gravity compensation only
                 tau = ctrl.nle.copy()
@@ -222,7 +223,9 @@ def simulate(
         trace.record(i, p, pd, fn, q, tau)
         if observer is not None and i % observe_every == 0:
             tip_mm = (p[0] * 1e3, p[1] * 1e3, p[2] * 1e3)
-            view = StepView(t, q.copy(), v.copy(), tau.copy(), tip_mm, fn, inking, planned, ink)
+            view = StepView(
+                t, q.copy(), v.copy(), tau.copy(), tip_mm, fn, inking, planned, ink, k_now
+            )
             if observer(view) and fault is None:
                 fault = FaultEvent(Fault.ABORTED, "stopped on request", t)
                 retract, j = monitor.retract(p, dt), 0

@@ -1,9 +1,18 @@
-"""`quill bench recorder`: sustained recording rate, losses, size per message, SIGKILL loss.
+"""`quill bench recorder`: sustained recording rate, losses, size per message, SIGKILL loss,
+and a recorded session of letters: lost events and replay timing.
 
 A recorder process (`python -m quill_services.recorder`) and a separate publisher process (this
 module run as `python -m quill_services.recorder.bench publish ...`) talk over embedded zenoh on a
 free loopback port range. The publisher sends numbered 200-byte `quill.RecorderProbe` messages
 with congestion control BLOCK; the MCAP file is then read back with mcap's reader.
+
+The session: a recorder and a controller process (default pace: real time while recorded);
+this process writes 20 letters (5 with --quick) one after another, as a tutor session would,
+stops the recording with the flush/ack marks (each write's result and event), and reads the
+file back: `lost_events` = results and write events missing from it. Then `quill replay` at
+speed 1 republishes the pen states and `replay_duration_error_share` = |replayed - real| / real
+duration of a letter (worst letter; real = the robot's own duration of it), with the recorded
+one beside it. Progress goes to stderr.
 """
 
 from __future__ import annotations
@@ -233,11 +242,136 @@ def _sigkill_loss(rate: float, before_kill_s: float) -> Iterator[dict]:
         }
 
 
+def _progress(text: str) -> None:
+    print(f"bench recorder: {text}", file=sys.stderr, flush=True)
+
+
+def session_letters(n: int) -> list:
+    """`n` letter-like shapes (loops, waves, ellipses; 1-2.6 s each, 100 Hz), reproducible."""
+    import numpy as np
+    from quill.messages.trajectory import StrokeMsg, Trajectory
+
+    out = []
+    for i in range(n):
+        seconds = 1.0 + 0.4 * (i % 5)
+        t = np.linspace(0.0, seconds, int(seconds * 100) + 1)
+        u = t / seconds
+        s = 10 * u**3 - 15 * u**4 + 6 * u**5  # rest to rest
+        th = 2 * np.pi * s * (1 + i % 2)
+        r = 6.0 + 2.0 * (i % 3)
+        x = r + r * np.cos(th) + 4.0 * s
+        y = r + (0.6 + 0.2 * (i % 4)) * r * np.sin(th)
+        out.append(Trajectory(char="o", strokes=[StrokeMsg.from_arrays(t, x, y)]))
+    return out
+
+
+def _session(n_letters: int) -> Iterator[dict]:
+    """Write `n_letters` while recording; lost events and replay timing (module docstring)."""
+    import statistics
+
+    from quill import keys
+    from quill.config import load_settings
+    from quill.messages.controller import Placement, WriteRequest, WriteResult
+    from quill.messages.recorder import RecordedMark, RecorderControl, RecorderStatus
+    from quill.transport import ServiceRunner, request, wait_alive
+
+    from quill_services.recorder.replay import letter_spans, replay
+
+    with tempfile.TemporaryDirectory(prefix="quill-bench-") as tmp:
+        folder = Path(tmp)
+        env = bench_env(folder, free_port_range(4))
+        recorder = _spawn(["-m", "quill_services.recorder"], env)
+        controller = _spawn(["-m", "quill_services.controller"], env)
+        try:
+            with ServiceRunner("bench-session", load_settings(env), signals=False) as runner:
+                session = runner.session
+                _progress("starting a recorder and a controller ...")
+                if not wait_alive(session, {"recorder", "controller"}, 300.0):
+                    raise RuntimeError("the recorder or the controller did not come up")
+                recording = session.liveliness().get(keys.RECORDER_RECORDING_ALL, timeout=10.0)
+                if not any(r.ok is not None for r in recording):
+                    raise RuntimeError("the recorder does not announce its recording")
+                results = []
+                for i, traj in enumerate(session_letters(n_letters)):
+                    place = Placement(x_mm=15.0 + 45.0 * (i % 4), y_mm=20.0 + 60.0 * (i // 4 % 3))
+                    req = WriteRequest(request_id=f"bench-{i}", trajectory=traj, placement=place)
+                    res = request(session, keys.controller("write"), req, WriteResult, 120.0)
+                    results.append(res)
+                    _progress(f"letter {i + 1}/{n_letters}: {res.duration_s:.2f} s, ok={res.ok}")
+                ids = [r.request_id for r in results]
+                marks = [
+                    RecordedMark(key=keys.controller("result"), request_ids=ids),
+                    RecordedMark(key=keys.event("controller", "write"), request_ids=ids),
+                ]
+                stop = RecorderControl(action="stop", after=marks, wait_s=10.0)
+                status = request(session, keys.RECORDER_CONTROL, stop, RecorderStatus, 60.0)
+                path = Path(status.path or status.files[-1])
+                found = {"quill/controller/result": set(), "quill/events/controller/write": set()}
+                with open(path, "rb") as stream:
+                    for _s, channel, message in make_reader(stream).iter_messages():
+                        if channel.topic in found:
+                            doc = json.loads(message.data)
+                            rid = doc.get("request_id") or (doc.get("request") or {}).get(
+                                "request_id", ""
+                            )
+                            found[channel.topic].add(rid)
+                lost = sum(len(set(ids) - got) for got in found.values())
+                yield {
+                    "metric": "lost_events",
+                    "value": lost,
+                    "unit": "msg",
+                    "n": 2 * len(ids),
+                    "letters": len(ids),
+                    "written_ok": sum(r.ok for r in results),
+                    "missing_marks": status.missing,
+                    "stop_waited_ms": status.waited_ms,
+                }
+                spans = {s.request_id: s for s in letter_spans(path)}
+                recorded = [spans[rid].error_share for rid in ids if rid in spans]
+                _progress(f"replaying {path.name} at speed 1 ...")
+                got: dict[str, list[float]] = {}
+
+                def heard(sample) -> None:
+                    rid = json.loads(sample.payload.to_bytes()).get("request_id", "")
+                    got.setdefault(rid, []).append(time.monotonic())
+
+                sub = session.declare_subscriber("bench-replay/quill/controller/pen", heard)
+                try:
+                    report = replay(
+                        session, path, 1.0, ["quill/controller/pen"], prefix="bench-replay/"
+                    )
+                finally:
+                    sub.undeclare()
+                errors = []
+                for res in results:
+                    when = got.get(res.request_id, [])
+                    real = spans[res.request_id].robot_s if res.request_id in spans else 0.0
+                    if len(when) >= 2 and real > 0:
+                        errors.append(abs((when[-1] - when[0]) - real) / real)
+                yield {
+                    "metric": "replay_duration_error_share",
+                    "value": round(max(errors), 6) if errors else -1.0,
+                    "unit": "",
+                    "n": len(errors),
+                    "median": round(statistics.median(errors), 6) if errors else None,
+                    "recorded_max": round(max(recorded), 6) if recorded else None,
+                    "letter_s_mean": round(statistics.mean(r.duration_s for r in results), 3),
+                    "replay_max_lag_s": round(report.max_lag_s, 4),
+                    "speed": 1.0,
+                }
+        finally:
+            for proc in (controller, recorder):
+                _stop(proc)
+
+
 def run(args: BenchOptions) -> Iterator[dict]:
-    """The recorder benchmark rows (see the module docstring); `--quick`: 5 s instead of 30 s."""
-    seconds = 5.0 if getattr(args, "quick", False) else 30.0
+    """The recorder benchmark rows (see the module docstring); `--quick`: 5 s instead of 30 s,
+    5 letters instead of 20."""
+    quick = getattr(args, "quick", False)
+    seconds = 5.0 if quick else 30.0
     yield from _throughput(seconds)
-    yield from _sigkill_loss(rate=2000.0, before_kill_s=2.0 if args.quick else 4.0)
+    yield from _sigkill_loss(rate=2000.0, before_kill_s=2.0 if quick else 4.0)
+    yield from _session(5 if quick else 20)
 
 
 def main(argv: list[str]) -> int:

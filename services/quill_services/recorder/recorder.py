@@ -1,9 +1,13 @@
 """The recording engine: bounded backlog from zenoh callbacks to one writer thread; sessions.
 
-Only the writer thread touches the open file. Control (start/stop/rotate/status) is queued to it
-and takes effect after every sample offered before the request has been written, so a stop
-keeps everything received before it. Write errors (disk full, unwritable folder) stop the
-session, set `health` non-zero, log, and call `on_error`.
+Only the writer thread touches the open file. Control (start/stop/rotate/flush/status) is queued
+to it and takes effect after every sample offered before the request has been written, so a stop
+keeps everything received before it; with `after` marks (`RecordedMark`) it waits further, up to
+`wait_s`, until the file holds each message they name: what a client's services published after
+their replies, which can arrive after the client's stop. `on_recording(bool)` is told when a
+file opens and when the last one closes (the service announces it to the controllers). Write
+errors (disk full, unwritable folder) stop the session, set `health` non-zero, log, and call
+`on_error`.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -24,14 +29,32 @@ from quill.config import Settings, redact
 from quill.errors import one_line
 from quill.messages.base import MessageError
 from quill.messages.events import ErrorReply
-from quill.messages.recorder import HEALTH_OK, HEALTH_WRITE_ERROR, RecorderStatus
+from quill.messages.recorder import (
+    HEALTH_OK,
+    HEALTH_WRITE_ERROR,
+    RecordedMark,
+    RecorderStatus,
+)
 
 from quill_services.recorder.session import RecordingFile, new_session_id
 
 log = logging.getLogger("quill.recorder")
 
 Item = tuple[str, bytes, int, Any]  # key, payload, receive ns, zenoh timestamp or ns or None
-Command = tuple[int, Callable[[], Any], Future]  # backlog mark, action, result
+
+
+@dataclass
+class Command:
+    """A control action due once the backlog reached `mark` and, until `deadline`, `marks`."""
+
+    mark: int
+    action: Callable[[], Any]
+    future: Future
+    marks: list[RecordedMark] = field(default_factory=list)
+    deadline: float = 0.0
+    queued: float = 0.0
+
+
 MAX_RECORD_BYTES = 16 * 1024 * 1024
 _BATCH = 1024
 _IDLE_S = 0.005
@@ -107,12 +130,15 @@ class Recorder:
         settings: Settings,
         info: dict[str, Any] | None = None,
         on_error: Callable[[ErrorReply], None] | None = None,
+        on_recording: Callable[[bool], None] | None = None,
     ) -> None:
         self.settings = settings
         self.folder = Path(settings.recordings_dir)
         self.backlog = Backlog(settings.recorder.queue_max_msgs, settings.recorder.queue_max_bytes)
         self._info = dict(info or {})
         self._on_error = on_error or (lambda _err: None)
+        self._on_recording = on_recording or (lambda _on: None)
+        self._waited: tuple[list[str], float] = ([], 0.0)  # marks missing, ms waited
         self._commands: queue.Queue[Command] = queue.Queue(64)
         self._pending: collections.deque[Command] = collections.deque()  # writer thread only
         self._file: RecordingFile | None = None
@@ -132,30 +158,54 @@ class Recorder:
         """Hand one sample to the writer; False if the backlog is full (counted as dropped)."""
         return self.backlog.offer((key, payload, log_ns, stamp))
 
-    def _call(self, action: Callable[[], Any], timeout: float = 30.0) -> Any:
+    def _call(
+        self,
+        action: Callable[[], Any],
+        timeout: float = 30.0,
+        after: list[RecordedMark] | None = None,
+        wait_s: float = 0.0,
+    ) -> Any:
         future: Future = Future()
-        self._commands.put((self.backlog.offered, action, future), timeout=timeout)
-        return future.result(timeout)
+        now = time.monotonic()
+        command = Command(
+            self.backlog.offered, action, future, list(after or []), now + wait_s, now
+        )
+        self._commands.put(command, timeout=timeout)
+        return future.result(timeout + wait_s)
 
     def start(self, label: str = "") -> RecorderStatus:
         return self._call(lambda: self._start(label, new_session_id(), 1))
 
-    def stop(self) -> RecorderStatus:
-        return self._call(self._stop)
+    def stop(self, after: list[RecordedMark] | None = None, wait_s: float = 0.0) -> RecorderStatus:
+        """Stop once `after` is recorded (at most `wait_s` later); see the module docstring."""
+        return self._call(self._stop, after=after, wait_s=wait_s)
 
-    def rotate(self) -> RecorderStatus:
-        return self._call(self._rotate)
+    def rotate(
+        self, after: list[RecordedMark] | None = None, wait_s: float = 0.0
+    ) -> RecorderStatus:
+        return self._call(self._rotate, after=after, wait_s=wait_s)
+
+    def flush(self, after: list[RecordedMark] | None = None, wait_s: float = 0.0) -> RecorderStatus:
+        """Write what is recorded to disk (once `after` is recorded): a reader then sees it."""
+        return self._call(self._flush_status, after=after, wait_s=wait_s)
 
     def status(self) -> RecorderStatus:
         return self._call(self._status)
 
-    def control(self, action: str, label: str = "") -> RecorderStatus:
+    def control(
+        self,
+        action: str,
+        label: str = "",
+        after: list[RecordedMark] | None = None,
+        wait_s: float = 10.0,
+    ) -> RecorderStatus:
         """Run a control action; raise MessageError if it left the recorder failed."""
         before = self.errors
         status = {
             "start": lambda: self.start(label),
-            "stop": self.stop,
-            "rotate": self.rotate,
+            "stop": lambda: self.stop(after, wait_s),
+            "rotate": lambda: self.rotate(after, wait_s),
+            "flush": lambda: self.flush(after, wait_s),
             "status": self.status,
         }[action]()
         if self.errors > before:
@@ -189,16 +239,34 @@ class Recorder:
             if not batch:
                 time.sleep(_IDLE_S)
 
+    def _due(self, command: Command) -> bool:
+        """Due once the backlog is written up to its mark and its marks are recorded (or
+        its deadline passed); sets what the status reports of the wait."""
+        if command.mark > self.backlog.taken:
+            return False
+        current = self._file
+        missing = [m for m in command.marks if current is None or not current.recorded(m)]
+        now = time.monotonic()
+        if missing and now < command.deadline:
+            return False
+        if command.marks:
+            self._waited = ([m.describe() for m in missing], (now - command.queued) * 1e3)
+            if missing:
+                log.warning("control after %.0f ms with marks missing: %s", *self._waited[::-1])
+        return True
+
     def _run_due_commands(self) -> None:
         with contextlib.suppress(queue.Empty):
             while True:
                 self._pending.append(self._commands.get_nowait())
-        while self._pending and self._pending[0][0] <= self.backlog.taken:
-            _mark, action, future = self._pending.popleft()
+        while self._pending and self._due(self._pending[0]):
+            command = self._pending.popleft()
             try:
-                future.set_result(action())
+                command.future.set_result(command.action())
             except Exception as exc:
-                future.set_exception(exc)
+                command.future.set_exception(exc)
+            finally:
+                self._waited = ([], 0.0)
 
     def _record(self, item: Item) -> None:
         if self._file is None:
@@ -234,6 +302,7 @@ class Recorder:
             self._file.abandon()
             self.files.append(str(self._file.path))
             self._file = None
+            self._announce(False)
         try:
             self._on_error(ErrorReply(code=_error_code(exc), message=one_line(self.last_error)))
         except Exception:
@@ -246,19 +315,37 @@ class Recorder:
         info = redact({**self._info, "label": label, "config": self.settings.redacted()})
         try:
             self._file = RecordingFile.create(
-                self.folder, session_id, part, self.settings.recorder.chunk_bytes, info
+                self.folder,
+                session_id,
+                part,
+                self.settings.recorder.chunk_bytes,
+                info,
+                self.settings.recorder.demos,
             )
         except OSError as exc:
             self._fail(exc)
             return self._status()
+        self._announce(True)
         self.health, self.last_error = HEALTH_OK, ""
         log.info("recording session %s to %s", session_id, self._file.path)
         return self._status()
 
-    def _finish(self) -> None:
+    def _announce(self, recording: bool) -> None:
+        try:
+            self._on_recording(recording)
+        except Exception:  # the recording goes on; controllers then just run fast
+            log.exception("could not announce recording=%s", recording)
+
+    def _flush_status(self) -> RecorderStatus:
+        self._flush()
+        return self._status()
+
+    def _finish(self, rotating: bool = False) -> None:
         current, self._file = self._file, None
         if current is None:
             return
+        if not rotating:
+            self._announce(False)
         stats = {
             "messages": current.writer.message_count,
             "raw": current.raw,
@@ -281,7 +368,7 @@ class Recorder:
         if self._file is None:
             return self._start(self._label, new_session_id(), 1)
         session_id, part = self._file.session_id, self._file.part + 1
-        self._finish()
+        self._finish(rotating=True)
         return self._start(self._label, session_id, part)
 
     def _stop_and_exit(self) -> RecorderStatus:
@@ -302,4 +389,6 @@ class Recorder:
             files=list(self.files[-100:]),
             health=self.health,
             last_error=one_line(self.last_error),
+            missing=self._waited[0],
+            waited_ms=round(self._waited[1], 3),
         )

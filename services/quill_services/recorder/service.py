@@ -3,13 +3,18 @@
 Include patterns (default `quill/**`) each get a subscriber; a key matched by several is
 recorded once; exclude patterns win. Liveliness changes are recorded as `quill.Liveliness`
 messages on `quill/alive/<service>`. Control: queries on `quill/recorder/control`
-(`RecorderControl` -> `RecorderStatus`). Write errors are published as `ErrorReply` on
-`quill/events/recorder/error`; the exit status is non-zero after one.
+(`RecorderControl` -> `RecorderStatus`; `after` marks make a stop wait for the messages a
+client knows were sent, see quill.messages.recorder). While a file is open the recorder holds
+the liveliness token `quill/recorder/recording/<zenoh id>`: controllers then write in real time
+(quill_services.controller.service), so recordings keep the robot's timing. Write errors are
+published as `ErrorReply` on `quill/events/recorder/error`; the exit status is non-zero after
+one.
 """
 
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable
 
@@ -71,9 +76,27 @@ def _on_alive(recorder: Recorder, keys_: KeyFilter) -> Callable[[str, bool], Non
 
 def _control(recorder: Recorder) -> Callable[[RecorderControl, str], RecorderStatus]:
     def handler(request: RecorderControl, _key: str) -> RecorderStatus:
-        return recorder.control(request.action, request.label)
+        return recorder.control(request.action, request.label, request.after, request.wait_s)
 
     return handler
+
+
+class RecordingToken:
+    """The liveliness token `quill/recorder/recording/<id>`, held while a file is open."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self.key = keys.recording(str(session.zid()))
+        self._token: zenoh.LivelinessToken | None = None
+        self._lock = threading.Lock()
+
+    def __call__(self, recording: bool) -> None:
+        with self._lock:
+            if recording and self._token is None:
+                self._token = self.session.liveliness().declare_token(self.key)
+            elif not recording and self._token is not None:
+                self._token.undeclare()
+                self._token = None
 
 
 def _reporter(session: zenoh.Session) -> Callable[[ErrorReply], None]:
@@ -88,7 +111,12 @@ def run(settings: Settings | None = None) -> int:
     settings = settings or load_settings()
     with ServiceRunner(SERVICE, settings, ready=False) as runner:
         session = runner.session
-        recorder = Recorder(settings, {"zenoh_id": str(session.zid())}, _reporter(session))
+        recorder = Recorder(
+            settings,
+            {"zenoh_id": str(session.zid())},
+            _reporter(session),
+            RecordingToken(session),
+        )
         runner.add_closer(recorder.close)
         recorder.start()
         filt = KeyFilter(settings.recorder)

@@ -3,23 +3,42 @@
 Channels: a key's messages with a known `schema` go on a channel with that model's JSON Schema
 (`jsonschema` / `json`); payloads that are JSON without a known schema go on a schema-less
 `json` channel, anything else on a schema-less `application/octet-stream` channel (same topic).
+
+What is not recorded verbatim:
+- model snapshots (`quill/model/<c>`): a `quill.SnapshotRef` (character, version, content
+  hash, size) on the same topic, never the model itself; the versions seen are also in the
+  `quill.snapshots` metadata;
+- demonstrations (`quill/demo/<c>`): children's handwriting with their names. Unless the
+  recorder's `demos` setting is `full` (QUILL_RECORD_DEMOS=full), a `quill.DemoSummary` on the
+  same topic: character, stroke and point counts, source and request id; no strokes, no
+  writer name, no note.
+Besides, the Foxglove views of `foxglove_views` are written on their own channels, and every
+recorded message's request id is indexed, so a control can wait for given messages
+(`RecordedMark`, see quill.messages.recorder).
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import secrets
 import socket
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import zenoh
+from quill import keys
 from quill.messages.base import MAX_SNAPSHOT_MESSAGE_BYTES
+from quill.messages.demo import DemoSummary
+from quill.messages.recorder import RecordedMark, SnapshotRef
 
+from quill_services.recorder.foxglove_views import DERIVED, FoxgloveViews
 from quill_services.recorder.mcap_writer import McapWriter
 from quill_services.recorder.registry import message_types, schema_bytes
 
@@ -27,6 +46,8 @@ RAW_JSON = "json"
 RAW_BYTES = "application/octet-stream"
 RAW_REASON = {RAW_JSON: "JSON without a known quill schema", RAW_BYTES: "not JSON"}
 SNAPSHOT_PREFIX = "quill/model/"
+DEMO_PREFIX = "quill/demo/"
+MAX_INDEXED_IDS = 65536
 SNAPSHOT_FIELDS = (
     "char",
     "version",
@@ -95,6 +116,80 @@ class SnapshotTracker:
         return {key: json.dumps(v, sort_keys=True) for key, v in sorted(self.seen.items())}
 
 
+def request_id_of(obj: Any) -> str:
+    """The request id a message carries: its own, or its request's (an `Event`)."""
+    if not isinstance(obj, dict):
+        return ""
+    rid = obj.get("request_id")
+    if not rid:
+        request = obj.get("request")
+        rid = request.get("request_id") if isinstance(request, dict) else ""
+    return rid if isinstance(rid, str) else ""
+
+
+def snapshot_ref(payload: bytes, obj: Any) -> bytes:
+    """What is recorded for a snapshot on `quill/model/<c>`: which one, not the model."""
+    doc = obj if isinstance(obj, dict) else {}
+
+    def pick(name: str, kind: type, default: Any) -> Any:
+        value = doc.get(name)
+        return value if isinstance(value, kind) and not isinstance(value, bool) else default
+
+    digest = pick("hash", str, "")
+    if len(digest) != 64:
+        digest = hashlib.sha256(payload).hexdigest()
+    char = pick("char", str, "")
+    return SnapshotRef(
+        char=char if len(char) == 1 else "",
+        version=pick("version", int, 0),
+        hash=digest,
+        n_train=pick("n_train", int, 0),
+        created=float(pick("created", int | float, 0.0)),
+        schema_of=pick("schema", str, "")[:128],
+        payload_bytes=len(payload),
+    ).to_json()
+
+
+def demo_summary(key: str, obj: Any) -> bytes:
+    """What is recorded for a demonstration by default: counts and provenance, no strokes,
+    no writer name (see the module docstring)."""
+    doc = obj if isinstance(obj, dict) else {}
+    try:
+        char = keys.char_of(key)
+    except keys.KeyExprError:
+        char = ""
+    strokes = doc.get("strokes") if isinstance(doc.get("strokes"), list) else []
+    points = sum(len(s.get("x", ())) for s in strokes if isinstance(s, dict))
+    source = doc.get("source") if isinstance(doc.get("source"), str) else ""
+    rid = doc.get("request_id") if isinstance(doc.get("request_id"), str) else ""
+    return DemoSummary(
+        char=char if len(char) == 1 else "",
+        source=source[:32],
+        request_id=rid[:64],
+        n_strokes=len(strokes),
+        n_points=points,
+    ).to_json()
+
+
+class RequestIndex:
+    """Keys on which each recent request id was recorded (bounded, oldest ids forgotten)."""
+
+    def __init__(self, limit: int = MAX_INDEXED_IDS) -> None:
+        self.limit = limit
+        self._keys: OrderedDict[str, set[str]] = OrderedDict()
+
+    def add(self, request_id: str, key: str) -> None:
+        seen = self._keys.get(request_id)
+        if seen is None:
+            seen = self._keys[request_id] = set()
+            if len(self._keys) > self.limit:
+                self._keys.popitem(last=False)
+        seen.add(key)
+
+    def seen(self, request_id: str, expr: zenoh.KeyExpr) -> bool:
+        return any(expr.includes(k) for k in self._keys.get(request_id, ()))
+
+
 class RecordingFile:
     """An open MCAP file of one session part; `add` records, `close` finishes it."""
 
@@ -106,8 +201,13 @@ class RecordingFile:
         part: int,
         chunk_bytes: int,
         info: dict[str, str],
+        demos: str = "summary",
     ) -> None:
         self.path, self.session_id, self.part = path, session_id, part
+        self.demos = demos
+        self.views = FoxgloveViews()
+        self.ids = RequestIndex()
+        self._counts: dict[str, int] = {}  # messages per topic (derived views not included)
         self._stream = stream
         library = f"quill {quill_version()}"
         self.writer = McapWriter(stream, chunk_bytes=chunk_bytes, library=library)
@@ -122,7 +222,13 @@ class RecordingFile:
 
     @classmethod
     def create(
-        cls, folder: Path, session_id: str, part: int, chunk_bytes: int, info: dict[str, Any]
+        cls,
+        folder: Path,
+        session_id: str,
+        part: int,
+        chunk_bytes: int,
+        info: dict[str, Any],
+        demos: str = "summary",
     ) -> RecordingFile:
         """Create a new file in `folder` (never overwriting one); raises OSError."""
         folder.mkdir(parents=True, exist_ok=True)
@@ -139,12 +245,12 @@ class RecordingFile:
         }
         meta.update({k: v if isinstance(v, str) else json.dumps(v) for k, v in info.items()})
         try:
-            return cls(stream, path, session_id, part, chunk_bytes, meta)
+            return cls(stream, path, session_id, part, chunk_bytes, meta, demos)
         except BaseException:
             stream.close()
             raise
 
-    def _channel(self, key: str, kind: str) -> int:
+    def _channel(self, key: str, kind: str, meta: dict[str, str] | None = None) -> int:
         channel = self._channels.get((key, kind))
         if channel is not None:
             return channel
@@ -157,21 +263,64 @@ class RecordingFile:
                     kind, "jsonschema", schema_bytes(kind)
                 )
             version = str(message_types()[kind].SCHEMA_VERSION)
-            channel = self.writer.add_channel(key, "json", schema, {"schema_version": version})
+            metadata = {"schema_version": version, **(meta or {})}
+            channel = self.writer.add_channel(key, "json", schema, metadata)
         self._channels[(key, kind)] = channel
         self._sequence[channel] = 0
         return channel
 
-    def add(self, key: str, payload: bytes, log_ns: int, publish_ns: int) -> None:
-        """Record one sample on its channel (created on first use)."""
-        kind, obj = classify(payload)
-        if kind in RAW_REASON:
-            self.raw += 1
-        if key.startswith(SNAPSHOT_PREFIX):
-            self.snapshots.observe(key, obj)
-        channel = self._channel(key, kind)
+    def _protobuf_channel(self, key: str, message: Any) -> int:
+        schema_of = type(message).get_schema()
+        kind = schema_of.name
+        channel = self._channels.get((key, kind))
+        if channel is not None:
+            return channel
+        schema = self._schemas.get(kind)
+        if schema is None:
+            schema = self._schemas[kind] = self.writer.add_schema(
+                kind, schema_of.encoding, bytes(schema_of.data)
+            )
+        channel = self.writer.add_channel(key, "protobuf", schema, dict(DERIVED))
+        self._channels[(key, kind)] = channel
+        self._sequence[channel] = 0
+        return channel
+
+    def _write(self, channel: int, log_ns: int, publish_ns: int, payload: bytes) -> None:
         seq = self._sequence[channel] = self._sequence[channel] + 1
         self.writer.add_message(channel, log_ns, publish_ns, payload, seq)
+
+    def add(self, key: str, payload: bytes, log_ns: int, publish_ns: int) -> None:
+        """Record one sample on its channel (created on first use), and its Foxglove views."""
+        kind, obj = classify(payload)
+        if key.startswith(SNAPSHOT_PREFIX):
+            self.snapshots.observe(key, obj)
+            payload, kind = snapshot_ref(payload, obj), SnapshotRef.SCHEMA
+        elif key.startswith(DEMO_PREFIX) and self.demos != "full":
+            payload, kind = demo_summary(key, obj), DemoSummary.SCHEMA
+        if kind in RAW_REASON:
+            self.raw += 1
+        self._write(self._channel(key, kind), log_ns, publish_ns, payload)
+        self._counts[key] = self._counts.get(key, 0) + 1
+        rid = request_id_of(obj)
+        if rid:
+            self.ids.add(rid, key)
+        for view in self.views.derive(key, kind, obj, log_ns):
+            if view.protobuf:
+                channel = self._protobuf_channel(view.topic, view.message)
+                data = view.message.encode()
+            else:
+                channel = self._channel(view.topic, view.message.SCHEMA, DERIVED)
+                data = view.message.to_json()
+            self._write(channel, log_ns, publish_ns, data)
+
+    def recorded(self, mark: RecordedMark) -> bool:
+        """Whether this file holds every message `mark` asks for."""
+        expr = zenoh.KeyExpr(mark.key)
+        if mark.count:
+            count = sum(n for k, n in self._counts.items() if expr.includes(k))
+            if count < mark.count:
+                return False
+        return all(self.ids.seen(rid, expr) for rid in mark.request_ids)
 
     def flush(self) -> None:
         self.writer.flush()

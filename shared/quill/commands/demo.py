@@ -4,7 +4,10 @@
 2. start learner, synthesizer, controller and recorder as their own processes (embedded Zenoh);
 3. ask the synthesizer for natural and deformed letters, as a dialogue manager would;
 4. have the simulated Baxter arm write them with learned impedance (controller service);
-5. stop the recording and read it back; draw human / synthesized / deformed / inked letters.
+5. stop the recording once it holds every write's result and event (flush/ack: the stop names
+   them, quill.messages.recorder.RecordedMark), read it back; draw human / synthesized /
+   deformed / inked letters. The arm writes in real time while it is recorded, so the
+   recording (and `quill replay`) shows each letter as long as the robot took.
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ from quill.commands.output import fail, say
 from quill.commands.services import Fleet, watch_services
 from quill.datasets import NoDataError, load_paths
 from quill.messages.controller import Placement, WriteRequest, WriteResult
-from quill.messages.recorder import RecorderControl, RecorderStatus
+from quill.messages.recorder import RecordedMark, RecorderControl, RecorderStatus
 from quill.plotting import grid, sample_xy, trajectory_xy
 from quill.training import select, train
 from quill.transport import request
@@ -118,14 +121,24 @@ def _write(client, traj, slot: int):
     return request(client.session, keys.controller("write"), req, WriteResult, timeout=300.0)
 
 
-def _recording(client) -> str:
+def stop_marks(request_ids: list[str]) -> list[RecordedMark]:
+    """What a recording must hold before it stops: each write's result and its event."""
+    return [
+        RecordedMark(key=keys.controller("result"), request_ids=request_ids),
+        RecordedMark(key=keys.event("controller", "write"), request_ids=request_ids),
+    ]
+
+
+def _recording(client, request_ids: list[str]) -> str:
     st = request(
         client.session,
         keys.RECORDER_CONTROL,
-        RecorderControl(action="stop"),
+        RecorderControl(action="stop", after=stop_marks(request_ids), wait_s=10.0),
         RecorderStatus,
         timeout=30.0,
     )
+    if st.missing:
+        _say(f"the recording lacks {'; '.join(st.missing)}")
     return st.path or (st.files[-1] if st.files else "")
 
 
@@ -184,7 +197,7 @@ def demo(
                     f"arm wrote {traj.char!r}: ok={res.ok} ink RMS {res.ink_rms_mm or 0:.3f} mm, "
                     f"force in band {res.force_in_band_share or 0:.0%}, rtf {res.rtf:.1f}"
                 )
-            rec = _recording(client)
+            rec = _recording(client, [r.request_id for r in results])
     except Exception as exc:  # noqa: BLE001 - report, then stop every service
         fail(str(exc), exit_code=1)
     finally:

@@ -22,6 +22,8 @@ __all__ = [
     "PenState",
     "JointState",
     "InkChunk",
+    "FramePose",
+    "LinkFrames",
 ]
 
 StiffnessMode = Literal["learned", "fixed"]
@@ -96,6 +98,10 @@ class PenState(Message):
     force_n: float
     inking: bool
     planned_down: bool
+    # commanded in-plane stiffness [[k_xx, k_xy], [k_xy, k_yy]], N/m (0: not given)
+    k_xx: float = 0.0
+    k_xy: float = 0.0
+    k_yy: float = 0.0
 
 
 class JointState(Message):
@@ -119,3 +125,30 @@ class InkChunk(Message):
     t: list[float] = Field(max_length=MAX_POINTS_PER_STROKE)
     x: list[float] = Field(max_length=MAX_POINTS_PER_STROKE)
     y: list[float] = Field(max_length=MAX_POINTS_PER_STROKE)
+
+
+class FramePose(BaseModel):
+    """`parent_T_child`: translation m, rotation quaternion (x, y, z, w)."""
+
+    model_config = ConfigDict(extra="forbid")
+    parent: str = Field(max_length=128)
+    child: str = Field(max_length=128)
+    xyz: tuple[float, float, float]
+    quat: tuple[float, float, float, float]
+
+
+class LinkFrames(Message):
+    """The arm's link frames (Pinocchio forward kinematics of the URDF), as parent-child poses.
+
+    `quill/controller/frames` at 25 Hz of robot time while writing. The first message of a
+    write has every link (`complete`: the fixed ones too) plus `world` -> `paper` (the sheet's
+    lower-left corner, x right, y up, z out of the sheet) of size `paper_mm`; later ones only
+    the links that move. `t` is seconds of robot time from the write's start.
+    """
+
+    SCHEMA = "quill.controller.LinkFrames"
+    request_id: str = ""
+    t: float
+    complete: bool = False
+    paper_mm: tuple[float, float] = (0.0, 0.0)
+    frames: list[FramePose] = Field(max_length=256)
