@@ -153,6 +153,11 @@ def test_a_recorded_session_is_faithful_complete_and_foxglove_ready(robot):
     assert recorded == events == set(ids)
 
     # faithful: each letter lasts in the recording what it lasted for the robot (within 2 %)
+    pens = [
+        (m.log_time, json.loads(m.data)["stamp_ns"])
+        for *_, m, _ in by_topic[keys.controller("pen")]
+    ]
+    assert all(stamp > 0 and log == stamp for log, stamp in pens)  # logged on the robot's clock
     spans = {s.request_id: s for s in letter_spans(path)}
     for res in results:
         span = spans[res.request_id]

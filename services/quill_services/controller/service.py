@@ -17,7 +17,11 @@ recorded, and replayed, is the letter as long as the robot takes to write it, on
 every other recorded message has (synthesis requests, events, corrections). Stamping the
 robot's messages in simulated time instead would keep each letter's own duration but not the
 session's: a letter would still be "written" in the recording after its result and the next
-request. Without a recorder, writes run as fast as they simulate (tests, benchmarks).
+request. Paced samples also carry `stamp_ns`, their time on the robot's clock (the write's
+start + t, as wall-clock ns), which the recorder takes as their log time: should the
+simulation fall behind the wall clock (a loaded machine), a letter still lasts in the recording
+exactly what it lasted for the robot. Without a recorder, writes run as fast as they simulate
+(tests, benchmarks), with `stamp_ns` 0.
 One arm: writes run one at a time on a worker thread; up to WRITE_QUEUE more wait their turn
 and a write beyond that is answered `busy`. Letters and plans over the limits of
 quill.messages.trajectory / writing_plan.PlanParams (`too_long`, `too_large`) are refused
@@ -85,23 +89,28 @@ class StatePublisher:
         self._calls = 0
         self._sent: dict[int, int] = {}  # ink stroke index -> points already published
         self._t0: float | None = None
+        self._t0_ns = 0  # wall clock of the write's t = 0 (real time only)
         self._k_state = keys.controller("state")
         self._k_pen = keys.controller("pen")
         self._k_ink = keys.controller("ink")
         self._k_frames = keys.controller("frames")
 
     def __call__(self, view: StepView) -> bool:
+        stamp = 0
         if self.realtime:
             if self._t0 is None:
                 self._t0 = time.monotonic() - view.t
+                self._t0_ns = time.time_ns() - round(view.t * 1e9)
             ahead = view.t - (time.monotonic() - self._t0)
             if ahead > 0:
                 self.stopping.wait(ahead)
+            stamp = self._t0_ns + round(view.t * 1e9)
         rid = self.request_id
         self.session.put(
             self._k_state,
             JointState(
                 request_id=rid,
+                stamp_ns=stamp,
                 t=view.t,
                 names=self.names,
                 position=view.q.tolist(),
@@ -115,6 +124,7 @@ class StatePublisher:
             self._k_pen,
             PenState(
                 request_id=rid,
+                stamp_ns=stamp,
                 t=view.t,
                 x_mm=x,
                 y_mm=y,
@@ -127,7 +137,7 @@ class StatePublisher:
                 k_yy=kyy,
             ).to_json(),
         )
-        self._publish_ink(view)
+        self._publish_ink(view, stamp)
         if self.frames is not None and self._calls % FRAMES_EVERY == 0:
             first = self._calls == 0
             poses = self.frames.complete(view.q) if first else self.frames.moving(view.q)
@@ -135,6 +145,7 @@ class StatePublisher:
                 self._k_frames,
                 LinkFrames(
                     request_id=rid,
+                    stamp_ns=stamp,
                     t=view.t,
                     complete=first,
                     paper_mm=self.paper_mm,
@@ -144,7 +155,7 @@ class StatePublisher:
         self._calls += 1
         return self.stopping.is_set()
 
-    def _publish_ink(self, view: StepView) -> None:
+    def _publish_ink(self, view: StepView, stamp: int) -> None:
         for idx, stroke in enumerate(view.ink.strokes):
             sent = self._sent.get(idx, 0)
             if len(stroke.x) > sent:
@@ -152,6 +163,7 @@ class StatePublisher:
                     self._k_ink,
                     InkChunk(
                         request_id=self.request_id,
+                        stamp_ns=stamp,
                         stroke=idx,
                         t=stroke.t[sent:],
                         x=stroke.x[sent:],

@@ -12,6 +12,8 @@ What is not recorded verbatim:
   recorder's `demos` setting is `full` (QUILL_RECORD_DEMOS=full), a `quill.DemoSummary` on the
   same topic: character, stroke and point counts, source and request id; no strokes, no
   writer name, no note.
+Log time is the receive time, except for the controller's samples paced in real time: their
+`stamp_ns` (the robot's clock; quill.messages.controller), when within 5 s of the receive time.
 Besides, the Foxglove views of `foxglove_views` are written on their own channels, and every
 recorded message's request id is indexed, so a control can wait for given messages
 (`RecordedMark`, see quill.messages.recorder).
@@ -47,6 +49,16 @@ RAW_BYTES = "application/octet-stream"
 RAW_REASON = {RAW_JSON: "JSON without a known quill schema", RAW_BYTES: "not JSON"}
 SNAPSHOT_PREFIX = "quill/model/"
 DEMO_PREFIX = "quill/demo/"
+# the controller's paced samples carry their robot-clock time (`stamp_ns`): their log time
+STAMPED = frozenset(
+    {
+        "quill.controller.PenState",
+        "quill.controller.JointState",
+        "quill.controller.Ink",
+        "quill.controller.LinkFrames",
+    }
+)
+MAX_STAMP_SKEW_NS = 5_000_000_000  # a stamp further than this from the receive time is ignored
 MAX_INDEXED_IDS = 65536
 SNAPSHOT_FIELDS = (
     "char",
@@ -292,6 +304,10 @@ class RecordingFile:
     def add(self, key: str, payload: bytes, log_ns: int, publish_ns: int) -> None:
         """Record one sample on its channel (created on first use), and its Foxglove views."""
         kind, obj = classify(payload)
+        if kind in STAMPED:
+            stamp = obj.get("stamp_ns")
+            if isinstance(stamp, int) and stamp > 0 and abs(stamp - log_ns) < MAX_STAMP_SKEW_NS:
+                log_ns = stamp
         if key.startswith(SNAPSHOT_PREFIX):
             self.snapshots.observe(key, obj)
             payload, kind = snapshot_ref(payload, obj), SnapshotRef.SCHEMA

@@ -52,7 +52,7 @@ def _when(ns: int) -> str:
 @app.command()
 def recorder(
     control: Annotated[
-        Literal["start", "stop", "rotate", "status"] | None,
+        Literal["start", "stop", "rotate", "flush", "status"] | None,
         typer.Option(
             "--control",
             show_default=False,

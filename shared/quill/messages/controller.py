@@ -2,6 +2,9 @@
 
 Positions on the sheet are paper millimetres: x to the right, y up the page, origin at the
 sheet's lower-left corner. Times are seconds of simulated time from the start of the write.
+`stamp_ns` (state, pen, ink, frames) is the sample's time on the robot's clock as wall-clock
+ns (the write's start + `t`) when the controller writes in real time, else 0; the recorder
+uses it as the MCAP log time.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ __all__ = [
     "LinkFrames",
 ]
 
+STAMP_DOC = "robot time as wall-clock ns (write start + t) when paced in real time, else 0"
 StiffnessMode = Literal["learned", "fixed"]
 MAX_SERIES = 20_000
 
@@ -91,6 +95,7 @@ class PenState(Message):
 
     SCHEMA = "quill.controller.PenState"
     request_id: str = ""
+    stamp_ns: int = Field(default=0, ge=0, description=STAMP_DOC)
     t: float
     x_mm: float
     y_mm: float
@@ -109,6 +114,7 @@ class JointState(Message):
 
     SCHEMA = "quill.controller.JointState"
     request_id: str = ""
+    stamp_ns: int = Field(default=0, ge=0, description=STAMP_DOC)
     t: float
     names: list[str] = Field(max_length=16)
     position: list[float] = Field(max_length=16)
@@ -121,6 +127,7 @@ class InkChunk(Message):
 
     SCHEMA = "quill.controller.Ink"
     request_id: str = ""
+    stamp_ns: int = Field(default=0, ge=0, description=STAMP_DOC)
     stroke: int = Field(ge=0)
     t: list[float] = Field(max_length=MAX_POINTS_PER_STROKE)
     x: list[float] = Field(max_length=MAX_POINTS_PER_STROKE)
@@ -148,6 +155,7 @@ class LinkFrames(Message):
 
     SCHEMA = "quill.controller.LinkFrames"
     request_id: str = ""
+    stamp_ns: int = Field(default=0, ge=0, description=STAMP_DOC)
     t: float
     complete: bool = False
     paper_mm: tuple[float, float] = (0.0, 0.0)
