@@ -122,7 +122,7 @@ GRANTS: dict[str, tuple[Grant, ...]] = {
         Grant((QUERYABLE, REPLY), (WRITE,)),
         Grant(
             (PUT,),
-            tuple(keys.controller(t) for t in ("state", "pen", "ink", "result", "frames")),
+            tuple(keys.controller(t) for t in ("state", "pen", "ink", "result", "frames", "robot")),
         ),
         *_service("controller"),
     ),

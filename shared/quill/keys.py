@@ -48,12 +48,13 @@ FOXGLOVE_TOPICS = {
     "scene": f"{ROOT}/foxglove/scene",  # foxglove.SceneUpdate: sheet, ink, commanded path
     "tf": f"{ROOT}/foxglove/tf",  # foxglove.FrameTransforms: the arm's link frames, paper
     "plot": f"{ROOT}/foxglove/plot",  # quill.PenPlot (JSON): force and stiffness
+    "robot": f"{ROOT}/foxglove/robot_description",  # std_msgs/String (JSON): the URDF
 }
 SYNTH_MODELS = f"{ROOT}/synthesizer/models"
 LEARNER_MODELS = f"{ROOT}/learner/models"
 ALIVE_ALL = f"{ROOT}/alive/*"
 EVENTS_ALL = f"{ROOT}/events/**"
-CONTROLLER_TOPICS = ("write", "state", "pen", "ink", "result", "frames")
+CONTROLLER_TOPICS = ("write", "state", "pen", "ink", "result", "frames", "robot")
 
 _RESERVED = "/*$#?%"
 _NAME = re.compile(r"^[a-z][a-z0-9_-]{0,63}$")
@@ -109,7 +110,7 @@ def demo(char: str) -> str:
 
 
 def controller(topic: str) -> str:
-    """`quill/controller/{write,state,pen,ink,result,frames}`."""
+    """`quill/controller/{write,state,pen,ink,result,frames,robot}`."""
     if topic not in CONTROLLER_TOPICS:
         known = ", ".join(CONTROLLER_TOPICS)
         raise KeyExprError(f"controller topic {topic!r} unknown; one of {known}")

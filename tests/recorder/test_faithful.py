@@ -170,7 +170,10 @@ def test_a_recorded_session_is_faithful_complete_and_foxglove_ready(robot):
         "quill/foxglove/scene": {"foxglove.SceneUpdate"},
         "quill/foxglove/tf": {"foxglove.FrameTransforms"},
         "quill/foxglove/plot": {"quill.PenPlot"},
+        "quill/foxglove/robot_description": {"std_msgs/String"},
     }
+    (urdf,) = by_topic["quill/foxglove/robot_description"]  # once per file and URDF
+    assert '<robot name="baxter"' in urdf[3]["data"]
     scene = [d for *_, d in by_topic["quill/foxglove/scene"]]
     ids_seen = {e.id for u in scene for e in u.entities}
     assert "sheet" in ids_seen and "path/w-0" in ids_seen

@@ -10,12 +10,13 @@ of a write), `moving(q)` only the ones behind a right-arm joint.
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 from xml.etree import ElementTree
 
 import numpy as np
 import pinocchio as pin
-from quill.messages.controller import FramePose
+from quill.messages.controller import FramePose, RobotDescription
 
 from quill_services.controller.pen_plane import PenPlane
 from quill_services.controller.robot_model import (
@@ -38,6 +39,14 @@ def _pose(parent: str, child: str, placement: pin.SE3) -> FramePose:
         xyz=(float(xyz[0]), float(xyz[1]), float(xyz[2])),
         quat=(float(quat[0]), float(quat[1]), float(quat[2]), float(quat[3])),
     )
+
+
+def robot_description(path: Path | None = None) -> RobotDescription:
+    """The URDF (default: Baxter's) as the controller publishes it."""
+    path = path or baxter_urdf_path()
+    text = path.read_text(encoding="utf-8")
+    digest = hashlib.sha256(text.encode()).hexdigest()
+    return RobotDescription(name=path.stem, sha256=digest, urdf=text)
 
 
 def urdf_parents(path: Path | None = None) -> dict[str, str]:

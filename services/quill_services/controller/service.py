@@ -5,7 +5,8 @@
   through the request/reply helper of quill.transport.rpc (an `Event` per write).
 - `quill/controller/state` (JointState), `quill/controller/pen` (PenState, with the
   commanded stiffness) every 10 ms of simulated time (100 Hz), `quill/controller/frames`
-  (LinkFrames: the URDF's link poses from Pinocchio, frames.py) every 40 ms,
+  (LinkFrames: the URDF's link poses from Pinocchio, frames.py) every 40 ms, and
+  `quill/controller/robot` (RobotDescription: that URDF) at the start of every write,
   `quill/controller/ink` (InkChunk) when new ink was laid, `quill/controller/result`
   (WriteResult) after every write.
 
@@ -57,7 +58,7 @@ from quill.messages.controller import (
 from quill.transport import Endpoint, Outcome, ServiceRunner, WorkQueue
 
 from quill_services.controller.faults import REFUSALS
-from quill_services.controller.frames import LinkFrameTree
+from quill_services.controller.frames import LinkFrameTree, robot_description
 from quill_services.controller.simulation import StepView
 from quill_services.controller.writer import Writer
 
@@ -187,6 +188,7 @@ class ControllerService:
         self.pace = pace
         self.recorders: set[str] = set()  # recording recorders seen (liveliness token keys)
         self.frames = LinkFrameTree(writer.robot, writer.plane)
+        self.description = robot_description().to_json()
         self._lock = threading.Lock()  # one arm: one write at a time
         self._k_result = keys.controller("result")
 
@@ -207,6 +209,7 @@ class ControllerService:
     def write(self, request: WriteRequest) -> WriteResult:
         """Run one write, streaming state; publish and return the result."""
         with self._lock:
+            self.session.put(keys.controller("robot"), self.description)
             observer = StatePublisher(
                 self.session,
                 self.writer,

@@ -12,7 +12,10 @@ from the controller's messages as they are recorded, stamped with the same log t
   `ink/<request>/<stroke>/<n>` (one per `quill.controller.Ink` chunk, as it is laid) and
   `path/<request>` (the commanded path, from `quill.controller.WriteResult`);
 - `quill/foxglove/plot` (`quill.PenPlot`, JSON): force and stiffness from each
-  `quill.controller.PenState`, for Foxglove's Plot panel.
+  `quill.controller.PenState`, for Foxglove's Plot panel;
+- `quill/foxglove/robot_description` (`std_msgs/String`, JSON `{"data": urdf}`): the URDF of
+  `quill.controller.RobotDescription`, once per file and URDF, for a URDF layer to show the
+  arm on the `FrameTransforms` (its link names are the frame names).
 
 These channels carry `quill.derived: true` in their metadata: `quill replay` does not
 republish them (the JSON channels they come from are replayed and derived again).
@@ -20,6 +23,7 @@ republish them (the JSON channels they come from are replayed and derived again)
 
 from __future__ import annotations
 
+import json
 import math
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -53,6 +57,18 @@ _EDGE = Color(r=0.4, g=0.4, b=0.4, a=1.0)
 _IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
 
 
+STRING_SCHEMA = b'{"type": "object", "properties": {"data": {"type": "string"}}}'
+
+
+@dataclass(frozen=True)
+class RawJson:
+    """A JSON message in a schema that is not quill's (e.g. ROS's `std_msgs/String`)."""
+
+    schema_name: str
+    schema: bytes
+    payload: bytes
+
+
 @dataclass
 class View:
     """One derived message: its topic, and either a Foxglove message or a quill one (JSON)."""
@@ -62,7 +78,7 @@ class View:
 
     @property
     def protobuf(self) -> bool:
-        return not hasattr(self.message, "to_json")
+        return not hasattr(self.message, "to_json") and not isinstance(self.message, RawJson)
 
 
 def _stamp(ns: int) -> Timestamp:
@@ -98,6 +114,7 @@ class FoxgloveViews:
     def __init__(self) -> None:
         self._ink: OrderedDict[str, _Ink] = OrderedDict()
         self._sheet_mm: tuple[float, float] | None = None
+        self._urdf = ""
 
     def derive(self, key: str, schema: str, obj: Any, log_ns: int) -> list[View]:
         """The views one recorded message gives (none for most)."""
@@ -112,6 +129,11 @@ class FoxgloveViews:
                 return [self._ink_view(obj, log_ns)]
             if schema == "quill.controller.WriteResult":
                 return [self._path_view(obj, log_ns)]
+            if schema == "quill.controller.RobotDescription" and obj["sha256"] != self._urdf:
+                self._urdf = obj["sha256"]
+                payload = json.dumps({"data": obj["urdf"]}).encode()
+                robot = RawJson("std_msgs/String", STRING_SCHEMA, payload)
+                return [View(keys.FOXGLOVE_TOPICS["robot"], robot)]
         except (KeyError, TypeError, ValueError):  # a shape the view does not know: no view
             return []
         return []

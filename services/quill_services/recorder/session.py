@@ -40,7 +40,7 @@ from quill.messages.base import MAX_SNAPSHOT_MESSAGE_BYTES
 from quill.messages.demo import DemoSummary
 from quill.messages.recorder import RecordedMark, SnapshotRef
 
-from quill_services.recorder.foxglove_views import DERIVED, FoxgloveViews
+from quill_services.recorder.foxglove_views import DERIVED, FoxgloveViews, RawJson
 from quill_services.recorder.mcap_writer import McapWriter
 from quill_services.recorder.registry import message_types, schema_bytes
 
@@ -297,6 +297,20 @@ class RecordingFile:
         self._sequence[channel] = 0
         return channel
 
+    def _raw_json_channel(self, key: str, message: RawJson) -> int:
+        channel = self._channels.get((key, message.schema_name))
+        if channel is not None:
+            return channel
+        schema = self._schemas.get(message.schema_name)
+        if schema is None:
+            schema = self._schemas[message.schema_name] = self.writer.add_schema(
+                message.schema_name, "jsonschema", message.schema
+            )
+        channel = self.writer.add_channel(key, "json", schema, dict(DERIVED))
+        self._channels[(key, message.schema_name)] = channel
+        self._sequence[channel] = 0
+        return channel
+
     def _write(self, channel: int, log_ns: int, publish_ns: int, payload: bytes) -> None:
         seq = self._sequence[channel] = self._sequence[channel] + 1
         self.writer.add_message(channel, log_ns, publish_ns, payload, seq)
@@ -321,7 +335,10 @@ class RecordingFile:
         if rid:
             self.ids.add(rid, key)
         for view in self.views.derive(key, kind, obj, log_ns):
-            if view.protobuf:
+            if isinstance(view.message, RawJson):
+                channel = self._raw_json_channel(view.topic, view.message)
+                data = view.message.payload
+            elif view.protobuf:
                 channel = self._protobuf_channel(view.topic, view.message)
                 data = view.message.encode()
             else:

@@ -27,10 +27,13 @@ __all__ = [
     "InkChunk",
     "FramePose",
     "LinkFrames",
+    "MAX_URDF_CHARS",
+    "RobotDescription",
 ]
 
 STAMP_DOC = "robot time as wall-clock ns (write start + t) when paced in real time, else 0"
 StiffnessMode = Literal["learned", "fixed"]
+MAX_URDF_CHARS = 1_000_000
 MAX_SERIES = 20_000
 
 
@@ -160,3 +163,14 @@ class LinkFrames(Message):
     complete: bool = False
     paper_mm: tuple[float, float] = (0.0, 0.0)
     frames: list[FramePose] = Field(max_length=256)
+
+
+class RobotDescription(Message):
+    """The URDF the controller's Pinocchio model is built from (`quill/controller/robot`, at
+    the start of every write), so a recording can show the arm: its link names are the
+    `LinkFrames` frame names."""
+
+    SCHEMA = "quill.controller.RobotDescription"
+    name: str = Field(max_length=128)
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    urdf: str = Field(max_length=MAX_URDF_CHARS)
