@@ -293,7 +293,7 @@ def _session(n_letters: int) -> Iterator[dict]:
                     raise RuntimeError("the recorder does not announce its recording")
                 results = []
                 for i, traj in enumerate(session_letters(n_letters)):
-                    place = Placement(x_mm=15.0 + 45.0 * (i % 4), y_mm=20.0 + 60.0 * (i // 4 % 3))
+                    place = Placement(x_mm=15.0 + 45.0 * (i % 4), y_mm=20.0 + 60.0 * (i // 4 % 2))
                     req = WriteRequest(request_id=f"bench-{i}", trajectory=traj, placement=place)
                     res = request(session, keys.controller("write"), req, WriteResult, 120.0)
                     results.append(res)
