@@ -10,8 +10,8 @@ once, on the link it came in by.
 |---|---|
 | learner | publish `quill/model/*` (and its history), answer demos and `quill/learner/models` |
 | synthesizer | answer `quill/synth`, `quill/synth/<c>`, `quill/synthesizer/models` |
-| controller | answer `quill/controller/write` and `.../cancel`; publish state, pen, ink, result |
-| recorder | answer `quill/recorder/control` |
+| controller | answer `quill/controller/{write,cancel}`; publish state, pen, ink, result, frames |
+| recorder | answer `quill/recorder/control`; hold `quill/recorder/recording/<id>` (recording) |
 | tablet, dialogue | send demos; ask `quill/controller/{write,cancel}`, `quill/recorder/control` |
 | tablet | also: announce itself, publish its events and the study's `quill/study/response` |
 | anyone else | read: subscribe to anything, query synthesis and the model listings |
@@ -122,11 +122,15 @@ GRANTS: dict[str, tuple[Grant, ...]] = {
     ),
     "controller": (
         Grant((QUERYABLE, REPLY), (WRITE, CANCEL)),
-        Grant((PUT,), tuple(keys.controller(t) for t in ("state", "pen", "ink", "result"))),
+        Grant(
+            (PUT,),
+            tuple(keys.controller(t) for t in ("state", "pen", "ink", "result", "frames", "robot")),
+        ),
         *_service("controller"),
     ),
     "recorder": (
         Grant((QUERYABLE, REPLY), (keys.RECORDER_CONTROL,)),
+        Grant((TOKEN,), (keys.RECORDER_RECORDING_ALL,)),
         *_service("recorder"),
     ),
     # the gateway (quill_services.tablet), which also puts the study page's answers

@@ -2,6 +2,9 @@
 
 Positions on the sheet are paper millimetres: x to the right, y up the page, origin at the
 sheet's lower-left corner. Times are seconds of simulated time from the start of the write.
+`stamp_ns` (state, pen, ink, frames) is the sample's time on the robot's clock as wall-clock
+ns (the write's start + `t`) when the controller writes in real time, else 0; the recorder
+uses it as the MCAP log time.
 """
 
 from __future__ import annotations
@@ -24,9 +27,15 @@ __all__ = [
     "PenState",
     "JointState",
     "InkChunk",
+    "FramePose",
+    "LinkFrames",
+    "MAX_URDF_CHARS",
+    "RobotDescription",
 ]
 
+STAMP_DOC = "robot time as wall-clock ns (write start + t) when paced in real time, else 0"
 StiffnessMode = Literal["learned", "fixed"]
+MAX_URDF_CHARS = 1_000_000
 MAX_SERIES = 20_000
 
 
@@ -109,6 +118,7 @@ class PenState(Message):
 
     SCHEMA = "quill.controller.PenState"
     request_id: str = ""
+    stamp_ns: int = Field(default=0, ge=0, description=STAMP_DOC)
     t: float
     x_mm: float
     y_mm: float
@@ -116,6 +126,10 @@ class PenState(Message):
     force_n: float
     inking: bool
     planned_down: bool
+    # commanded in-plane stiffness [[k_xx, k_xy], [k_xy, k_yy]], N/m (0: not given)
+    k_xx: float = 0.0
+    k_xy: float = 0.0
+    k_yy: float = 0.0
 
 
 class JointState(Message):
@@ -123,6 +137,7 @@ class JointState(Message):
 
     SCHEMA = "quill.controller.JointState"
     request_id: str = ""
+    stamp_ns: int = Field(default=0, ge=0, description=STAMP_DOC)
     t: float
     names: list[str] = Field(max_length=16)
     position: list[float] = Field(max_length=16)
@@ -135,7 +150,47 @@ class InkChunk(Message):
 
     SCHEMA = "quill.controller.Ink"
     request_id: str = ""
+    stamp_ns: int = Field(default=0, ge=0, description=STAMP_DOC)
     stroke: int = Field(ge=0)
     t: list[float] = Field(max_length=MAX_POINTS_PER_STROKE)
     x: list[float] = Field(max_length=MAX_POINTS_PER_STROKE)
     y: list[float] = Field(max_length=MAX_POINTS_PER_STROKE)
+
+
+class FramePose(BaseModel):
+    """`parent_T_child`: translation m, rotation quaternion (x, y, z, w)."""
+
+    model_config = ConfigDict(extra="forbid")
+    parent: str = Field(max_length=128)
+    child: str = Field(max_length=128)
+    xyz: tuple[float, float, float]
+    quat: tuple[float, float, float, float]
+
+
+class LinkFrames(Message):
+    """The arm's link frames (Pinocchio forward kinematics of the URDF), as parent-child poses.
+
+    `quill/controller/frames` at 25 Hz of robot time while writing. The first message of a
+    write has every link (`complete`: the fixed ones too) plus `world` -> `paper` (the sheet's
+    lower-left corner, x right, y up, z out of the sheet) of size `paper_mm`; later ones only
+    the links that move. `t` is seconds of robot time from the write's start.
+    """
+
+    SCHEMA = "quill.controller.LinkFrames"
+    request_id: str = ""
+    stamp_ns: int = Field(default=0, ge=0, description=STAMP_DOC)
+    t: float
+    complete: bool = False
+    paper_mm: tuple[float, float] = (0.0, 0.0)
+    frames: list[FramePose] = Field(max_length=256)
+
+
+class RobotDescription(Message):
+    """The URDF the controller's Pinocchio model is built from (`quill/controller/robot`, at
+    the start of every write), so a recording can show the arm: its link names are the
+    `LinkFrames` frame names."""
+
+    SCHEMA = "quill.controller.RobotDescription"
+    name: str = Field(max_length=128)
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    urdf: str = Field(max_length=MAX_URDF_CHARS)
