@@ -18,12 +18,12 @@ from quill.transport.rpc import _reply_error, error_reply
 
 @pytest.fixture(scope="module")
 def snapshot_bytes(trained_models, signer):
-    from quill.messages.model import ModelSnapshot
     from quill.model_store import snapshot_name
     from quill.snapshot import sign
+    from quill.wire import snapshot_message
 
     return {
-        c: ModelSnapshot.of(
+        c: snapshot_message(
             sign((trained_models / snapshot_name(c)).read_bytes(), signer)
         ).to_json()
         for c in "ab"
@@ -53,7 +53,9 @@ def synth(signer, session):
     from quill_services.synthesizer.service import Synthesizer
 
     served: list[str | None] = []
-    s = Synthesizer(session, SynthOptions(), SnapshotTrust.of(signer.verifier()), served.append)
+    s = Synthesizer(
+        session, SynthOptions(), SnapshotTrust.of(signer.verifier()), serving=served.append
+    )
     s.served = served
     yield s
     s.close()
