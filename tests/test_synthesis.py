@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 from quill.character_model import CharacterModel
-from quill.deformities import KINDS, Deformity, normalize, parse
+from quill.deformities import DISCRETE_AT, DISCRETE_KINDS, KINDS, Deformity, normalize, parse
 from quill.deformity_measures import SWEEP_SIGN, measure, rotation_deg
 from quill.ensemble import EnsembleIOC
 from quill.lognormal import PHASE_GRID, positions
@@ -84,13 +84,17 @@ def test_each_deformity_rises_with_its_amount(model_A, kind):
     rhos = []
     for seed in seeds:
         nat = synthesize(model_A, 1, seed)[0]
-        if kind == "placement" and len(nat.strokes) < 2:
+        if kind in ("placement", "order") and len(nat.strokes) < 2:
             continue
         sign = SWEEP_SIGN.get(kind, 1.0)
         vals = [
             measure(kind, nat, synthesize(model_A, 1, seed, [Deformity(kind, sign * a)])[0])
             for a in AMOUNTS
         ]
+        if kind in DISCRETE_KINDS:  # a step: nothing below DISCRETE_AT, every stroke from it
+            assert vals == [0.0 if a < DISCRETE_AT else 1.0 for a in AMOUNTS], vals
+            rhos.append(1.0)
+            continue
         rhos.append(stats.spearmanr(AMOUNTS, vals)[0])
     assert rhos and np.median(rhos) >= 0.9
 
@@ -119,7 +123,11 @@ def test_each_deformity_leaves_the_independent_measures_unchanged(model_A):
         return measure(measured, nat, deformed) - NEUTRAL.get(measured, 0.0)
 
     seeds = range(4)
-    own = {k: np.median([change(k, k, s) for s in seeds]) for k in KINDS if k != "placement"}
+    own = {
+        k: np.median([change(k, k, s) for s in seeds])
+        for k in KINDS
+        if k != "placement" and k not in DISCRETE_KINDS
+    }
     assert all(abs(v) > 0 for v in own.values())
     for kind, measured in ((k, m) for k, ms in INDEPENDENT.items() for m in ms):
         cross = np.median([change(kind, measured, s) for s in seeds])

@@ -174,6 +174,7 @@ class CharacterModel:
             self.durations_[S] = np.array([p.durations for p in g])
             self.scales_[S] = np.array([p.norm.scale for p in g])
         self.scale_mm_ = float(np.median([p.norm.scale for g in groups.values() for p in g]))
+        self.writer_, self.writer_map_ = None, None  # set by quill.adaptation
         self.n_train_ = int(counts.sum())
         self._set_duration_stats()
         self.anchors_: dict[int, Anchors] = {}
@@ -280,6 +281,8 @@ class CharacterModel:
             "n_train": self.n_train_,
             "groups": [],
         }
+        if getattr(self, "writer_", None) is not None:  # adapted to one writer
+            state["writer"] = {"id": self.writer_, "map": np.asarray(self.writer_map_).tolist()}
         arrays: dict[str, np.ndarray] = {
             "stroke_counts": self.stroke_counts_,
             "stroke_count_probs": self.stroke_count_probs_,
@@ -319,6 +322,11 @@ class CharacterModel:
         if not np.isclose(model.stroke_count_probs_.sum(), 1.0):
             raise ValueError("stroke-count probabilities do not sum to 1")
         model.scale_mm_, model.n_train_ = float(state["scale_mm"]), int(state["n_train"])
+        writer = state.get("writer")
+        model.writer_ = None if writer is None else str(writer["id"])
+        model.writer_map_ = None if writer is None else np.array(writer["map"], dtype=float)
+        if model.writer_map_ is not None and model.writer_map_.shape != (2, 2):
+            raise ValueError("a writer's style map must be 2 x 2")
         est = ESTIMATORS[state["estimator"]]
         model.models_, model.durations_, model.anchors_, model.kinematics_ = {}, {}, {}, {}
         model.kinematics = bool(state.get("kinematics", False))

@@ -20,9 +20,18 @@ and stroke starts (x0, y0), in normalized units:
   size        D *= 2**a, starts scaled about     the letter too large or small
               their centroid by 2**a
 
+  order       strokes written in another order   the child's wrong stroke order: with no
+              (a >= 0.5; none below)             target the strokes go last to first, with a
+                                                 target that stroke is written first
+  direction   strokes traced backwards           the child's wrong direction: every stroke
+              (a >= 0.5; none below)             (no target) or stroke `target` only
+
 D stays > 0 and sigma > 0 for any amount (multiplicative maps, sigma factor >= 0.6). Amounts
 are in [0, 1]; kinds with two directions (proportion, curvature, size) also take [-1, 0).
-Deformities compose in the order of KINDS.
+Deformities compose in the order of KINDS. `order` and `direction` (DISCRETE_KINDS) act on
+the finished strokes (their points and covariances, after the style map), so a letter keeps
+its shape and only the way the pen goes changes; a reversed stroke has no lognormal parameters
+left (its speed profile runs backwards), and a one-stroke letter has no other order.
 """
 
 from __future__ import annotations
@@ -33,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from quill.messages.synth import DEFORMITY_KINDS as KINDS
-from quill.messages.synth import check_deformity
+from quill.messages.synth import DISCRETE_KINDS, check_deformity
 
 __all__ = [
     "SLANT_MAX",
@@ -48,8 +57,13 @@ __all__ = [
     "linear_map",
     "apply_letter",
     "apply_placement",
+    "rearrangement",
     "COMPONENT_KINDS",
+    "DISCRETE_KINDS",
+    "DISCRETE_AT",
 ]
+
+DISCRETE_AT = 0.5  # order and direction apply from this amount on
 
 SLANT_MAX = np.deg2rad(30.0)
 ALIGN_MAX = np.deg2rad(45.0)
@@ -177,6 +191,27 @@ def apply_placement(points: list[np.ndarray], d: Deformity) -> None:
     norm = np.linalg.norm(away, axis=-1, keepdims=True)
     away = np.where(norm > 1e-9, away / np.maximum(norm, 1e-9), [0.0, 1.0])
     points[j] += d.amount * PLACEMENT_MAX * away[:, None, :]
+
+
+def rearrangement(specs: list[Deformity], S: int) -> tuple[list[int], list[bool]] | None:
+    """(order, reversed) the `order` and `direction` deformities ask of S strokes: the i-th
+    stroke written is natural stroke order[i], traced backwards where reversed[i]; None
+    when they change nothing (amounts below DISCRETE_AT, or one stroke and no direction)."""
+    order, flips = list(range(S)), [False] * S
+    for d in specs:
+        if d.kind not in DISCRETE_KINDS or d.amount < DISCRETE_AT:
+            continue
+        if d.kind == "order" and S > 1:
+            if d.target is None:
+                order = order[::-1]
+            else:
+                j = min(d.target, S - 1)
+                order = [j] + [i for i in order if i != j]
+        elif d.kind == "direction":
+            flips = [d.target is None or i == min(d.target, S - 1) for i in range(S)]
+    if order == list(range(S)) and not any(flips):
+        return None
+    return order, [flips[j] for j in order]
 
 
 COMPONENT_KINDS = {"proportion", "alignment", "curvature", "continuity"}

@@ -9,6 +9,8 @@ Each measure reads only the output trajectory (points and time stamps), never th
               judge's smoothness feature) over the natural letter, mean over strokes
   placement   mean distance (mm) from the last stroke to the others, minus natural
   size        bounding-box height ratio
+  order       share of strokes written at another place in the sequence than naturally
+  direction   share of strokes traced the other way (each matched to its natural stroke)
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ __all__ = [
     "jerk",
     "stroke_gap",
     "height",
+    "stroke_matches",
     "measure",
 ]
 
@@ -109,6 +112,19 @@ def height(tr: Trajectory) -> float:
     return float(np.ptp(np.concatenate(_pts(tr))[:, 1]))
 
 
+def stroke_matches(natural: Trajectory, deformed: Trajectory) -> list[tuple[int, bool]]:
+    """For every deformed stroke, (the natural stroke it traces, whether backwards): the
+    natural stroke and direction nearest in mean point distance (by arc length)."""
+    nat = [by_arc_length(p, COARSE) for p in _pts(natural)]
+    out = []
+    for q in (by_arc_length(p, COARSE) for p in _pts(deformed)):
+        fwd = [np.linalg.norm(q - p, axis=1).mean() for p in nat]
+        back = [np.linalg.norm(q[::-1] - p, axis=1).mean() for p in nat]
+        j = int(np.argmin(np.minimum(fwd, back)))
+        out.append((j, bool(back[j] < fwd[j])))
+    return out
+
+
 def measure(kind: str, natural: Trajectory, deformed: Trajectory) -> float:
     """The measured deformity of `kind` (see the module docstring)."""
     if kind == "proportion":
@@ -125,4 +141,9 @@ def measure(kind: str, natural: Trajectory, deformed: Trajectory) -> float:
         return stroke_gap(deformed) - stroke_gap(natural)
     if kind == "size":
         return height(deformed) / height(natural)
+    if kind in ("order", "direction"):
+        m = stroke_matches(natural, deformed)
+        if kind == "order":
+            return float(np.mean([j != k for k, (j, _) in enumerate(m)]))
+        return float(np.mean([back for _, back in m]))
     raise ValueError(f"no measure for deformity {kind!r}")

@@ -100,6 +100,7 @@ class EnsembleIOC(DensityMixin, BaseEstimator):
                 weights[k] += len(idx) / (M * n)
                 leaf_of[idx, m] = k
         self.X_ = X
+        self.reweighted_ = False
         self.partition_ = labels
         self.leaf_of_ = leaf_of
         self.leaf_members_ = members
@@ -130,6 +131,8 @@ class EnsembleIOC(DensityMixin, BaseEstimator):
         """Leaf indices drawn as Eq. 4 implies: tree m uniform, then leaf k with |D_k|/|D|."""
         check_is_fitted(self, "leaves_")
         rng = np.random.default_rng(random_state)
+        if getattr(self, "reweighted_", False):  # a writer's weights (reweight)
+            return rng.choice(len(self.leaf_weights_), size=n, p=self.leaf_weights_)
         trees = rng.integers(self.leaf_of_.shape[1], size=n)
         members = rng.integers(self.leaf_of_.shape[0], size=n)
         return self.leaf_of_[members, trees]
@@ -144,10 +147,23 @@ class EnsembleIOC(DensityMixin, BaseEstimator):
             X[sel] = self.leaves_[k].sample(int(sel.sum()), rng, jitter=self.sample_jitter)
         return X, leaves
 
+    def reweight(self, weights: np.ndarray) -> EnsembleIOC:
+        """Set the leaves' mixture weights (a writer's adaptation, quill.adaptation): (L,)
+        non-negative, normalized here; kept in the state, so snapshots carry them."""
+        w = np.asarray(weights, dtype=float)
+        if w.shape != self.leaf_weights_.shape or not (w >= 0).all() or not w.sum() > 0:
+            raise ValueError("leaf weights must be non-negative, one per leaf, not all zero")
+        self.leaf_weights_ = w / w.sum()
+        self.reweighted_ = True
+        return self
+
     def get_state(self) -> tuple[dict, dict[str, np.ndarray]]:
         """Hyper-parameters and the arrays that rebuild the fitted model exactly."""
         check_is_fitted(self, "leaves_")
-        return self.get_params(), {"X": self.X_, "partition": self.partition_}
+        arrays = {"X": self.X_, "partition": self.partition_}
+        if getattr(self, "reweighted_", False):
+            arrays["leaf_weights"] = self.leaf_weights_
+        return self.get_params(), arrays
 
     @classmethod
     def from_state(cls, params: dict, arrays: dict[str, np.ndarray]) -> EnsembleIOC:
@@ -156,4 +172,6 @@ class EnsembleIOC(DensityMixin, BaseEstimator):
         if labels.ndim != 2 or labels.shape[0] != X.shape[0]:
             raise ValueError("partition does not match the training data")
         model._set_leaves(np.asarray(X, float), np.asarray(labels, np.int64))
+        if "leaf_weights" in arrays:
+            model.reweight(arrays["leaf_weights"])
         return model

@@ -38,6 +38,7 @@ from quill.deformities import (
     extra_time,
     linear_map,
     normalize,
+    rearrangement,
 )
 from quill.estimator import LeafDensity, MemberDensity
 from quill.kinematic_model import StrokeKinematics, timing_scale
@@ -54,6 +55,7 @@ __all__ = [
     "TIMING_NOISE",
     "STYLE_NOISE",
     "NOISE",
+    "WRITER_STYLE_SHARE",
     "TRIG_DTYPE",
     "Draw",
     "StrokeBatch",
@@ -71,6 +73,7 @@ D_MIN = 1e-4
 LOG_SIGMA = True  # read sigma's spread in log space (see sample_features); False: linear
 TIMING_NOISE = 0.0  # default timing_noise: the t0, mu, sigma variance as a share of noise
 STYLE_NOISE = 0.2  # default style_noise: SD of each entry of a letter's style map A - I
+WRITER_STYLE_SHARE = 0.5  # an adapted model's letters vary around its writer's map this much
 NOISE = 0.4  # default noise: the share of an anchor's neighbourhood covariance drawn (neatness)
 TRIG_DTYPE = np.float32  # closed-form sines in single precision: error < 1e-6 D, ~10x faster
 
@@ -209,7 +212,9 @@ def _draw_group(
     got = _draw_kinematic(model, S, n, rng, specs, noise, timing_noise, units)
     strokes, scales = got if got is not None else (_draw_positions(model, S, n, rng), None)
     M = _letter_deform(strokes, specs)
-    _style(strokes, rng, style_noise, M)
+    W = model.writer_map_ if got is not None else None  # position draws: already the writer's
+    _style(strokes, rng, style_noise * (WRITER_STYLE_SHARE if W is not None else 1.0), M, W)
+    strokes = _rearrange(strokes, specs)
     durations = np.array([b.durations for b in strokes]).T
     return [
         Draw(
@@ -231,17 +236,24 @@ def _stroke_counts(model: CharacterModel, n: int, rng: np.random.Generator) -> n
 
 
 def _style(
-    strokes: list[StrokeBatch], rng: np.random.Generator, sd: float, M: np.ndarray | None = None
+    strokes: list[StrokeBatch],
+    rng: np.random.Generator,
+    sd: float,
+    M: np.ndarray | None = None,
+    W: np.ndarray | None = None,
 ) -> None:
-    """Points p -> A p and covariances C -> A C A^T, A = I + E, E ~ N(0, sd^2) per letter.
+    """Points p -> A p and covariances C -> A C A^T, A = W (I + E), E ~ N(0, sd^2) per letter,
+    W the writer's style map of an adapted model (quill.adaptation; None: I).
 
     A letter slanted or resized by M (in parameter space, before this) gets M A M^-1, so it is
     the styled natural letter, slanted or resized (M A p, up to a shift)."""
-    if not sd:
+    if not sd and W is None:
         return
     A = sd * rng.standard_normal((len(strokes[0].pts), 2, 2))
     A[:, 0, 0] += 1.0
     A[:, 1, 1] += 1.0
+    if W is not None:
+        A = W @ A
     if M is not None:
         A = M @ A @ np.linalg.inv(M)
     At = A.transpose(0, 2, 1)
@@ -251,6 +263,24 @@ def _style(
         b.pts = np.matmul(b.pts, At)
         C = np.reshape(b.covs, (len(A), -1, 4))  # vec(A C A^T) = (A (x) A) vec(C)
         b.covs = np.matmul(C, AAt).reshape(len(A), -1, 2, 2)
+
+
+def _rearrange(strokes: list[StrokeBatch], specs: list[Deformity]) -> list[StrokeBatch]:
+    """The finished strokes in the order and directions the `order` and `direction`
+    deformities ask (quill.deformities.rearrangement); a reversed stroke loses its
+    lognormal parameters, which describe the forward path."""
+    got = rearrangement(specs, len(strokes))
+    if got is None:
+        return strokes
+    out = []
+    for j, flip in zip(*got, strict=True):
+        b = strokes[j]
+        if flip:
+            b = StrokeBatch(
+                None, None, None, b.pts[:, ::-1], b.grid_end, b.durations, b.covs[:, ::-1]
+            )
+        out.append(b)
+    return out
 
 
 def _residual(kin: StrokeKinematics, leaves: np.ndarray, eps: np.ndarray, noise: float):

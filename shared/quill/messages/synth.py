@@ -31,6 +31,7 @@ __all__ = [
     "MAX_SPEED",
     "DEFORMITY_KINDS",
     "TWO_SIDED_KINDS",
+    "DISCRETE_KINDS",
     "check_char",
     "check_deformity",
     "DeformSpec",
@@ -55,8 +56,12 @@ DEFORMITY_KINDS = (
     "slant",
     "placement",
     "size",
+    "order",
+    "direction",
 )
 TWO_SIDED_KINDS = frozenset({"proportion", "curvature", "size"})  # amounts in [-1, 1]
+# Discrete kinds: applied when amount >= 0.5, none below (a step, so still monotone).
+DISCRETE_KINDS = frozenset({"order", "direction"})
 
 
 def check_char(value: str) -> str:
