@@ -9,7 +9,7 @@ once, on the link it came in by.
 | role | may, besides reading |
 |---|---|
 | learner | publish `quill/model/*` (and its history), answer demos and `quill/learner/models` |
-| synthesizer | answer `quill/synth`, `quill/synth/<c>`, `quill/synthesizer/models` |
+| synthesizer | answer `quill/synth`, `quill/synth/<c>`, `quill/synthesizer/models`, `quill/check` |
 | controller | answer and take `quill/controller/write`; publish its state, pen, ink, result |
 | recorder | answer `quill/recorder/control` |
 | tablet, dialogue | send demos, ask `quill/controller/write` and `quill/recorder/control` |
@@ -107,6 +107,7 @@ GRANTS: dict[str, tuple[Grant, ...]] = {
     "*": (
         Grant((SUB, LIVELINESS_SUB, LIVELINESS_QUERY), ("**", MODELS_ADV)),
         Grant((QUERY,), (keys.SYNTH, SYNTH_CHAR, keys.SYNTH_MODELS, keys.LEARNER_MODELS)),
+        Grant((QUERY,), (keys.CHECK,)),
         Grant((QUERY,), (MODELS_ADV,)),  # a late subscriber asks for the models' history
     ),
     "learner": (
@@ -115,7 +116,7 @@ GRANTS: dict[str, tuple[Grant, ...]] = {
         *_service("learner"),
     ),
     "synthesizer": (
-        Grant((QUERYABLE, REPLY), (keys.SYNTH, SYNTH_CHAR, keys.SYNTH_MODELS)),
+        Grant((QUERYABLE, REPLY), (keys.SYNTH, SYNTH_CHAR, keys.SYNTH_MODELS, keys.CHECK)),
         *_service("synthesizer$*"),
     ),
     "controller": (

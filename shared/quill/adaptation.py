@@ -45,6 +45,8 @@ __all__ = [
     "AdaptError",
     "WriterStyle",
     "letter_map",
+    "letter_points",
+    "population_match",
     "fit_style",
     "adapt_model",
     "adapt_models",
@@ -72,12 +74,12 @@ class WriterStyle:
     n_letters: int
 
 
-def _points(v: np.ndarray) -> np.ndarray:
+def letter_points(v: np.ndarray) -> np.ndarray:
     """(S x 200,) joint letter vector -> (100 S, 2) points."""
     return stroke_points(v.reshape(-1, 200)).reshape(-1, 2)
 
 
-def _population_match(model: CharacterModel, p: Prepared) -> np.ndarray | None:
+def population_match(model: CharacterModel, p: Prepared) -> np.ndarray | None:
     """(100 S, 2) the mean of the N_NEAREST training letters nearest to p, or None when the
     model has no letters of p's stroke count."""
     est = model.models_.get(p.n_strokes)
@@ -86,7 +88,7 @@ def _population_match(model: CharacterModel, p: Prepared) -> np.ndarray | None:
     X = est.X_
     d = np.linalg.norm(X - p.strokes.reshape(-1), axis=1)
     near = np.argsort(d)[:N_NEAREST]
-    return _points(X[near].mean(axis=0))
+    return letter_points(X[near].mean(axis=0))
 
 
 def letter_map(m: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -104,10 +106,10 @@ def fit_style(
     xm, mm, sizes = np.zeros((2, 2)), np.zeros((2, 2)), []
     for p in letters:
         model = models.get(p.char)
-        m = None if model is None else _population_match(model, p)
+        m = None if model is None else population_match(model, p)
         if m is None:
             continue
-        x = _points(p.strokes.reshape(-1))
+        x = letter_points(p.strokes.reshape(-1))
         m, x = m - m.mean(0), x - x.mean(0)
         xm += x.T @ m
         mm += m.T @ m

@@ -37,6 +37,8 @@ COMMANDS: dict[str, LazyCommand] = {
     "data": LazyCommand(_C + "data", "inspect or fetch handwriting data"),
     "train": LazyCommand(_C + "learn", "learn one model per character and save snapshots"),
     "sample": LazyCommand(_C + "learn", "synthesize letters from a model folder"),
+    "check": LazyCommand(_C + "style", "judge a letter's stroke count, order and direction"),
+    "adapt": LazyCommand(_C + "style", "adapt the models to one writer's style (3+ letters)"),
     "eval": LazyCommand(
         _C + "eval",
         "measure human-likeness: 5-choice judge, C2ST, legibility, diversity, kinematics",

@@ -28,6 +28,7 @@ from quill import keys
 from quill.config import Settings, load_settings
 from quill.deformities import Deformity, normalize
 from quill.messages.base import Message, error_code
+from quill.messages.check import OrderCheckReply, OrderCheckRequest
 from quill.messages.demo import DemoAck, Demonstration
 from quill.messages.model import (
     LEARNER_MODELS_KEY,
@@ -187,6 +188,21 @@ class QuillClient:
     ) -> list[Trajectory]:
         """`count` letters `char` in mm, deformed as asked ({'slant': 0.5} or ['slant=0.5'])."""
         return self.synth(char, deform, count, seed, height_mm, speed).trajectories
+
+    # -- stroke order --
+
+    def check_order(
+        self, char: str, strokes: Trajectory | Sequence[Any], timeout: float | None = None
+    ) -> OrderCheckReply:
+        """How a letter was written as `char` (its strokes in writing order, mm, y up): count,
+        order and direction against how people write it, its start and the intended way."""
+        try:
+            req = OrderCheckRequest(
+                char=char, letter=Trajectory(char=char, strokes=strokes_of(strokes))
+            )
+        except (ValueError, TypeError) as exc:
+            raise RequestError("invalid", f"bad check request: {exc}") from None
+        return self.call(keys.CHECK, req, OrderCheckReply, timeout)
 
     # -- teaching --
 

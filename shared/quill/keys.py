@@ -14,6 +14,7 @@ __all__ = [
     "ROOT",
     "ALL",
     "SYNTH",
+    "CHECK",
     "RECORDER_CONTROL",
     "SYNTH_MODELS",
     "LEARNER_MODELS",
@@ -36,6 +37,7 @@ __all__ = [
 ROOT = "quill"
 ALL = f"{ROOT}/**"
 SYNTH = f"{ROOT}/synth"
+CHECK = f"{ROOT}/check"  # stroke-order checks (quill.messages.check), by the synthesizer
 RECORDER_CONTROL = f"{ROOT}/recorder/control"
 SYNTH_MODELS = f"{ROOT}/synthesizer/models"
 LEARNER_MODELS = f"{ROOT}/learner/models"

@@ -10,15 +10,28 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from quill.deformities import Deformity
+from quill.messages.check import IntendedWay, OrderCheckReply
 from quill.messages.model import ModelInfo, ModelSnapshot
 from quill.messages.synth import DeformSpec
+from quill.messages.trajectory import Trajectory
 from quill.snapshot import SnapshotError, canonical
 
 if TYPE_CHECKING:
     from quill.model_store import LoadedModel
+    from quill.samples import Sample
+    from quill.stroke_order import OrderCheck
 
-__all__ = ["deform_spec_of", "deformity_of", "load_snapshot", "model_info"]
+__all__ = [
+    "deform_spec_of",
+    "deformity_of",
+    "load_snapshot",
+    "model_info",
+    "order_check_reply",
+    "sample_of",
+]
 
 
 def deformity_of(spec: DeformSpec) -> Deformity:
@@ -62,3 +75,45 @@ def model_info(loaded: LoadedModel, n_demos: int = 0) -> ModelInfo:
         kinematics=bool(loaded.model.kinematics_),
         n_demos=n_demos,
     )
+
+
+def order_check_reply(check: OrderCheck, model_version: int = 0) -> OrderCheckReply:
+    """The wire reply of a stroke-order verdict (quill.stroke_order.OrderCheck)."""
+    way = check.intended
+    intended = None
+    if way is not None and check.intended_start is not None:
+        flips = [False] * len(way.order)
+        for j, f in zip(way.order, way.reversed, strict=True):
+            flips[j] = f
+        intended = IntendedWay(
+            order=[j + 1 for j in way.order],
+            reversed=[j + 1 for j, f in enumerate(flips) if f],
+            start=check.intended_start,
+            start_label=check.intended_start_label or "",
+        )
+    return OrderCheckReply(
+        char=check.char,
+        ok=check.ok,
+        n_strokes=check.n_strokes,
+        count_ok=check.count_ok,
+        usual_counts=check.usual_counts,
+        order_ok=check.order_ok,
+        direction_ok=check.direction_ok,
+        score=min(1.0, max(0.0, check.score)),
+        start=check.start,
+        start_label=check.start_label,
+        intended=intended,
+        message=check.message(),
+        model_version=model_version,
+    )
+
+
+def sample_of(trajectory: Trajectory, writer: str = "", source: str = "tablet") -> Sample:
+    """A letter on the wire (mm, y up, time stamps) as a model `Sample`."""
+    from quill.samples import Sample, Stroke
+
+    strokes = tuple(
+        Stroke(np.asarray(s.x, float), np.asarray(s.y, float), np.asarray(s.t, float))
+        for s in trajectory.strokes
+    )
+    return Sample(trajectory.char, writer, source, strokes)

@@ -14,7 +14,9 @@ Queries on `quill/synth` (JSON `SynthRequest`) and `quill/synth/<char>?count=..&
 `out_of_range`, `too_long`, `unknown_char`, `no_model`, `busy`, `internal`; limits in
 quill.messages.synth), run on a small bounded WorkQueue through the request/reply helper of
 quill.transport.rpc, and each publishes an `Event` on `quill/events/<name>/synth`.
-`quill/synthesizer/models` lists what it holds. It keeps serving what it holds while the
+`quill/synthesizer/models` lists what it holds. Queries on `quill/check` (`OrderCheckRequest`)
+judge a letter's stroke count, order and direction with the held model (quill.stroke_order)
+and get an `OrderCheckReply`. It keeps serving what it holds while the
 learner is down. It is ready when its liveliness token `quill/alive/<name>` is visible (every
 key above is declared by then).
 """
@@ -30,14 +32,17 @@ import zenoh.ext as zext
 from quill import keys
 from quill.config import Settings, load_settings
 from quill.messages.base import Message, MessageError
+from quill.messages.check import OrderCheckReply, OrderCheckRequest
 from quill.messages.model import SYNTH_MODELS_KEY, ModelsQuery, ModelsReply, SnapshotStatus
 from quill.messages.synth import MAX_SEED, SynthReply, SynthRequest
 from quill.messages.trajectory import MAX_LETTER_S
+from quill.preprocessing import prepare
 from quill.signing import trusted_key_path
+from quill.stroke_order import check_order
 from quill.synthesis import synthesize
 from quill.transport import Endpoint, ServiceRunner, WorkQueue, serve
 from quill.transport.events import publish
-from quill.wire import deformity_of
+from quill.wire import deformity_of, order_check_reply, sample_of
 
 from quill_services.synthesizer import requests
 from quill_services.synthesizer.model_cache import ModelCache, SnapshotTrust
@@ -77,6 +82,15 @@ class Synthesizer:
             ),
             *self.queries.declare(keys.SYNTH, f"{keys.SYNTH}/*"),
             serve(self.session, self.name, "models", SYNTH_MODELS_KEY, ModelsQuery, self._models),
+            serve(
+                self.session,
+                self.name,
+                "check",
+                keys.CHECK,
+                OrderCheckRequest,
+                self._check,
+                self.work,
+            ),
         ]
 
     def close(self) -> None:
@@ -143,6 +157,17 @@ class Synthesizer:
             trajectories=trajectories,
             compute_ms=(time.perf_counter() - started) * 1e3,
         )
+
+    def _check(self, request: OrderCheckRequest, _key: str) -> OrderCheckReply:
+        """Judge the stroke count, order and direction of the letter in `request`."""
+        loaded = self.cache.get(request.char)
+        if loaded is None:
+            have = "".join(self.cache.chars()) or "none"
+            raise MessageError("unknown_char", f"no model of {request.char!r} (has: {have})")
+        letter = prepare(sample_of(request.letter))
+        if letter is None:
+            raise MessageError("invalid", "a stroke has fewer than 8 points")
+        return order_check_reply(check_order(loaded.model, letter), loaded.snapshot.version)
 
     # -- listing and events --
 

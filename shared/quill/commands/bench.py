@@ -25,6 +25,7 @@ BENCHES = {
     "eval": "quill.bench.eval",
     "services": "quill.bench.services",
     "trust": "quill.bench.trust",
+    "style": "quill.bench.style",
     "controller": "quill_services.controller.bench",
     "recorder": "quill_services.recorder.bench",
 }
