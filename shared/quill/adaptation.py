@@ -6,7 +6,8 @@ From a writer's few letters (any characters), every character model becomes that
   least-squares map from the population's letters to theirs, W = sum x m^T (sum m m^T)^-1
   over the points of each letter x and m, the mean of its N_NEAREST nearest training letters
   of the same character and stroke count (the population's way of writing what they wrote),
-  shrunk toward I with the evidence: W = I + n / (n + PRIOR_LETTERS) (W_ls - I);
+  moved from I as far as the writer's own letters, each left out in turn, support it:
+  W = I + s (W_ls - I), s in SHARES (a map from three letters may be noise, and then s = 0);
 - their size: mm per normalized unit over the model's, a geometric mean shrunk the same way;
 - every model's training letters are mapped by W (and normalized again, as preprocessing
   would), and its leaves refitted on the same partitions, so letters the writer never wrote
@@ -33,6 +34,7 @@ import numpy as np
 from scipy.special import logsumexp
 
 from quill.anchors import Anchors
+from quill.blas import one_blas_thread
 from quill.character_model import CharacterModel, letter_vectors
 from quill.ensemble import EnsembleIOC
 from quill.errors import QuillError
@@ -42,6 +44,7 @@ __all__ = [
     "MIN_LETTERS",
     "PRIOR_LETTERS",
     "N_NEAREST",
+    "SHARES",
     "AdaptError",
     "WriterStyle",
     "letter_map",
@@ -55,6 +58,7 @@ __all__ = [
 MIN_LETTERS = 3  # a writer's letters in all (any characters) adaptation needs
 PRIOR_LETTERS = 3.0  # letters' worth of evidence the population keeps
 N_NEAREST = 5  # population letters whose mean a writer's letter is compared with
+SHARES = (0.0, 0.25, 0.5, 1.0)  # how far the writer's map may move from I (chosen by them)
 
 
 class AdaptError(QuillError, ValueError):
@@ -100,10 +104,12 @@ def letter_map(m: np.ndarray, x: np.ndarray) -> np.ndarray:
 def fit_style(
     models: Mapping[str, CharacterModel], letters: Sequence[Prepared], writer: str = ""
 ) -> WriterStyle:
-    """The writer's global style from their letters (module docstring), shrunk toward the
-    population's (I, size 1) with PRIOR_LETTERS; letters of unmodelled characters or stroke
-    counts are left out."""
-    xm, mm, sizes = np.zeros((2, 2)), np.zeros((2, 2)), []
+    """The writer's global style from their letters (module docstring). How far W moves from
+    I is chosen among SHARES by the writer's own letters, each left out in turn: letter i
+    scored by its model mapped with the W of the others (a W from few letters can be noise,
+    and then I wins); the size is shrunk toward the population's with PRIOR_LETTERS. Letters
+    of unmodelled characters or stroke counts are left out."""
+    used, xms, mms, sizes = [], [], [], []
     for p in letters:
         model = models.get(p.char)
         m = None if model is None else population_match(model, p)
@@ -111,17 +117,35 @@ def fit_style(
             continue
         x = letter_points(p.strokes.reshape(-1))
         m, x = m - m.mean(0), x - x.mean(0)
-        xm += x.T @ m
-        mm += m.T @ m
+        used.append(p)
+        xms.append(x.T @ m)
+        mms.append(m.T @ m)
         sizes.append(np.log(p.norm.scale / model.scale_mm_))
-    n = len(sizes)
+    n = len(used)
     if n == 0:
         return WriterStyle(writer, np.eye(2), 1.0, 0)
+    xm, mm = np.sum(xms, axis=0), np.sum(mms, axis=0)
     W = xm @ np.linalg.inv(mm + 1e-9 * np.eye(2))
     share = n / (n + PRIOR_LETTERS)
-    return WriterStyle(
-        writer, np.eye(2) + share * (W - np.eye(2)), float(np.exp(share * np.mean(sizes))), n
-    )
+    size = float(np.exp(share * np.mean(sizes)))
+    if n < 2:
+        return WriterStyle(writer, np.eye(2) + share * (W - np.eye(2)), size, n)
+    gain = np.zeros(len(SHARES))
+    for i, p in enumerate(used):
+        W_i = (xm - xms[i]) @ np.linalg.inv(mm - mms[i] + 1e-9 * np.eye(2))
+        est = models[p.char].models_[p.n_strokes]
+        for c, s in enumerate(SHARES):
+            mapped = _refit(est, np.eye(2) + s * (W_i - np.eye(2)), p.n_strokes)
+            gain[c] += mapped.score_samples(p.strokes.reshape(1, -1))[0]
+    best = SHARES[int(np.argmax(gain))]
+    return WriterStyle(writer, np.eye(2) + best * (W - np.eye(2)), size, n)
+
+
+def _refit(est: EnsembleIOC, W: np.ndarray, S: int) -> EnsembleIOC:
+    """The ensemble refitted on its letters mapped by W (the same partitions)."""
+    params, arrays = est.get_state()
+    X = est.X_ if np.allclose(W, np.eye(2)) else _map_rows(est.X_, W, S)
+    return EnsembleIOC.from_state(params, {"X": X, "partition": arrays["partition"]})
 
 
 def _map_rows(X: np.ndarray, W: np.ndarray, S: int) -> np.ndarray:
@@ -150,9 +174,7 @@ def adapt_model(
             raise AdaptError(
                 "adaptation needs ensemble models (`quill train --estimator ensemble`)"
             )
-        params, arrays = est.get_state()
-        X = _map_rows(est.X_, W, S)
-        new = EnsembleIOC.from_state(params, {"X": X, "partition": arrays["partition"]})
+        new = _refit(est, W, S)
         mine = [p for p in own if p.n_strokes == S]
         if mine:
             logr = new.component_logpdf(letter_vectors(mine)) + np.log(new.leaf_weights_)
@@ -205,5 +227,6 @@ def adapt_models(
             f"writer {writer!r} has {len(usable)} letters of the modelled characters; "
             f"adaptation needs at least {MIN_LETTERS} (any characters)"
         )
-    style = fit_style(models, usable, writer)
-    return {c: adapt_model(m, style, usable) for c, m in models.items()}, style
+    with one_blas_thread():  # many small SVDs (the refitted leaves): threads slow them down
+        style = fit_style(models, usable, writer)
+        return {c: adapt_model(m, style, usable) for c, m in models.items()}, style

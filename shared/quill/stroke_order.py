@@ -32,6 +32,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.special import logsumexp
 
+from quill.blas import one_blas_thread
 from quill.character_model import CharacterModel
 from quill.preprocessing import Prepared, stroke_points
 
@@ -212,7 +213,8 @@ def check_orders(model: CharacterModel, letters: Sequence[Prepared]) -> list[Ord
         ws = ways(p.n_strokes, dots(p)) if p.n_strokes in usual else []
         spans.append((len(flat), ws))
         flat += [rearrange(p, w) for w in ws]
-    scores = model.score_samples(flat) if flat else np.zeros(0)
+    with one_blas_thread():  # many small products: threads slow them down
+        scores = model.score_samples(flat) if flat else np.zeros(0)
     out = []
     for p, (at, ws) in zip(letters, spans, strict=True):
         pts = stroke_points(p.strokes)  # (S, 100, 2)

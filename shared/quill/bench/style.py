@@ -27,6 +27,7 @@ from sklearn.linear_model import LogisticRegression
 
 from quill.adaptation import adapt_models, letter_map, letter_points, population_match
 from quill.benchmark import BenchOptions, load_by_source, row
+from quill.blas import one_blas_thread
 from quill.character_model import CharacterModel
 from quill.preprocessing import Prepared, prepare, prepare_all
 from quill.samples import Sample, Stroke, per_char
@@ -34,7 +35,7 @@ from quill.stroke_order import check_orders, mistake
 from quill.synthesis import synthesize
 from quill.training import by_char
 
-__all__ = ["run"]
+__all__ = ["run", "order_rows", "adapt_rows"]
 
 KS = (3, 5, 10)
 
@@ -105,6 +106,13 @@ def _writer_figures(prep: list[Prepared], writer: str, k: int, gen, seed: int):
 
 
 def run(args: BenchOptions) -> Iterator[dict]:
+    """Every figure: the stroke-order check, then adaptation."""
+    yield from order_rows(args)
+    yield from adapt_rows(args)
+
+
+def order_rows(args: BenchOptions) -> Iterator[dict]:
+    """order_check_accuracy and order_error_detection (UNIPEN, then UJI v1)."""
     quick = args.quick
     data = load_by_source(args.data)
     uji, unipen = data.get("uji-v1", []), data.get("unipen", [])
@@ -114,7 +122,7 @@ def run(args: BenchOptions) -> Iterator[dict]:
         if unipen:
             donors = sorted({s.writer for s in unipen})
             test_d = set(np.random.default_rng(0).permutation(donors)[: len(donors) // 5])
-            n_train, n_test = (60, 10) if quick else (200, 25)
+            n_train, n_test = (60, 10) if quick else (150, 20)
             train = by_char(
                 prepare_all(per_char([s for s in unipen if s.writer not in test_d], n_train))[0]
             )
@@ -144,9 +152,17 @@ def run(args: BenchOptions) -> Iterator[dict]:
                 real, flagged = real + r, flagged + f
             yield row("order_check_accuracy_uji", np.mean(real), "", n=len(real))
             yield row("order_error_detection_uji", np.mean(flagged), "", n=len(flagged))
-        # 3. Adaptation: UJI v1 writers held out of the general models.
+
+
+def adapt_rows(args: BenchOptions) -> Iterator[dict]:
+    """adapt_loglik_gain_k* and adapt_writer_id_gain_k* on UJI v1 writers held out."""
+    quick = args.quick
+    uji = load_by_source(args.data).get("uji-v1", [])
+    prep = prepare_all(uji)[0] if uji else []
+    writers = sorted({p.writer for p in prep})
+    with Progress(disable=args.json, transient=True) as bar, one_blas_thread():
         if writers:
-            folds = writers[:1] if quick else writers[:3]
+            folds = writers[:1] if quick else writers
             task = bar.add_task("adaptation, UJI v1 writers held out", total=len(folds) * 3)
             gains: dict[int, list[float]] = {k: [] for k in KS}
             shares: dict[int, list[dict]] = {k: [] for k in KS}
