@@ -34,7 +34,9 @@ def test_order_check_passes_real_letters_and_flags_their_mistakes(prepared, gene
     rng = np.random.default_rng(0)
     ok = [check_orders(general[p.char], [p])[0].ok for p in held]
     wrong = [mistake(p, rng) for p in held]
-    flagged = [not check_orders(general[p.char], [q])[0].ok for p, q in zip(held, wrong, strict=True)]
+    flagged = [
+        not check_orders(general[p.char], [q])[0].ok for p, q in zip(held, wrong, strict=True)
+    ]
     # UJI v1 has 8 other writers per character: fewer ways seen than UNIPEN (bench style)
     assert np.mean(ok) >= 0.7, np.mean(ok)
     assert np.mean(flagged) >= 0.85, np.mean(flagged)
@@ -82,7 +84,7 @@ def test_order_and_direction_deformities_change_the_arms_plan(kinematic_k):
     # the plan's first stroke starts where the deformed trajectory's first stroke starts
     for got, plan_strokes in zip((nat, order), ink[:2], strict=True):
         assert len(plan_strokes) == len(got.strokes)
-    assert np.linalg.norm(ink[1][0][0] - ink[0][-1][0]) < 1.0  # mm: order's stroke 1 = natural's last
+    assert np.linalg.norm(ink[1][0][0] - ink[0][-1][0]) < 1.0  # mm: order's 1st = natural's last
     assert np.linalg.norm(ink[2][0][0] - ink[0][0][-1]) < 1.0  # reversed: starts at the old end
     assert np.linalg.norm(ink[2][0][-1] - ink[0][0][0]) < 1.0
 
