@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 import time
 
+import pytest
 from quill import keys
+from quill.client import RequestError
 from quill.messages.events import ErrorReply
 from quill.messages.synth import SynthReply
 from svc_harness import start_learner, start_synthesizer
@@ -21,7 +23,7 @@ def _ask(session, selector: str, payload: bytes | None = None) -> tuple[str, byt
     return "none", b"", time.perf_counter() - started
 
 
-def test_unbounded_synthesis_is_refused_and_the_service_keeps_serving(spawn, env, client):
+def test_unbounded_synthesis_is_refused_and_the_service_keeps_serving(spawn, env, client, uji_v1):
     synth = start_synthesizer(spawn, env)
     start_learner(spawn, env)
     client.wait_for_models("a", timeout=60)
@@ -46,3 +48,18 @@ def test_unbounded_synthesis_is_refused_and_the_service_keeps_serving(spawn, env
     kind, body, _ = _ask(session, keys.synth("a") + "?seed=3")
     assert kind == "ok" and SynthReply.from_json(body).trajectories[0].duration_s < slow.duration_s
     assert synth.alive()
+    _check_order_query(client, uji_v1)
+
+
+def _check_order_query(client, uji_v1) -> None:
+    """The tablet's stroke-order query, `quill/check`, on the same synthesizer."""
+    sample = next(s for s in uji_v1.samples if s.char == "a" and s.n_strokes == 1)
+    strokes = [{"x": s.x.tolist(), "y": s.y.tolist()} for s in sample.strokes]  # 100 Hz
+    real = client.check_order("a", strokes)
+    assert real.ok and real.count_ok and real.order_ok and real.direction_ok, real.message
+    wrong = client.check_order("a", [{k: v[::-1] for k, v in strokes[0].items()}])
+    assert not wrong.ok and wrong.direction_ok is False and wrong.intended.reversed == [1]
+    assert wrong.score < real.score and "other way" in wrong.message
+    with pytest.raises(RequestError) as err:
+        client.check_order("z", strokes)  # the test models hold only 'a' and 'b'
+    assert err.value.code == "unknown_char"
