@@ -9,7 +9,7 @@ once, on the link it came in by.
 | role | may, besides reading |
 |---|---|
 | learner | publish `quill/model/*` (and its history), answer demos and `quill/learner/models` |
-| synthesizer | answer `quill/synth`, `quill/synth/<c>`, `quill/synthesizer/models` |
+| synthesizer | answer `quill/synth`, `quill/synth/<c>`, `quill/synthesizer/models`, `quill/check` |
 | controller | answer `quill/controller/{write,cancel}`; publish state, pen, ink, result, frames |
 | recorder | answer `quill/recorder/control`; hold `quill/recorder/recording/<id>` (recording) |
 | tablet, dialogue | send demos; ask `quill/controller/{write,cancel}`, `quill/recorder/control` |
@@ -108,6 +108,7 @@ GRANTS: dict[str, tuple[Grant, ...]] = {
     "*": (
         Grant((SUB, LIVELINESS_SUB, LIVELINESS_QUERY), ("**", MODELS_ADV)),
         Grant((QUERY,), (keys.SYNTH, SYNTH_CHAR, keys.SYNTH_MODELS, keys.LEARNER_MODELS)),
+        Grant((QUERY,), (keys.CHECK,)),
         Grant((QUERY,), (MODELS_ADV, PLAN_ADV)),  # a late subscriber asks for the history
     ),
     "learner": (
@@ -117,7 +118,7 @@ GRANTS: dict[str, tuple[Grant, ...]] = {
         *_service("learner"),
     ),
     "synthesizer": (
-        Grant((QUERYABLE, REPLY), (keys.SYNTH, SYNTH_CHAR, keys.SYNTH_MODELS)),
+        Grant((QUERYABLE, REPLY), (keys.SYNTH, SYNTH_CHAR, keys.SYNTH_MODELS, keys.CHECK)),
         *_service("synthesizer$*"),
     ),
     "controller": (

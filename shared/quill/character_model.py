@@ -192,6 +192,7 @@ class CharacterModel:
             self.durations_[S] = np.array([p.durations for p in g])
             self.scales_[S] = np.array([p.norm.scale for p in g])
         self.scale_mm_ = float(np.median([p.norm.scale for g in groups.values() for p in g]))
+        self.writer_, self.writer_map_ = None, None  # set by quill.adaptation
         self.n_train_ = int(counts.sum())
         self._set_duration_stats()
         self.anchors_: dict[int, Anchors] = {}
@@ -311,7 +312,14 @@ class CharacterModel:
             "scale_mm": self.scale_mm_,
             "n_train": self.n_train_,
             "groups": [],
+            **self._writer_state(),
         }
+
+    def _writer_state(self) -> dict[str, Any]:
+        """{"writer": {id, map}} for a model adapted to one writer (quill.adaptation), else {}."""
+        if getattr(self, "writer_", None) is None:
+            return {}
+        return {"writer": {"id": self.writer_, "map": np.asarray(self.writer_map_).tolist()}}
 
     def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """What a snapshot holds (SERVED_LAYOUT): JSON-able description plus named arrays of
@@ -406,6 +414,11 @@ class CharacterModel:
         if len(model.stroke_counts_) != len(model.stroke_count_probs_):
             raise ValueError("stroke counts and their probabilities differ in length")
         model.scale_mm_, model.n_train_ = float(state["scale_mm"]), int(state["n_train"])
+        writer = state.get("writer")
+        model.writer_ = None if writer is None else str(writer["id"])
+        model.writer_map_ = None if writer is None else np.array(writer["map"], dtype=float)
+        if model.writer_map_ is not None and model.writer_map_.shape != (2, 2):
+            raise ValueError("a writer's style map must be 2 x 2")
         model.models_, model.durations_, model.scales_ = {}, {}, {}
         model.anchors_, model.kinematics_ = {}, {}
         model.kinematics = bool(state.get("kinematics", False))
@@ -436,7 +449,7 @@ class CharacterModel:
             for j in range(S):
                 own = {k[len(f"{j}.") :]: v for k, v in arrs.items() if k.startswith(f"{j}.")}
                 self.kinematics_[S, j] = derive(own, anchors.stroke_factor(j))
-            self.models_[S] = AnchorDrawn(float(params["reg_covar"]))
+            self.models_[S] = AnchorDrawn(float(params["reg_covar"]), anchors)
             return
         if draw == "leaves":
             self.models_[S] = LeafMixture.from_arrays(g["mixture"], arrs)
@@ -474,11 +487,15 @@ class CharacterModel:
 
 class AnchorDrawn:
     """The density of a stroke count that a snapshot draws from anchors only: its ridge (for
-    the synthesized covariances). Its leaves, and so its cost, stay with the learner
-    (quill.train_store); scoring or drawing in position space raises a ValueError."""
+    the synthesized covariances) and its anchors. Its leaves, and so its Eq. 4 cost, stay with
+    the learner (quill.train_store); `score_samples` is the anchors' own mixture (each anchor
+    a Gaussian: its centre, its neighbourhood's spread F F^T plus the ridge; weighted as
+    synthesis draws them), enough to compare ways of writing one letter (quill.stroke_order);
+    drawing in position space raises a ValueError."""
 
-    def __init__(self, reg_covar: float) -> None:
+    def __init__(self, reg_covar: float, anchors: Anchors | None = None) -> None:
         self.reg_covar = reg_covar
+        self.anchors = anchors
 
     def get_params(self, deep: bool = True) -> dict[str, Any]:
         return {"reg_covar": self.reg_covar}
@@ -490,7 +507,27 @@ class AnchorDrawn:
         )
 
     def score_samples(self, X: np.ndarray) -> np.ndarray:
-        raise self._no("score letters")
+        """(n,) log density of the anchors' mixture at the rows of X (Woodbury, batched)."""
+        if self.anchors is None:
+            raise self._no("score letters")
+        from scipy.special import logsumexp
+
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        C = self.anchors.centre  # (A, D)
+        F = self.anchors.factor.astype(float)  # (A, D, r)
+        lam = max(self.reg_covar, 1e-9)
+        A, D, r = F.shape
+        M = np.eye(r) + np.einsum("adr,ads->ars", F, F) / lam  # (A, r, r)
+        _, logdet_m = np.linalg.slogdet(M)
+        diff = X[None, :, :] - C[:, None, :]  # (A, n, D)
+        proj = np.einsum("and,adr->anr", diff, F)  # (A, n, r)
+        sol = np.linalg.solve(M[:, None], proj[..., None])[..., 0]  # (A, n, r)
+        quad = (diff**2).sum(-1) / lam - (proj * sol).sum(-1) / lam**2
+        logpdf = -0.5 * (quad + D * np.log(2 * np.pi * lam) + logdet_m[:, None])
+        w = self.anchors.weight
+        w = np.full(A, 1.0 / A) if w is None or not w.sum() > 0 else w / w.sum()
+        with np.errstate(divide="ignore"):
+            return logsumexp(logpdf + np.log(w)[:, None], axis=0)
 
     def sample(self, n_samples: int = 1, random_state: Any = None):
         raise self._no("draw in position space")

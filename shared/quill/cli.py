@@ -40,6 +40,8 @@ COMMANDS: dict[str, LazyCommand] = {
     "layout": LazyCommand(
         _C + "learn", "learn the word layout (baseline, sizes, spacing, joins) from real words"
     ),
+    "check": LazyCommand(_C + "style", "judge a letter's stroke count, order and direction"),
+    "adapt": LazyCommand(_C + "style", "adapt the models to one writer's style (3+ letters)"),
     "eval": LazyCommand(
         _C + "eval",
         "measure human-likeness: 5-choice judge, C2ST, legibility, diversity, kinematics",

@@ -34,6 +34,7 @@ from quill.config import Settings, load_settings
 from quill.deformities import Deformity, normalize
 from quill.messages import synth_binary
 from quill.messages.base import Message, error_code, errors_text
+from quill.messages.check import OrderCheckReply, OrderCheckRequest
 from quill.messages.controller import CancelReply, CancelRequest
 from quill.messages.demo import DemoAck, Demonstration, DemoSignature
 from quill.messages.model import (
@@ -274,6 +275,21 @@ class QuillClient:
         """One word in mm on a common baseline, in one style; `deform` per letter, e.g.
         [{"index": 2, "kind": "slant", "amount": 0.6}] (no index: every letter)."""
         return self.synth_word(word, deform, 1, seed, x_height_mm, speed, join).trajectories[0]
+
+    # -- stroke order --
+
+    def check_order(
+        self, char: str, strokes: Trajectory | Sequence[Any], timeout: float | None = None
+    ) -> OrderCheckReply:
+        """How a letter was written as `char` (its strokes in writing order, mm, y up): count,
+        order and direction against how people write it, its start and the intended way."""
+        try:
+            req = OrderCheckRequest(
+                char=char, letter=Trajectory(char=char, strokes=strokes_of(strokes))
+            )
+        except (ValueError, TypeError) as exc:
+            raise RequestError("invalid", f"bad check request: {exc}") from None
+        return self.call(keys.CHECK, req, OrderCheckReply, timeout)
 
     # -- teaching --
 

@@ -100,6 +100,7 @@ class EnsembleIOC(DensityMixin, BaseEstimator):
                 weights[k] += len(idx) / (M * n)
                 leaf_of[idx, m] = k
         self.X_ = X
+        self.reweighted_ = False
         self.partition_ = labels
         self.leaf_of_ = leaf_of
         self.leaf_members_ = members
@@ -123,6 +124,7 @@ class EnsembleIOC(DensityMixin, BaseEstimator):
             self.reg_covar,
             self.sample_jitter,
             self.random_state,
+            self.reweighted_,
         )
 
     def component_logpdf(self, X: np.ndarray) -> np.ndarray:
@@ -152,10 +154,23 @@ class EnsembleIOC(DensityMixin, BaseEstimator):
         """(X, leaf) with X drawn from the chosen leaf's Gaussian in its data span."""
         return self.mixture_.sample(n_samples, random_state)
 
+    def reweight(self, weights: np.ndarray) -> EnsembleIOC:
+        """Set the leaves' mixture weights (a writer's adaptation, quill.adaptation): (L,)
+        non-negative, normalized here; kept in the state, so snapshots carry them."""
+        w = np.asarray(weights, dtype=float)
+        if w.shape != self.leaf_weights_.shape or not (w >= 0).all() or not w.sum() > 0:
+            raise ValueError("leaf weights must be non-negative, one per leaf, not all zero")
+        self.leaf_weights_ = w / w.sum()
+        self.reweighted_ = True
+        return self
+
     def get_state(self) -> tuple[dict, dict[str, np.ndarray]]:
         """Hyper-parameters and the arrays that rebuild the fitted model exactly."""
         check_is_fitted(self, "leaves_")
-        return self.get_params(), {"X": self.X_, "partition": self.partition_}
+        arrays = {"X": self.X_, "partition": self.partition_}
+        if getattr(self, "reweighted_", False):
+            arrays["leaf_weights"] = self.leaf_weights_
+        return self.get_params(), arrays
 
     @classmethod
     def from_state(cls, params: dict, arrays: dict[str, np.ndarray]) -> EnsembleIOC:
@@ -164,4 +179,6 @@ class EnsembleIOC(DensityMixin, BaseEstimator):
         if labels.ndim != 2 or labels.shape[0] != X.shape[0]:
             raise ValueError("partition does not match the training data")
         model._set_leaves(np.asarray(X, float), np.asarray(labels, np.int64))
+        if "leaf_weights" in arrays:
+            model.reweight(arrays["leaf_weights"])
         return model

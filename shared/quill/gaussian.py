@@ -101,6 +101,7 @@ class LeafMixture:
     reg_covar: float
     sample_jitter: float = 0.0
     random_state: int | None = None
+    reweighted: bool = False  # leaves drawn by leaf_weights_ (a writer's, quill.adaptation)
 
     @classmethod
     def layout(cls, leaf_of: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -114,7 +115,10 @@ class LeafMixture:
         return np.concatenate(leaf), np.concatenate(end)
 
     def sample_leaves(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """(n,) leaves drawn as Eq. 4 implies (see the class docstring)."""
+        """(n,) leaves drawn as Eq. 4 implies (see the class docstring), or by the weights
+        a writer's adaptation set."""
+        if self.reweighted:
+            return rng.choice(len(self.leaf_weights_), size=n, p=self.leaf_weights_)
         if self.n_trees == 0:
             return np.zeros(n, dtype=np.int64)
         trees = rng.integers(self.n_trees, size=n)
@@ -163,6 +167,7 @@ class LeafMixture:
             "n_slots": self.n_slots,
             "reg_covar": self.reg_covar,
             "sample_jitter": self.sample_jitter,
+            "reweighted": self.reweighted,
         }
 
     @classmethod
@@ -205,4 +210,5 @@ class LeafMixture:
             n_slots,
             float(state["reg_covar"]),
             float(state.get("sample_jitter", 0.0)),
+            reweighted=bool(state.get("reweighted", False)),
         )

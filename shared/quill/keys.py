@@ -14,6 +14,7 @@ __all__ = [
     "ROOT",
     "ALL",
     "SYNTH",
+    "CHECK",
     "RECORDER_CONTROL",
     "RECORDER_RECORDING",
     "RECORDER_RECORDING_ALL",
@@ -45,6 +46,7 @@ __all__ = [
 ROOT = "quill"
 ALL = f"{ROOT}/**"
 SYNTH = f"{ROOT}/synth"
+CHECK = f"{ROOT}/check"  # stroke-order checks (quill.messages.check), by the synthesizer
 RECORDER_CONTROL = f"{ROOT}/recorder/control"
 RECORDER_RECORDING = f"{ROOT}/recorder/recording"  # + /<id>: liveliness while a file is open
 RECORDER_RECORDING_ALL = f"{RECORDER_RECORDING}/*"

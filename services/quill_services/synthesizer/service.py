@@ -17,7 +17,9 @@ quill.transport.rpc, and each publishes an `Event` on `quill/events/<name>/synth
 A `SynthRequest` with `word` is drawn by quill.word_synthesis from the held models of its
 letters and the word layout read at start from `<model_dir>/words-layout.json`
 (quill.word_layout): `unknown_char` names the letters it has no model of, `no_layout` says how
-to learn the layout. `quill/synthesizer/models` lists what it holds. It keeps serving what it
+to learn the layout. `quill/synthesizer/models` lists what it holds. Queries on `quill/check`
+(`OrderCheckRequest`) judge a letter's stroke count, order and direction with the held model
+(quill.stroke_order) and get an `OrderCheckReply`. It keeps serving what it
 holds while the learner is down. A request with `encoding="binary"` is answered in
 quill.messages.synth_binary (its event carries the JSON header only), each point's
 covariance only with `cov`.
@@ -47,15 +49,18 @@ from quill import keys
 from quill.config import Settings, load_settings
 from quill.messages import synth_binary
 from quill.messages.base import Message, MessageError
+from quill.messages.check import OrderCheckReply, OrderCheckRequest
 from quill.messages.model import SYNTH_MODELS_KEY, ModelsQuery, ModelsReply, SnapshotStatus
 from quill.messages.readiness import LoadPlan, ModelLoading
 from quill.messages.synth import MAX_SEED, SynthReply, SynthRequest, WordLetters
 from quill.messages.trajectory import MAX_LETTER_S
+from quill.preprocessing import prepare
 from quill.signing import trusted_key_path
+from quill.stroke_order import check_order
 from quill.synthesis import synthesize
 from quill.transport import Endpoint, ServiceRunner, WorkQueue, serve
 from quill.transport.events import publish
-from quill.wire import deformity_of, letter_deformity_of
+from quill.wire import deformity_of, letter_deformity_of, order_check_reply, sample_of
 from quill.word_layout import LayoutError, WordLayout, load_layout
 from quill.word_synthesis import WordError, synthesize_word
 
@@ -124,6 +129,15 @@ class Synthesizer:
             ),
             *self.queries.declare(keys.SYNTH, f"{keys.SYNTH}/*"),
             serve(self.session, self.name, "models", SYNTH_MODELS_KEY, ModelsQuery, self._models),
+            serve(
+                self.session,
+                self.name,
+                "check",
+                keys.CHECK,
+                OrderCheckRequest,
+                self._check,
+                self.work,
+            ),
         ]
 
     def close(self) -> None:
@@ -347,6 +361,17 @@ class Synthesizer:
             words=words,
             compute_ms=(time.perf_counter() - started) * 1e3,
         )
+
+    def _check(self, request: OrderCheckRequest, _key: str) -> OrderCheckReply:
+        """Judge the stroke count, order and direction of the letter in `request`."""
+        loaded = self.cache.get(request.char)
+        if loaded is None:
+            have = "".join(self.cache.chars()) or "none"
+            raise MessageError("unknown_char", f"no model of {request.char!r} (has: {have})")
+        letter = prepare(sample_of(request.letter))
+        if letter is None:
+            raise MessageError("invalid", "a stroke has fewer than 8 points")
+        return order_check_reply(check_order(loaded.model, letter), loaded.snapshot.version)
 
     # -- listing and events --
 

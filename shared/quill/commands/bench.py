@@ -27,6 +27,7 @@ BENCHES = {
     "trust": "quill.bench.trust",
     "words": "quill.bench.words",
     "tablet": "quill.bench.tablet",
+    "style": "quill.bench.style",
     "controller": "quill_services.controller.bench",
     "recorder": "quill_services.recorder.bench",
 }
