@@ -10,7 +10,7 @@ anchors drawn in it, quill.anchors) carry all strokes of one letter together.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -235,8 +235,19 @@ class CharacterModel:
             idx = [i for i, p in enumerate(items) if p.n_strokes == S]
             if idx:
                 X = letter_vectors([items[i] for i in idx])
-                out[idx] = logp + self.models_[S].score_samples(X)
+                density = self.models_[S]
+                held = density.anchors if isinstance(density, AnchorDrawn) else None
+                if held is not None and held.centre is None:  # a snapshot keeps no centre
+                    density.anchors = replace(held, centre=self._centres(S))
+                out[idx] = logp + density.score_samples(X)
         return out
+
+    def _centres(self, S: int) -> np.ndarray:
+        """(A, 200 S) every anchor's letter drawn with no spread and no style: its centre as
+        the kinematic model holds it (a snapshot keeps no centre)."""
+        from quill.synthesis import draw_anchor_centres  # synthesis builds on this module
+
+        return draw_anchor_centres(self, S)
 
     def duration_stats(self, S: int) -> tuple[np.ndarray, np.ndarray]:
         """Per-leaf (mean, std) (L, S) of the members' stroke durations (Algorithm 2's mu_T,

@@ -62,6 +62,7 @@ __all__ = [
     "sample_features",
     "draw",
     "draw_from_anchors",
+    "draw_anchor_centres",
     "usable_anchors",
     "synthesize",
 ]
@@ -202,6 +203,15 @@ def draw_from_anchors(
     rng = np.random.default_rng(random_state)
     units = np.asarray(units, dtype=int)
     return _draw_group(model, S, len(units), rng, [], NOISE, None, STYLE_NOISE, units)
+
+
+def draw_anchor_centres(model: CharacterModel, S: int) -> np.ndarray:
+    """(A, 200 S) the letter of every anchor of S strokes with no spread (noise 0) and no
+    style, in the joint layout of quill.character_model.letter_vectors (x-block, y-block per
+    stroke): the anchors' centres as their kinematic models reproduce them."""
+    units = np.arange(len(model.anchors_[S].factor))
+    draws = _draw_group(model, S, len(units), np.random.default_rng(0), [], 0.0, None, 0.0, units)
+    return np.array([np.concatenate([p.T.reshape(-1) for p in d.strokes]) for d in draws])
 
 
 def _draw_group(
