@@ -104,3 +104,28 @@ def test_ensemble_beats_single_gaussian_on_held_out_writers(uji_v1):
         s = SingleGaussian().fit(tr).score_samples(te).mean()
         wins += e > s
     assert wins >= 0.8 * len(chars) - 2
+
+
+def test_random_trees_are_sklearns_and_leaves_equal_one_svd_per_leaf(uji_v1):
+    """The fast paths of EnsembleIOC.fit give sklearn's partitions and the same leaf densities
+    as one LowRankGaussian (one SVD) per leaf."""
+    from quill.gaussian import fit_leaves
+    from quill.partition import random_tree_leaves
+    from sklearn.ensemble import RandomTreesEmbedding
+
+    X = _letters(uji_v1, "a")
+    for seed, depth, leaf in ((3, 3, 2), (11, 2, 4)):
+        ref = RandomTreesEmbedding(
+            n_estimators=6, max_depth=depth, min_samples_leaf=leaf, random_state=seed
+        )
+        np.testing.assert_array_equal(
+            random_tree_leaves(X, 6, depth, leaf, seed), ref.fit(X).apply(X)
+        )
+    members = [np.arange(5), np.arange(3, len(X)), np.array([7])]
+    for a in (0.0, 0.5):
+        prior = LowRankGaussian.fit(X).factor if a > 0 else None
+        for idx, g in zip(members, fit_leaves(X, members, a), strict=True):
+            ref = LowRankGaussian.fit(X[idx], prior, a)
+            np.testing.assert_allclose(g.logpdf(X[:6], 0.01), ref.logpdf(X[:6], 0.01), rtol=1e-9)
+            np.testing.assert_allclose(g.covariance(), ref.covariance(), atol=1e-10)
+            np.testing.assert_allclose(g.spread, ref.spread, rtol=1e-7, atol=1e-9)

@@ -17,7 +17,7 @@ from scipy.special import logsumexp
 from sklearn.base import BaseEstimator, DensityMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from quill.gaussian import LowRankGaussian
+from quill.gaussian import fit_leaves
 from quill.partition import partition
 
 __all__ = ["EnsembleIOC"]
@@ -104,8 +104,7 @@ class EnsembleIOC(DensityMixin, BaseEstimator):
         self.leaf_of_ = leaf_of
         self.leaf_members_ = members
         self.leaf_weights_ = np.asarray(weights)
-        prior = LowRankGaussian.fit(X).factor if self.shrinkage > 0 else None
-        self.leaves_ = [LowRankGaussian.fit(X[idx], prior, self.shrinkage) for idx in members]
+        self.leaves_ = fit_leaves(X, members, self.shrinkage)
         self.n_features_in_ = X.shape[1]
 
     def component_logpdf(self, X: np.ndarray) -> np.ndarray:

@@ -18,7 +18,7 @@ import numpy as np
 if TYPE_CHECKING:
     from typing import Self
 
-    from quill.gaussian import LowRankGaussian
+    from quill.gaussian import LowRankGaussian, SpanGaussian
 
 __all__ = ["LeafDensity", "MemberDensity"]
 
@@ -59,12 +59,13 @@ class LeafDensity(Protocol):
 class MemberDensity(LeafDensity, Protocol):
     """A LeafDensity that keeps its training letters and groups them into Gaussian leaves.
 
-    X_: (n, d) training letters; leaves_: one Gaussian per distinct leaf, leaf_weights_ their
-    mixture weights; leaf_members_: the training rows of each leaf; leaf_of_: (n, M) each
-    member's leaf in each of M partitions, or None when there is one leaf of everything."""
+    X_: (n, d) training letters; leaves_: one Gaussian per distinct leaf (EnsembleIOC:
+    SpanGaussians, see quill.gaussian), leaf_weights_ their mixture weights; leaf_members_:
+    the training rows of each leaf; leaf_of_: (n, M) each member's leaf in each of M
+    partitions, or None when there is one leaf of everything."""
 
     X_: np.ndarray
-    leaves_: list[LowRankGaussian]
+    leaves_: list[LowRankGaussian] | list[SpanGaussian]
     leaf_weights_: np.ndarray
     leaf_members_: list[np.ndarray]
     leaf_of_: np.ndarray | None

@@ -5,15 +5,23 @@ factor C = (Z - mu)^T / sqrt(N_k - 1) = U diag(s) V^T and evaluate N(mu, C C^T +
 never inverting the raw covariance:
   logdet = sum log(s^2 + lam) + (d - r) log lam
   maha   = |x|^2 / lam - sum_i (u_i . x)^2 (1/lam - 1/(s_i^2 + lam))
+
+The leaves of one ensemble share a span: every leaf's deviations lie in the span E (d, q) of
+all the demonstrations, and so does the shrinkage prior. `SpanGaussian` keeps a leaf's
+covariance in E's coordinates as low-rank-plus-diagonal, Sigma = E (V V^T + diag(p)) E^T, so
+fitting a leaf is a projection (no SVD: 111 leaves of 100 letters in ~5 ms rather than 300);
+scoring factors the (q, q) matrix V V^T + diag(p) + lam I once per lam (Cholesky), and
+`basis`/`spread` (the LowRankGaussian form) are computed only when asked.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import cho_factor, solve_triangular
 
-__all__ = ["LOG_2PI", "LowRankGaussian"]
+__all__ = ["LOG_2PI", "LowRankGaussian", "SpanGaussian", "fit_leaves"]
 
 LOG_2PI = float(np.log(2 * np.pi))
 
@@ -77,3 +85,110 @@ class LowRankGaussian:
         if jitter > 0:
             out = out + np.sqrt(jitter) * rng.standard_normal((n, self.dim))
         return out
+
+
+@dataclass(frozen=True, eq=False)
+class SpanGaussian:
+    """N(mean, E (V V^T + diag(p)) E^T + lam I) with E (d, q) orthonormal, shared by leaves."""
+
+    mean: np.ndarray  # (d,)
+    span: np.ndarray  # (d, q) the shared orthonormal basis E
+    low: np.ndarray  # (q, r) V: the leaf's own spread in E's coordinates
+    prior: np.ndarray  # (q,) p: the shrinkage prior's variances along E (zeros: none)
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def dim(self) -> int:
+        return self.mean.shape[0]
+
+    @property
+    def coef(self) -> np.ndarray:
+        """W (q, r + q) with Sigma = E W W^T E^T."""
+        return np.hstack([self.low, np.diag(np.sqrt(self.prior))])
+
+    @property
+    def factor(self) -> np.ndarray:
+        """A (d, r + q) factor F with Sigma = F F^T (not orthogonal; see basis/spread)."""
+        return np.hstack([self.span @ self.low, self.span * np.sqrt(self.prior)])
+
+    def _svd(self) -> tuple[np.ndarray, np.ndarray]:
+        if "svd" not in self._cache:
+            W = self.coef
+            if W.size == 0 or not W.any():
+                U, s = np.zeros((self.dim, 0)), np.zeros(0)
+            else:
+                Uw, s, _ = np.linalg.svd(W, full_matrices=False)
+                keep = s > 1e-10 * max(1.0, s[0])
+                U, s = self.span @ Uw[:, keep], s[keep]
+            self._cache["svd"] = (U, s)
+        return self._cache["svd"]
+
+    @property
+    def basis(self) -> np.ndarray:
+        """(d, r) orthonormal eigenbasis of Sigma (LowRankGaussian.basis), computed on demand."""
+        return self._svd()[0]
+
+    @property
+    def spread(self) -> np.ndarray:
+        """(r,) square roots of Sigma's eigenvalues (LowRankGaussian.spread)."""
+        return self._svd()[1]
+
+    def covariance(self, lam: float = 0.0) -> np.ndarray:
+        """Dense Sigma + lam I (for tests and small d only)."""
+        F = self.factor
+        return F @ F.T + lam * np.eye(self.dim)
+
+    def _chol(self, lam: float) -> np.ndarray:
+        """Lower Cholesky factor of V V^T + diag(p) + lam I (q, q), cached per lam."""
+        key = ("chol", float(lam))
+        if key not in self._cache:
+            G = self.low @ self.low.T
+            G[np.diag_indices_from(G)] += self.prior + lam
+            self._cache[key] = cho_factor(G, lower=True, check_finite=False)[0]
+        return self._cache[key]
+
+    def logpdf(self, X: np.ndarray, lam: float) -> np.ndarray:
+        """log N(X; mean, Sigma + lam I) for X (n, d)."""
+        D = np.atleast_2d(X) - self.mean
+        q = self.span.shape[1]
+        P = D @ self.span
+        outside = np.maximum((D * D).sum(axis=1) - (P * P).sum(axis=1), 0.0)
+        if q:
+            L = self._chol(lam)
+            Y = solve_triangular(L, P.T, lower=True, check_finite=False)
+            inside = (Y * Y).sum(axis=0)
+            logdet = 2 * np.log(np.diag(L)).sum()
+        else:
+            inside, logdet = 0.0, 0.0
+        maha = outside / lam + inside
+        logdet += (self.dim - q) * np.log(lam)
+        return -0.5 * (maha + logdet + self.dim * LOG_2PI)
+
+    def sample(self, n: int, rng: np.random.Generator, scale: float = 1.0, jitter: float = 0.0):
+        """mean + sqrt(scale) E (V eps + sqrt(p) eps') + sqrt(jitter) eta (in the data span)."""
+        r = self.low.shape[1]
+        eps = rng.standard_normal((n, r + len(self.prior)))
+        inner = eps[:, :r] @ self.low.T + eps[:, r:] * np.sqrt(self.prior)
+        out = self.mean + np.sqrt(scale) * inner @ self.span.T
+        if jitter > 0:
+            out = out + np.sqrt(jitter) * rng.standard_normal((n, self.dim))
+        return out
+
+
+def fit_leaves(X: np.ndarray, members: list[np.ndarray], shrinkage: float) -> list[SpanGaussian]:
+    """One Gaussian per member set: mean and unbiased covariance of its rows of X, shrunk
+    toward the covariance of all of X, (1 - a) Sigma_k + a Sigma_all, a = shrinkage.
+
+    The same densities as `LowRankGaussian.fit(X[idx], LowRankGaussian.fit(X).factor, a)`
+    per leaf, with one SVD in all: every leaf's deviations lie in the span of X's."""
+    whole = LowRankGaussian.fit(X)
+    E = whole.basis
+    Y = (X - whole.mean) @ E  # every row in E's coordinates
+    prior = shrinkage * whole.spread**2 if shrinkage > 0 else np.zeros(E.shape[1])
+    keep = np.sqrt(1 - shrinkage)
+    out = []
+    for idx in members:
+        Yk = Y[idx]
+        low = (Yk - Yk.mean(axis=0)).T * (keep / np.sqrt(max(len(idx) - 1, 1)))
+        out.append(SpanGaussian(X[idx].mean(axis=0), E, low, prior))
+    return out

@@ -1,6 +1,8 @@
 """Random partitions of the demonstrations (algorithms.md §2.2): M trees, each a set of leaves.
 
-`random`: sklearn's totally random trees (RandomTreesEmbedding), as the reference does.
+`random`: sklearn's totally random trees (RandomTreesEmbedding), as the reference does: its
+forest, grown without the one-hot output it would compute and read back leaf by leaf (the same
+leaves, in half the time).
 `entropy`: the paper's Algorithm 1: at each node draw N_d coordinates and a few thresholds and take
 the split of largest entropy reduction H(D) - sum |D_c|/|D| H(D_c) under diagonal Gaussians,
 H = 1/2 sum_d log(2 pi e (var_d + lam)), accepting it only if both children hold >= N_D^min.
@@ -11,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 from sklearn.ensemble import RandomTreesEmbedding
+from sklearn.ensemble._forest import BaseForest
+from sklearn.utils import check_random_state
 
 __all__ = ["random_tree_leaves", "entropy_tree_leaves", "partition"]
 
@@ -18,15 +22,20 @@ __all__ = ["random_tree_leaves", "entropy_tree_leaves", "partition"]
 def random_tree_leaves(
     X: np.ndarray, n_trees: int, max_depth: int, min_samples_leaf: int, seed: int
 ) -> np.ndarray:
-    """Leaf id of every sample in each of n_trees totally random trees."""
+    """Leaf id of every sample in each of n_trees totally random trees: exactly
+    `RandomTreesEmbedding(...).fit(X).apply(X)` (tests/test_ensemble.py checks it)."""
     emb = RandomTreesEmbedding(
         n_estimators=n_trees,
         max_depth=max_depth,
         min_samples_leaf=min_samples_leaf,
         random_state=seed,
     )
-    emb.fit(X)
-    return emb.apply(X)
+    # RandomTreesEmbedding.fit: a forest regressing a uniform y drawn from its seed, then a
+    # one-hot encoding of its leaves (not needed here); apply per tree skips re-validation.
+    y = check_random_state(seed).uniform(size=len(X))
+    BaseForest.fit(emb, X, y)
+    X32 = np.ascontiguousarray(X, dtype=np.float32)
+    return np.column_stack([t.apply(X32, check_input=False) for t in emb.estimators_])
 
 
 def _diag_entropy(X: np.ndarray, lam: float) -> float:
