@@ -1,5 +1,10 @@
 """Train one CharacterModel per character from loaded samples, with a progress bar.
 
+Characters are independent, so `fit_parallel` fits them in worker processes (joblib's loky
+backend; BLAS pinned to one thread in each, quill.blas), biggest first so the workers finish
+together. Inside `joblib.parallel_config(backend="dask")` (or "ray") the same call runs on a
+cluster's workers instead; see ARCHITECTURE.md "Training on a cluster".
+
 With kinematics and `guard` (the default), the legibility guard (quill.guard) then weighs every
 model's anchors by how a recognizer of the training letters reads them; `reader_items` are
 the letters it learns from (default: all those being trained; pass every loaded letter so it
@@ -8,10 +13,15 @@ knows the characters a letter could be mistaken for).
 
 from __future__ import annotations
 
+import logging
 from collections import defaultdict
-from collections.abc import Iterable, Sequence
+from collections.abc import Hashable, Iterable, Iterator, Mapping, Sequence
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
+from typing import TypeVar
 
+from joblib import Parallel, delayed
+from joblib.externals.loky.process_executor import TerminatedWorkerError
 from rich.progress import Progress
 
 from quill.character_model import CharacterModel
@@ -24,10 +34,16 @@ __all__ = [
     "DEFAULT_PARAMS",
     "TrainResult",
     "by_char",
+    "fit_one",
+    "fit_parallel",
+    "guarded_snapshot",
     "select",
     "train",
     "train_prepared",
 ]
+
+log = logging.getLogger("quill.training")
+K = TypeVar("K", bound=Hashable)
 
 DEFAULT_PARAMS = {
     "estimator": "ensemble",
@@ -65,6 +81,42 @@ def by_char(items: Iterable[Prepared]) -> dict[str, list[Prepared]]:
     return dict(sorted(out.items()))
 
 
+def fit_one(items: Sequence[Prepared], params: Mapping) -> CharacterModel | str:
+    """The fitted model of one character's instances, or why it could not be fitted."""
+    try:
+        return CharacterModel.from_params(dict(params)).fit(list(items))
+    except ValueError as exc:
+        return str(exc)
+
+
+def _fit_job(key, items, params):
+    return key, fit_one(items, params)
+
+
+def fit_parallel(
+    jobs: Mapping[K, Sequence[Prepared]], params: Mapping, n_jobs: int | None = None
+) -> Iterator[tuple[K, CharacterModel | str]]:
+    """(key, fitted model or why not) for every job, as each finishes.
+
+    Jobs run in `n_jobs` worker processes (None: every core, or every worker of the backend an
+    enclosing `joblib.parallel_config` names), biggest first; with n_jobs=1 or one job, in this
+    process. Each job uses `params` and so its random_state: the models equal serial ones.
+    If the worker pool breaks (a worker killed), the jobs not yet done run in this process."""
+    order = sorted(jobs, key=lambda k: -len(jobs[k]))
+    done: set = set()
+    if n_jobs != 1 and len(order) > 1:
+        run = Parallel(n_jobs=-1 if n_jobs is None else n_jobs, return_as="generator_unordered")
+        try:
+            for key, got in run(delayed(_fit_job)(k, jobs[k], params) for k in order):
+                done.add(key)
+                yield key, got
+        except (TerminatedWorkerError, BrokenProcessPool) as exc:
+            log.warning("training workers failed (%s); training the rest in-process", exc)
+    for key in order:
+        if key not in done:
+            yield key, fit_one(jobs[key], params)
+
+
 def train_prepared(
     groups: dict[str, list[Prepared]],
     params: dict | None = None,
@@ -72,21 +124,24 @@ def train_prepared(
     progress: bool = True,
     reader_items: Sequence[Prepared] | None = None,
     reader: Reader | None = None,
+    n_jobs: int | None = 1,
 ) -> TrainResult:
-    """Fit, guard and encode a model per character; a character that cannot be fitted is
-    reported. The guard uses `reader` when given (a learner fits one and keeps it for its
-    retrains), else one fitted on `reader_items` (default: the letters being trained)."""
+    """Fit (in `n_jobs` processes, see fit_parallel; None: every core), guard and encode a
+    model per character; a character that cannot be fitted is reported. The guard uses
+    `reader` when given (a learner fits one and keeps it for its retrains), else one fitted
+    on `reader_items` (default: the letters being trained)."""
     params = {**DEFAULT_PARAMS, **(params or {})}
     result = TrainResult()
     with Progress(disable=not progress, transient=True) as bar:
-        task = bar.add_task("training", total=len(groups) + 1)
-        for char, items in groups.items():
-            bar.update(task, description=f"training {char!r} ({len(items)} samples)")
-            try:
-                result.models[char] = CharacterModel.from_params(params).fit(items)
-            except ValueError as exc:
-                result.failed[char] = str(exc)
-            bar.advance(task)
+        task = bar.add_task(f"training {len(groups)} characters", total=len(groups) + 1)
+        fitted: dict[str, CharacterModel] = {}
+        for char, got in fit_parallel(groups, params, n_jobs):
+            if isinstance(got, str):
+                result.failed[char] = got
+            else:
+                fitted[char] = got
+            bar.update(task, description=f"training: {char!r} done", advance=1)
+        result.models = {c: fitted[c] for c in groups if c in fitted}  # in the groups' order
         if params["guard"] and params.get("kinematics"):
             bar.update(task, description="legibility guard: reading every anchor's letters")
             readers = reader_items if reader_items is not None else _all(groups)
@@ -95,6 +150,23 @@ def train_prepared(
     for char, model in result.models.items():
         result.snapshots[char] = to_bytes(model, version, params, [p.strokes for p in groups[char]])
     return result
+
+
+def guarded_snapshot(
+    char: str,
+    model: CharacterModel,
+    items: Sequence[Prepared],
+    params: Mapping,
+    version: int,
+    reader: Reader | None,
+) -> bytes:
+    """Snapshot bytes of one fitted model, its anchors first vetted by `reader` (the
+    legibility guard, with kinematics and params["guard"]; no reader: not vetted), as
+    `train_prepared` of that one character with that reader would make them."""
+    params = {**DEFAULT_PARAMS, **params}
+    if params["guard"] and params.get("kinematics") and reader is not None:
+        guard_models({char: model}, (), params["random_state"], reader)
+    return to_bytes(model, version, params, [p.strokes for p in items])
 
 
 def _all(groups: dict[str, list[Prepared]]) -> list[Prepared]:
@@ -107,6 +179,7 @@ def train(
     version: int = 1,
     progress: bool = True,
     reader_samples: Iterable[Sample] | None = None,
+    n_jobs: int | None = 1,
 ) -> TrainResult:
     """`train_prepared` on loaded samples; `reader_samples` (default: `samples`; at most
     READER_PER_CHAR of each character, seeded) teach the legibility guard's recognizer."""
@@ -115,4 +188,4 @@ def train(
     if reader_samples is not None:
         chosen = per_char(list(reader_samples), READER_PER_CHAR)
         readers = prepare_all(chosen)[0]
-    return train_prepared(by_char(prepared), params, version, progress, readers)
+    return train_prepared(by_char(prepared), params, version, progress, readers, n_jobs=n_jobs)

@@ -18,6 +18,7 @@ class LearnerOptions:
     model_dir: Path | None = None
     params: dict = field(default_factory=dict)
     max_demos_per_char: int = DEFAULT_MAX_PER_CHAR
+    jobs: int | None = None  # training processes at start (None: every core)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -43,6 +44,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=DEFAULT_MAX_PER_CHAR,
         help="demonstrations kept per character",
     )
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="processes training the missing characters at start (default: every core)",
+    )
 
 
 def from_args(args: argparse.Namespace) -> LearnerOptions:
@@ -57,6 +64,7 @@ def from_args(args: argparse.Namespace) -> LearnerOptions:
         model_dir=Path(args.model_dir) if args.model_dir else None,
         params=params,
         max_demos_per_char=args.max_demos_per_char,
+        jobs=args.jobs if args.jobs and args.jobs > 0 else None,
     )
 
 

@@ -51,6 +51,7 @@ import logging
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import zenoh
@@ -74,7 +75,7 @@ from quill.preprocessing import prepare_all
 from quill.samples import Sample, per_char
 from quill.signing import Signer, SigningKeyError, learner_key_path
 from quill.snapshot import SnapshotError, is_signed, parse, sign, write_atomic
-from quill.training import DEFAULT_PARAMS, train_prepared
+from quill.training import DEFAULT_PARAMS, fit_parallel, guarded_snapshot, train_prepared
 from quill.transport import Call, Endpoint, Outcome, ServiceRunner, WorkQueue, serve
 from quill.wire import model_info
 
@@ -205,6 +206,31 @@ def fit_snapshot(
     if char not in result.snapshots:
         raise ValueError(result.failed.get(char, f"training {char!r} failed"))
     return result.snapshots[char]
+
+
+def fit_snapshots(
+    samples: dict[str, list[Sample]],
+    params: dict,
+    versions: dict[str, int],
+    reader: Reader | None,
+    n_jobs: int | None = None,
+) -> Iterator[tuple[str, bytes | str]]:
+    """`fit_snapshot` of every character, fitted in `n_jobs` processes (quill.training
+    .fit_parallel): (char, snapshot bytes or why not) as each finishes."""
+    groups: dict[str, list] = {}
+    for char, mine in samples.items():
+        groups[char], _ = prepare_all(s for s in mine if s.char == char)
+        if not groups[char]:
+            del groups[char]
+            yield char, f"no usable samples of {char!r}"
+    for char, got in fit_parallel(groups, {**DEFAULT_PARAMS, **params}, n_jobs):
+        if isinstance(got, str):
+            yield char, got
+            continue
+        try:
+            yield char, guarded_snapshot(char, got, groups[char], params, versions[char], reader)
+        except ValueError as exc:
+            yield char, str(exc)
 
 
 # --- the service -------------------------------------------------------------------------
@@ -439,18 +465,20 @@ class Learner:
 
         params = {**DEFAULT_PARAMS, "kinematics": True, **self.options.params}
         trained = 0
+        reader = self.data.reader()
+        samples = {c: self.data.samples(c) + self.store.samples(c) for c in todo}
+        versions = {c: self.state.version_floor(c) + 1 for c in todo}
+        jobs = self.options.jobs
         with Progress(console=Console(stderr=True)) as bar:
-            task = bar.add_task("training", total=len(todo))
-            for char in todo:
+            task = bar.add_task(f"training {len(todo)} characters", total=len(todo))
+            for char, got in fit_snapshots(samples, params, versions, reader, jobs):
                 if stopping.is_set():
                     break
-                bar.update(task, description=f"training {char!r}")
+                bar.update(task, description=f"training: {char!r} done", advance=1)
                 try:
-                    samples = self.data.samples(char) + self.store.samples(char)
-                    version = self.state.version_floor(char) + 1
-                    payload = self._sign(
-                        fit_snapshot(char, samples, params, version, self.data.reader())
-                    )
+                    if isinstance(got, str):
+                        raise ValueError(got)
+                    payload = self._sign(got)
                     loaded = from_bytes(payload)
                     self._persist(char, loaded, payload, self.store.ids(char))
                 except (ValueError, RuntimeError) as exc:
@@ -460,7 +488,6 @@ class Learner:
                 else:
                     self.install(char, loaded, payload)
                     trained += 1
-                bar.advance(task)
         return trained
 
     def load(self) -> None:

@@ -65,6 +65,7 @@ def _train_missing(samples, chars: str, model_dir: Path) -> None:
             _subset(select(samples, todo), MAX_PER_CHAR),
             {"kinematics": True},
             reader_samples=samples,  # every letter teaches the legibility guard
+            n_jobs=None,  # every core
         )
         for char, payload in out.snapshots.items():
             model_store.save(model_dir, payload, char)

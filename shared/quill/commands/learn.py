@@ -18,6 +18,7 @@ from quill.commands.options import (
     DeformOption,
     ForceOption,
     HeightOption,
+    JobsOption,
     ModelOption,
     NEstimatorsOption,
     NoKinematicsOption,
@@ -67,6 +68,7 @@ def train_command(
     max_depth: Annotated[int, typer.Option("--max-depth", min=1, help="depth of each tree")] = 3,
     seed: SeedOption = 0,
     no_kinematics: NoKinematicsOption = False,
+    jobs: JobsOption = None,
     force: ForceOption = False,
 ) -> None:
     """Learn one model per character (all in the data unless --chars) and save snapshots."""
@@ -93,7 +95,9 @@ def train_command(
     }
     t0 = time.perf_counter()
     # every loaded letter of these writers teaches the legibility guard (quill.guard)
-    result = train(samples, params, reader_samples=select(res.samples, None, writers))
+    result = train(
+        samples, params, reader_samples=select(res.samples, None, writers), n_jobs=jobs or None
+    )
     try:
         for char, payload in result.snapshots.items():
             model_store.save(out, payload, char)

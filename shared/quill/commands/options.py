@@ -24,6 +24,7 @@ __all__ = [
     "HeightOption",
     "JsonOption",
     "ModelOption",
+    "JobsOption",
     "NEstimatorsOption",
     "NoKinematicsOption",
     "OutDirOption",
@@ -133,6 +134,15 @@ CountOption = Annotated[
 HeightOption = Annotated[
     float | None,
     typer.Option("--height-mm", min=0.0, show_default=False, help="letter height in mm"),
+]
+JobsOption = Annotated[
+    int | None,
+    typer.Option(
+        "--jobs",
+        min=1,
+        show_default=False,
+        help="training processes, one character each (default: every core; 1: this process)",
+    ),
 ]
 NEstimatorsOption = Annotated[
     int | None, typer.Option("--n-estimators", min=1, help="trees M of the ensemble")
