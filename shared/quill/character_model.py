@@ -22,6 +22,7 @@ from quill.blas import one_blas_thread
 from quill.ensemble import EnsembleIOC
 from quill.estimator import LeafDensity, MemberDensity
 from quill.kinematic_model import StrokeKinematics, fit_kinematics
+from quill.maxent import MaxEntIOC
 from quill.preprocessing import Prepared, group_by_stroke_count, stroke_points
 
 LAYOUT = "letters/2"  # one joint model per stroke count, with anchors (state["layout"])
@@ -45,6 +46,7 @@ ESTIMATORS: dict[str, type[LeafDensity]] = {
     "ensemble": EnsembleIOC,
     "single": SingleGaussian,
     "gmm": BICGaussianMixture,
+    "maxent": MaxEntIOC,
 }
 """The estimators a snapshot can name (state["estimator"])."""
 

@@ -57,8 +57,11 @@ def train_command(
         ),
     ] = None,
     estimator: Annotated[
-        Literal["ensemble", "single", "gmm"],
-        typer.Option("--estimator", help="leaf density: ensemble IOC, one tree, or a GMM"),
+        Literal["ensemble", "single", "gmm", "maxent"],
+        typer.Option(
+            "--estimator",
+            help="leaf density: ensemble IOC, one tree, a GMM, or one MaxEnt quadratic cost",
+        ),
     ] = "ensemble",
     splitter: Annotated[
         Literal["random", "entropy"],
