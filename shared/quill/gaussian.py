@@ -89,13 +89,28 @@ class LowRankGaussian:
 
 @dataclass(frozen=True, eq=False)
 class SpanGaussian:
-    """N(mean, E (V V^T + diag(p)) E^T + lam I) with E (d, q) orthonormal, shared by leaves."""
+    """N(mean, E (V V^T + diag(p)) E^T + lam I) with E (d, q) orthonormal, shared by leaves.
+
+    V = scale (Y_k - mean(Y_k))^T, Y_k the leaf's members' rows of the shared coordinates
+    Y = (X - mean(X)) E: a leaf holds its member indices, not a copy of its members. Factors
+    computed for scoring are cached and never pickled."""
 
     mean: np.ndarray  # (d,)
     span: np.ndarray  # (d, q) the shared orthonormal basis E
-    low: np.ndarray  # (q, r) V: the leaf's own spread in E's coordinates
+    coords: np.ndarray  # (n, q) Y: every training row in E's coordinates (shared)
+    members: np.ndarray  # (n_k,) this leaf's rows of coords
+    scale: float  # sqrt((1 - a) / (n_k - 1))
     prior: np.ndarray  # (q,) p: the shrinkage prior's variances along E (zeros: none)
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_cache": {}}
+
+    @property
+    def low(self) -> np.ndarray:
+        """(q, n_k) V: the leaf's own spread in E's coordinates."""
+        Yk = self.coords[self.members]
+        return (Yk - Yk.mean(axis=0)).T * self.scale
 
     @property
     def dim(self) -> int:
@@ -142,7 +157,8 @@ class SpanGaussian:
         """Lower Cholesky factor of V V^T + diag(p) + lam I (q, q), cached per lam."""
         key = ("chol", float(lam))
         if key not in self._cache:
-            G = self.low @ self.low.T
+            low = self.low
+            G = low @ low.T
             G[np.diag_indices_from(G)] += self.prior + lam
             self._cache[key] = cho_factor(G, lower=True, check_finite=False)[0]
         return self._cache[key]
@@ -166,9 +182,10 @@ class SpanGaussian:
 
     def sample(self, n: int, rng: np.random.Generator, scale: float = 1.0, jitter: float = 0.0):
         """mean + sqrt(scale) E (V eps + sqrt(p) eps') + sqrt(jitter) eta (in the data span)."""
-        r = self.low.shape[1]
+        low = self.low
+        r = low.shape[1]
         eps = rng.standard_normal((n, r + len(self.prior)))
-        inner = eps[:, :r] @ self.low.T + eps[:, r:] * np.sqrt(self.prior)
+        inner = eps[:, :r] @ low.T + eps[:, r:] * np.sqrt(self.prior)
         out = self.mean + np.sqrt(scale) * inner @ self.span.T
         if jitter > 0:
             out = out + np.sqrt(jitter) * rng.standard_normal((n, self.dim))
@@ -186,9 +203,9 @@ def fit_leaves(X: np.ndarray, members: list[np.ndarray], shrinkage: float) -> li
     Y = (X - whole.mean) @ E  # every row in E's coordinates
     prior = shrinkage * whole.spread**2 if shrinkage > 0 else np.zeros(E.shape[1])
     keep = np.sqrt(1 - shrinkage)
-    out = []
-    for idx in members:
-        Yk = Y[idx]
-        low = (Yk - Yk.mean(axis=0)).T * (keep / np.sqrt(max(len(idx) - 1, 1)))
-        out.append(SpanGaussian(X[idx].mean(axis=0), E, low, prior))
-    return out
+    return [
+        SpanGaussian(
+            X[idx].mean(axis=0), E, Y, idx, float(keep / np.sqrt(max(len(idx) - 1, 1))), prior
+        )
+        for idx in members
+    ]

@@ -1,7 +1,16 @@
-"""`quill bench learn`: training time, held-out cost against the baselines, sampling time."""
+"""`quill bench learn`: training time, held-out cost against the baselines, sampling time.
+
+The baselines of paper Table 1 run on the same 100 demonstrations in the same run: one
+quadratic cost (SingleGaussian), a maximum-entropy IOC cost (quill.maxent), and a ProMP
+(movement-primitives, a dev dependency: skipped when it is not installed). Every fit runs with
+BLAS on one thread (quill.blas), as CharacterModel.fit does. Training all UNIPEN letters is
+timed in one process and through the parallel path (quill.training.fit_parallel) with the
+machine's load average, which other processes share.
+"""
 
 from __future__ import annotations
 
+import os
 import platform
 import time
 from collections.abc import Iterator
@@ -10,9 +19,69 @@ import numpy as np
 from rich.progress import track
 
 from quill.benchmark import BenchOptions, best_time, load_by_source, row
+from quill.blas import one_blas_thread
 from quill.character_model import CharacterModel, make_estimator
-from quill.preprocessing import prepare_all, writer_split
+from quill.preprocessing import Prepared, prepare_all, writer_split
+from quill.synthesis import synthesize
 from quill.training import by_char, train_prepared
+
+PROMP_BASIS = 10  # ProMP weights per dimension (movement-primitives' default)
+
+
+def _load() -> list[float]:
+    return [round(x, 2) for x in os.getloadavg()]
+
+
+def _promp_data(demos: list[Prepared]) -> tuple[np.ndarray, np.ndarray]:
+    """(Ts (n, T) phase in [0, 1], Ys (n, T, 2)): each letter's strokes one after the other."""
+    Ys = np.array(
+        [p.strokes.reshape(p.n_strokes, 2, -1).transpose(0, 2, 1).reshape(-1, 2) for p in demos]
+    )
+    Ts = np.tile(np.linspace(0.0, 1.0, Ys.shape[1]), (len(Ys), 1))
+    return Ts, Ys
+
+
+def _promp_rows(demos: list[Prepared], t_ens: float, quill_sample_s: float) -> Iterator[dict]:
+    """ProMP (10 basis functions per dimension, its defaults) fitted to the same letters."""
+    try:
+        from movement_primitives.promp import ProMP
+    except ImportError:  # a dev dependency: not in a plain install
+        return
+    Ts, Ys = _promp_data(demos)
+
+    def fit():
+        promp = ProMP(n_dims=2, n_weights_per_dim=PROMP_BASIS)
+        promp.imitate(Ts, Ys)
+        return promp
+
+    with one_blas_thread():
+        t_promp = best_time(fit)
+        promp = fit()
+        rng = np.random.default_rng(0)
+        t_sample = best_time(lambda: promp.sample_trajectories(Ts[0], 1000, rng))
+    yield row(
+        "promp_train_100_demos_s",
+        t_promp,
+        "s",
+        n=len(demos),
+        n_weights_per_dim=PROMP_BASIS,
+        load_avg=_load(),
+    )
+    yield row(
+        "train_100_demos_over_promp_ratio",
+        t_ens / t_promp,
+        "",
+        quill_s=round(t_ens, 4),
+        promp_s=round(t_promp, 4),
+        target="<= 1",
+    )
+    yield row(
+        "sample_1000_over_promp_ratio",
+        quill_sample_s / t_sample,
+        "",
+        quill_ms=round(quill_sample_s * 1e3, 3),
+        promp_ms=round(t_sample * 1e3, 3),
+    )
 
 
 def _heldout(groups, train_w, test_w, estimators, progress) -> dict[str, dict[str, float]]:
@@ -35,6 +104,38 @@ def _heldout(groups, train_w, test_w, estimators, progress) -> dict[str, dict[st
     return out
 
 
+def _kinematic_speedup(samples, n_chars: int, per_char: int, args) -> Iterator[dict]:
+    """What `quill train` does by default (with the sigma-lognormal stage), on letters of
+    equal sizes (per_char each, so the workers balance): one process against every core."""
+    chars = "aenosu"[:n_chars]
+    groups = {
+        c: g[:per_char]
+        for c, g in by_char(prepare_all([s for s in samples if s.char in chars])[0]).items()
+    }
+    params = {"kinematics": True, "guard": False}
+    load_before = _load()
+    t0 = time.perf_counter()
+    one = train_prepared(groups, params, progress=not args.json, n_jobs=1)
+    t_serial = time.perf_counter() - t0
+    n_jobs = os.cpu_count() or 1
+    t0 = time.perf_counter()
+    par = train_prepared(groups, params, progress=not args.json, n_jobs=n_jobs)
+    t_par = time.perf_counter() - t0
+    yield row(
+        "train_letters_kinematic_parallel_speedup",
+        t_serial / t_par,
+        "x",
+        chars="".join(groups),
+        per_char=per_char,
+        serial_s=round(t_serial, 2),
+        parallel_s=round(t_par, 2),
+        processes=n_jobs,
+        same_characters=sorted(par.models) == sorted(one.models),
+        load_avg_before=load_before,
+        load_avg_after=_load(),
+    )
+
+
 def run(args: BenchOptions) -> Iterator[dict]:
     quick = getattr(args, "quick", False)
     data = load_by_source(args.data)
@@ -42,12 +143,22 @@ def run(args: BenchOptions) -> Iterator[dict]:
     uji = data.get("uji-v1") or data.get("uji-v2") or []
     unipen = data.get("unipen", [])
 
-    # 1. 100 demonstrations of one character (position-space stage), against one Gaussian.
+    # 1. 100 demonstrations of one character (position-space stage), against one Gaussian,
+    # a maximum-entropy IOC cost and a ProMP.
     pool = [s for s in (unipen or uji) if s.char == "a"]
     prepared, _ = prepare_all(pool[:150])
     demos = [p for p in prepared if p.n_strokes == prepared[0].n_strokes][:100]
-    t_ens = best_time(lambda: CharacterModel().fit(demos))
-    t_one = best_time(lambda: CharacterModel("single").fit(demos))
+    with one_blas_thread():
+        t_ens = best_time(lambda: CharacterModel().fit(demos))
+        t_one = best_time(lambda: CharacterModel("single").fit(demos))
+        t_max = best_time(lambda: CharacterModel("maxent").fit(demos))
+        model = CharacterModel().fit(demos)
+        maxent = CharacterModel("maxent").fit(demos)
+        rng = np.random.default_rng(0)
+        t_sample = best_time(lambda: model.sample(1000, rng))
+        n_synth = 100
+        t_synth = best_time(lambda: [synthesize(model, 1, i) for i in range(n_synth)]) / n_synth
+        m_synth = best_time(lambda: [synthesize(maxent, 1, i) for i in range(n_synth)]) / n_synth
     yield row(
         "train_100_demos_s",
         t_ens,
@@ -55,10 +166,32 @@ def run(args: BenchOptions) -> Iterator[dict]:
         n=len(demos),
         baseline_single_s=round(t_one, 4),
         ratio=round(t_ens / t_one, 2),
+        load_avg=_load(),
         **info,
     )
+    yield from _promp_rows(demos, t_ens, t_sample)
+    ascent = maxent.models_[demos[0].n_strokes].ascent_
+    yield row(
+        "maxent_train_100_demos_s",
+        t_max,
+        "s",
+        n=len(demos),
+        quill_s=round(t_ens, 4),
+        speedup_quill_over_maxent=round(t_max / t_ens, 2),
+        iterations=len(ascent.steps),
+        converged=ascent.converged,
+    )
+    yield row(
+        "maxent_synth_ms",
+        m_synth * 1e3,
+        "ms",
+        n=n_synth,
+        quill_ms=round(t_synth * 1e3, 4),
+        speedup_quill_over_maxent=round(m_synth / t_synth, 2),
+        stage="position space, placed in mm (synthesize)",
+    )
 
-    # 2. All UJI symbols; all UNIPEN letters.
+    # 2. All UJI symbols; all UNIPEN letters, in one process and on every core.
     uji_groups = by_char(prepare_all(uji)[0])
     t0 = time.perf_counter()
     res = train_prepared(uji_groups, progress=not args.json)
@@ -70,18 +203,41 @@ def run(args: BenchOptions) -> Iterator[dict]:
         if quick:
             letters = letters[:5000]
         groups = by_char(prepare_all(letters)[0])
+        load_before = _load()
         t0 = time.perf_counter()
-        res = train_prepared(groups, progress=not args.json)
+        res = train_prepared(groups, progress=not args.json, n_jobs=1)
+        t_serial = time.perf_counter() - t0
         yield row(
             "train_unipen_letters_s",
-            time.perf_counter() - t0,
+            t_serial,
             "s",
             n=len(res.models),
             n_samples=len(letters),
+            processes=1,
+            load_avg=load_before,
         )
+        n_jobs = os.cpu_count() or 1
+        t0 = time.perf_counter()
+        par = train_prepared(groups, progress=not args.json, n_jobs=n_jobs)
+        t_par = time.perf_counter() - t0
+        sizes = sorted((len(g) for g in groups.values()), reverse=True)
+        yield row(
+            "train_unipen_letters_parallel_speedup",
+            t_serial / t_par,
+            "x",
+            serial_s=round(t_serial, 2),
+            parallel_s=round(t_par, 2),
+            processes=n_jobs,
+            same_characters=sorted(par.models) == sorted(res.models),
+            largest_share=round(sizes[0] / sum(sizes), 3),
+            load_avg_before=load_before,
+            load_avg_after=_load(),
+            target=">= 1.7 on 2 cores",
+        )
+        yield from _kinematic_speedup(unipen, 2 if quick else 6, 30 if quick else 80, args)
 
     # 3. Held-out cost on writers never seen in training (writer split), per character.
-    estimators = ["ensemble", "single", "gmm"]
+    estimators = ["ensemble", "single", "gmm", "maxent"]
     for name, samples in (("uji", uji), ("unipen", unipen[:20000] if quick else unipen)):
         if not samples:
             continue
@@ -92,9 +248,11 @@ def run(args: BenchOptions) -> Iterator[dict]:
             continue
         beats = np.mean([v["ensemble"] < v["single"] for v in nll.values()])
         beats_gmm = np.mean([v["ensemble"] < v["gmm"] for v in nll.values()])
+        beats_maxent = np.mean([v["ensemble"] < v["maxent"] for v in nll.values()])
         suffix = "" if name == "uji" else "_unipen"
         yield row(f"ensemble_beats_single_share{suffix}", beats, "", n=len(nll))
         yield row(f"ensemble_beats_gmm_share{suffix}", beats_gmm, "", n=len(nll))
+        yield row(f"ensemble_beats_maxent_share{suffix}", beats_maxent, "", n=len(nll))
         for e in estimators:
             yield row(
                 f"heldout_nll_median_{e}{suffix}",
@@ -104,7 +262,6 @@ def run(args: BenchOptions) -> Iterator[dict]:
             )
 
     # 4. Sampling time, single call and batched, from the 100-demo model.
-    model = CharacterModel().fit(demos)
     rng = np.random.default_rng(0)
     n_single = 200
     t_single = best_time(lambda: [model.sample(1, rng) for _ in range(n_single)]) / n_single
