@@ -234,7 +234,7 @@ def run(args: BenchOptions) -> Iterator[dict]:
             load_avg_after=_load(),
             target=">= 1.7 on 2 cores",
         )
-        yield from _kinematic_speedup(unipen, 2 if quick else 6, 30 if quick else 80, args)
+        yield from _kinematic_speedup(unipen, 2 if quick else 6, 30 if quick else 200, args)
 
     # 3. Held-out cost on writers never seen in training (writer split), per character.
     estimators = ["ensemble", "single", "gmm", "maxent"]

@@ -98,8 +98,10 @@ def train_command(
     }
     t0 = time.perf_counter()
     # every loaded letter of these writers teaches the legibility guard (quill.guard)
+    # position-space fits take milliseconds: shipping them to workers costs more than they do
+    n_jobs = jobs or (None if params["kinematics"] else 1)
     result = train(
-        samples, params, reader_samples=select(res.samples, None, writers), n_jobs=jobs or None
+        samples, params, reader_samples=select(res.samples, None, writers), n_jobs=n_jobs
     )
     try:
         for char, payload in result.snapshots.items():

@@ -141,7 +141,8 @@ JobsOption = Annotated[
         "--jobs",
         min=1,
         show_default=False,
-        help="training processes, one character each (default: every core; 1: this process)",
+        help="training processes, one character each (default: every core; with "
+        "--no-kinematics, or 1: this process)",
     ),
 ]
 NEstimatorsOption = Annotated[
