@@ -43,7 +43,7 @@ __all__ = [
     "make_estimator",
 ]
 
-ESTIMATORS = ("ensemble", "single", "gmm")
+ESTIMATORS = ("ensemble", "single", "gmm", "maxent")
 """The estimators a snapshot can name (state["estimator"])."""
 
 
@@ -62,6 +62,10 @@ def estimator_class(kind: str) -> type[LeafDensity]:
         from quill.baselines import BICGaussianMixture
 
         return BICGaussianMixture
+    if kind == "maxent":
+        from quill.maxent import MaxEntIOC
+
+        return MaxEntIOC
     raise ValueError(f"unknown estimator {kind!r}; use one of {', '.join(ESTIMATORS)}")
 
 

@@ -19,6 +19,7 @@ from quill.commands.options import (
     DeformOption,
     ForceOption,
     HeightOption,
+    JobsOption,
     JoinOption,
     LetterDeformOption,
     ModelOption,
@@ -67,8 +68,11 @@ def train_command(
         ),
     ] = None,
     estimator: Annotated[
-        Literal["ensemble", "single", "gmm"],
-        typer.Option("--estimator", help="leaf density: ensemble IOC, one tree, or a GMM"),
+        Literal["ensemble", "single", "gmm", "maxent"],
+        typer.Option(
+            "--estimator",
+            help="leaf density: ensemble IOC, one tree, a GMM, or one MaxEnt quadratic cost",
+        ),
     ] = "ensemble",
     splitter: Annotated[
         Literal["random", "entropy"],
@@ -78,6 +82,7 @@ def train_command(
     max_depth: Annotated[int, typer.Option("--max-depth", min=1, help="depth of each tree")] = 3,
     seed: SeedOption = 0,
     no_kinematics: NoKinematicsOption = False,
+    jobs: JobsOption = None,
     force: ForceOption = False,
 ) -> None:
     """Learn one model per character (all in the data unless --chars) and save snapshots."""
@@ -108,7 +113,11 @@ def train_command(
     }
     t0 = time.perf_counter()
     # every loaded letter of these writers teaches the legibility guard (quill.guard)
-    result = train(samples, params, reader_samples=select(res.samples, None, writers))
+    # position-space fits take milliseconds: shipping them to workers costs more than they do
+    n_jobs = jobs or (None if params["kinematics"] else 1)
+    result = train(
+        samples, params, reader_samples=select(res.samples, None, writers), n_jobs=n_jobs
+    )
     try:
         for char, payload in result.snapshots.items():
             train_store.save(out, char, result.training[char])  # the letters stay here
