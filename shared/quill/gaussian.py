@@ -316,12 +316,10 @@ class SpanGaussian:
         return -0.5 * (maha + logdet + self.dim * LOG_2PI)
 
     def sample(self, n: int, rng: np.random.Generator, scale: float = 1.0, jitter: float = 0.0):
-        """mean + sqrt(scale) E (V eps + sqrt(p) eps') + sqrt(jitter) eta (in the data span)."""
-        low = self.low
-        r = low.shape[1]
-        eps = rng.standard_normal((n, r + len(self.prior)))
-        inner = eps[:, :r] @ low.T + eps[:, r:] * np.sqrt(self.prior)
-        out = self.mean + np.sqrt(scale) * inner @ self.span.T
+        """mean + sqrt(scale) U diag(s) eps + sqrt(jitter) eta, in the eigenbasis of Sigma (as
+        LowRankGaussian samples, so a snapshot's LeafMixture draws the same letters)."""
+        eps = rng.standard_normal((n, len(self.spread)))
+        out = self.mean + np.sqrt(scale) * (eps * self.spread) @ self.basis.T
         if jitter > 0:
             out = out + np.sqrt(jitter) * rng.standard_normal((n, self.dim))
         return out
