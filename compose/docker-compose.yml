@@ -87,6 +87,19 @@ services:
       - recordings:/recordings
       - ./secrets/ca.pem:/secrets/ca.pem:ro
 
+  tablet:  # the tutor and replay pages; beyond loopback: HTTPS and a token (tablet.env)
+    <<: *quill-service
+    command: ["quill", "tablet", "--host", "0.0.0.0", "--cert", "/secrets/tablet.pem",
+              "--key", "/secrets/tablet-key.pem"]
+    env_file: [secrets/tablet.env]  # QUILL_USER=tablet, QUILL_PASSWORD, QUILL_TABLET_TOKEN
+    ports:
+      - "8470:8470"
+    volumes:
+      - recordings:/recordings:ro
+      - ./secrets/ca.pem:/secrets/ca.pem:ro
+      - ./secrets/router.pem:/secrets/tablet.pem:ro  # or a certificate of its own host name
+      - ./secrets/router-key.pem:/secrets/tablet-key.pem:ro
+
 volumes:
   models:
   recordings:

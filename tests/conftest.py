@@ -120,3 +120,17 @@ def word_layout(real_words):
     from quill.word_layout import fit_layout
 
     return fit_layout(real_words.samples, max_words=1000)
+
+
+@pytest.fixture(scope="session")
+def chromium():
+    """One headless Debian Chromium (Playwright's sync API) for every browser test: a second
+    sync Playwright in the same process would find the first one's event loop running."""
+    if not Path("/usr/bin/chromium").exists():
+        pytest.skip(
+            "Debian chromium is not installed (.ci/run installs it: apt-get install chromium)"
+        )
+    from quill.bench.tablet import browser
+
+    with browser() as b:
+        yield b

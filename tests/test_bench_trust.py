@@ -12,6 +12,7 @@ METRICS = {
     "forged_snapshots_accepted",
     "duplicate_writes",
     "cli_tracebacks",
+    "max_plan_alloc_mb",
     "unauthorized_puts_accepted",
     "failover_failed_queries",
     "router_restart_recover_s",
@@ -40,6 +41,8 @@ def test_quick_prints_one_json_row_per_figure(uji_v1_dir):
     assert by_name["failover_failed_queries"]["reason"] == "skipped with --quick"
     for name in ("forged_snapshots_accepted", "duplicate_writes", "cli_tracebacks"):
         assert by_name[name]["value"] == 0, by_name[name]
+    plan = by_name["max_plan_alloc_mb"]
+    assert 0 < plan["value"] <= plan["limit_mb"], plan
 
 
 def _clean_env() -> dict[str, str]:

@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 from study_helpers import (
     CHROMIUM,
-    CHROMIUM_ARGS,
     HELD_OUT,
     TRAIN_WRITERS,
     serve_study,
@@ -42,16 +41,6 @@ def study(tmp_path, study_made):
     out = tmp_path / "study"
     shutil.copytree(study_made, out)
     return out
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
-        yield b
-        b.close()
 
 
 def _options(page) -> list[str]:
@@ -99,7 +88,7 @@ def _post(page, path: str, body: dict) -> dict:
     )
 
 
-def test_full_study_in_the_browser_then_analyze(study, browser, capsys):
+def test_full_study_in_the_browser_then_analyze(study, chromium, capsys):
     from playwright.sync_api import expect
     from quill.cli import main
 
@@ -116,7 +105,7 @@ def test_full_study_in_the_browser_then_analyze(study, browser, capsys):
     orders: dict[str, list[str]] = {}
     with serve_study(study) as url:
         for name, (right, confs, demo) in SCRIPT.items():
-            ctx = browser.new_context(viewport={"width": 1200, "height": 800})
+            ctx = chromium.new_context(viewport={"width": 1200, "height": 800})
             page = ctx.new_page()
             page.goto(url)
             expect(page.locator("#intro")).to_be_visible()

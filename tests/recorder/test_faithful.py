@@ -6,6 +6,7 @@ Real processes (recorder, controller) on loopback zenoh; the MCAP file is read b
 
 from __future__ import annotations
 
+import base64
 import json
 import threading
 import time
@@ -31,6 +32,7 @@ from recorder_harness import recordings, start_recorder
 
 CHILD = "Alice Smallhand"
 MODEL_MARK = "leaf-weights-that-must-not-be-recorded"
+MODEL_BODY = base64.b64encode(f"snapshot bytes with {MODEL_MARK}".encode()).decode()
 
 
 def _letter(char: str, seconds: float, radius: float) -> Trajectory:
@@ -43,7 +45,7 @@ def _letter(char: str, seconds: float, radius: float) -> Trajectory:
 
 def _snapshot() -> bytes:
     doc = {"char": "a", "version": 3, "hash": "c" * 64, "n_train": 5, "created": 1.0}
-    return ModelSnapshot(**doc, snapshot={**doc, "leaves": MODEL_MARK}).to_json()
+    return ModelSnapshot(**doc, snapshot=MODEL_BODY).to_json()
 
 
 def _demo() -> bytes:
@@ -199,7 +201,7 @@ def test_a_recorded_session_is_faithful_complete_and_foxglove_ready(robot):
     assert demo[0].name == "quill.DemoSummary" and summary["n_points"] == 3
     assert summary["source"] == "tablet" and summary["request_id"] == "demo-1"
     everything = b"".join(m.data for _, _, m, _ in rows)
-    assert MODEL_MARK.encode() not in everything and CHILD.encode() not in everything
+    assert MODEL_BODY.encode() not in everything and CHILD.encode() not in everything
 
     # replayed at speed 1, a letter takes its real duration (within 2 %)
     got: list[tuple[float, dict]] = []

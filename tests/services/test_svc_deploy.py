@@ -38,7 +38,7 @@ def test_compose_file_matches_the_cli_and_the_settings(compose, capsys):
         capsys.readouterr()
         # --help after the options: the command exists and parses them (else exit 2)
         assert main([*command[1:], "--help"]) == 0, capsys.readouterr().err
-        assert f"quill {' '.join(command[1:])}" in capsys.readouterr().out, name
+        assert f"quill {command[1]}" in capsys.readouterr().out, name
         env = svc["environment"]
         assert set(env) <= set(ENV_VARS), set(env) - set(ENV_VARS)
         assert env["QUILL_MODE"] == "client"

@@ -43,16 +43,6 @@ def stack(tmp_path_factory, trained_models, uji_v1_dir):
         running.stop(kill=True)  # nothing of theirs is looked at after the tests
 
 
-@pytest.fixture(scope="package")
-def chromium():
-    if not Path("/usr/bin/chromium").exists():
-        pytest.skip("Debian chromium is not installed (apt-get install -y chromium)")
-    from quill.bench.tablet import browser
-
-    with browser() as b:
-        yield b
-
-
 @pytest.fixture
 def page(stack, chromium):
     """The tutor page, connected, with the models listed."""

@@ -47,7 +47,7 @@ def test_tutor_asks_a_deformed_letter_sees_ink_and_a_correction_makes_a_new_vers
     written = wait_written(page, rid)
     assert written is not None and written["ok"], page.evaluate("tablet.metrics.errors")
     letter = page.evaluate(f"tablet.letters.get({rid!r}).letter")
-    assert letter["deform"] == [{"kind": "slant", "amount": 0.6, "target": None}]
+    assert letter["deform"] == [{"kind": "slant", "amount": 0.6, "target": None, "index": None}]
     drawn = page.evaluate(f"tablet.metrics.inkPoints[{rid!r}]")
     assert drawn == written["ink_points"] > 50  # every ink point the arm laid reached the page
     assert page.evaluate(f"tablet.metrics.firstInkAt[{rid!r}] > tablet.metrics.askedAt[{rid!r}]")

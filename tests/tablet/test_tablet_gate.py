@@ -10,6 +10,9 @@ from starlette.websockets import WebSocketDisconnect
 class _NoBridge:
     """Routes that need no Zenoh never touch the bridge."""
 
+    def publish(self, key: str, payload: bytes) -> None:  # the study page's answers
+        raise AssertionError("nothing here publishes")
+
 
 @pytest.fixture
 def app(tmp_path):

@@ -94,7 +94,7 @@ def test_a_node_client_asks_and_corrects_with_replies_valid_by_the_schemas(stack
         errors = list(_validator(schema_dir, reply["schema"]).iter_errors(reply))
         assert not errors, (reply["schema"], errors[:3])
     letter, answer = replies[1], replies[-1]
-    assert letter["deform"] == [{"kind": "slant", "amount": 0.4, "target": None}]
+    assert letter["deform"] == [{"kind": "slant", "amount": 0.4, "target": None, "index": None}]
     assert answer["accepted"] and answer["request_id"] == "node-fix-1", answer
     with stack.client() as client:
         assert client.learner_models().by_char()["b"].n_demos == before + 1
