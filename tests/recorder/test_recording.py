@@ -245,3 +245,58 @@ def test_export_draws_letters_and_ink(quill_env, tmp_path):
     assert src.with_suffix(".png").read_bytes().startswith(b"\x89PNG")
     svg, panels = export(src, "svg", tmp_path / "drawn.svg")
     assert panels == 4 and b"<svg" in svg.read_bytes()
+
+
+FLOOD = """
+import sys, time
+from quill import keys
+from quill.config import load_settings
+from quill.transport import open_session
+payload = b'{"schema":"quill.controller.InkChunk","x":[' + b"1.0," * 500 + b'1.0]}'
+session = open_session(load_settings())
+key, n, t0 = keys.controller("ink"), 0, time.monotonic()
+rate, end = float(sys.argv[2]), t0 + float(sys.argv[1])
+print("flooding", flush=True)
+while time.monotonic() < end:
+    for _ in range(100):
+        session.put(key, payload)
+    n += 100
+    ahead = n / rate - (time.monotonic() - t0)
+    if ahead > 0:
+        time.sleep(ahead)
+print(n, flush=True)
+session.close()
+"""
+
+
+FLOOD_RATE = 20_000  # messages/s of 2 kB: 40 MB/s, about what the recorder records at most
+
+
+def test_control_answers_promptly_behind_a_flood_of_messages(spawn, quill_env, bus):
+    """Issue 14, defect 7: status took 13.9 s behind the message backlog. Control is answered
+    on a session of its own: while another process floods a recorded key at the recorder's
+    capacity, every status answers within 2 s. (A flood far beyond it, 200,000 messages/s,
+    still delays it by seconds: zenoh's callback threads then all wait for the recorder's
+    Python callbacks; see the note of issue 14.)"""
+    start_recorder(spawn, quill_env)
+    flood = subprocess.Popen(
+        [sys.executable, "-c", FLOOD, "8", str(FLOOD_RATE)],
+        cwd=ROOT,
+        env=quill_env,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert flood.stdout.readline().strip() == "flooding"
+        waits = []
+        for _ in range(5):
+            t0 = time.monotonic()
+            assert "recording" in _control(bus, "status")
+            waits.append(time.monotonic() - t0)
+            time.sleep(0.5)
+        sent = int(flood.communicate(timeout=60)[0].strip())
+    finally:
+        if flood.poll() is None:
+            flood.kill()
+    print(f"status under a flood of {sent} messages: {[round(w, 3) for w in waits]} s")
+    assert sent > 1000 and max(waits) < 2.0, waits

@@ -12,6 +12,7 @@ from quill.messages.events import ErrorReply
 from quill.model_store import snapshot_name
 from quill.signing import PUBLIC_NAME, default_key_dir, save_public_key
 from quill.snapshot import sign
+from quill.transport import wait_until
 from quill.wire import snapshot_message
 from quill.word_layout import save_layout
 from svc_harness import start_synthesizer
@@ -24,10 +25,17 @@ def test_a_word_request_is_served_by_the_synthesizer(
     save_public_key(default_key_dir(model_dir) / PUBLIC_NAME, signer.private.public_key())
     start_synthesizer(spawn, env)
     # the snapshots as a learner publishes them (signed), without starting one
-    for c in "ab":
-        signed = sign((model_dir / snapshot_name(c)).read_bytes(), signer)
-        client.session.put(keys.model(c), snapshot_message(signed).to_json())
-    client.wait_for_models("ab", timeout=60)
+    published = {
+        c: snapshot_message(sign((model_dir / snapshot_name(c)).read_bytes(), signer)).to_json()
+        for c in "ab"
+    }
+
+    def held() -> bool:  # a put can beat the news of the synthesizer's subscriber: put again
+        for c, payload in published.items():
+            client.session.put(keys.model(c), payload)
+        return wait_until(lambda: set(client.models()) >= set("ab"), 3, interval=0.1)
+
+    assert wait_until(held, 60, interval=0.1)
 
     slant = {"index": 2, "kind": "slant", "amount": 0.8}
     reply = client.synth_word("abba", deform=[slant], seed=3, x_height_mm=8.0)

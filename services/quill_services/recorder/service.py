@@ -2,8 +2,10 @@
 
 Include patterns (default `quill/**`) each get a subscriber; a key matched by several is
 recorded once; exclude patterns win. Liveliness changes are recorded as `quill.Liveliness`
-messages on `quill/alive/<service>`. Control: queries on `quill/recorder/control`
-(`RecorderControl` -> `RecorderStatus`; `after` marks make a stop wait for the messages a
+messages on `quill/alive/<service>`. Control: queries on `quill/recorder/control`, answered
+on a zenoh session of their own, so a query never waits behind the recorded traffic queued on
+the main session's link (a flood once held `status` for 13.9 s) (`RecorderControl` ->
+`RecorderStatus`; `after` marks make a stop wait for the messages a
 client knows were sent, see quill.messages.recorder). While a file is open the recorder holds
 the liveliness token `quill/recorder/recording/<zenoh id>`: controllers then write in real time
 (quill_services.controller.service), so recordings keep the robot's timing. Write errors are
@@ -23,7 +25,7 @@ from quill import keys
 from quill.config import RecorderSettings, Settings, load_settings
 from quill.messages.events import ErrorReply, Liveliness
 from quill.messages.recorder import RecorderControl, RecorderStatus
-from quill.transport import ServiceRunner, WorkQueue, serve, watch_alive
+from quill.transport import ServiceRunner, WorkQueue, open_session, serve, watch_alive
 
 from quill_services.recorder.recorder import Recorder
 
@@ -126,8 +128,10 @@ def run(settings: Settings | None = None) -> int:
         ]
         subscribers.append(watch_alive(session, _on_alive(recorder, filt)))
         work = WorkQueue("recorder-control", maxsize=16)
+        control = open_session(settings)  # its own link (module docstring)
+        runner.add_closer(control.close)
         serve(
-            session,
+            control,
             SERVICE,
             "control",
             keys.RECORDER_CONTROL,
