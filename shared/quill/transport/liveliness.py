@@ -79,11 +79,7 @@ def wait_alive(
 
     subscriber = watch_alive(session, on_change)
     try:
-        deadline = time.monotonic() + timeout
-        while not done.wait(min(0.1, max(0.0, deadline - time.monotonic()))):
-            if time.monotonic() >= deadline or (cancel is not None and cancel()):
-                break
-        return done.is_set()
+        return _wait(done, timeout, cancel)
     finally:
         subscriber.undeclare()
 
@@ -138,10 +134,15 @@ def wait_ready(
 
     subscriber = watch_ready(session, on_change)
     try:
-        deadline = time.monotonic() + timeout
-        while not done.wait(min(0.1, max(0.0, deadline - time.monotonic()))):
-            if time.monotonic() >= deadline or (cancel is not None and cancel()):
-                break
-        return done.is_set()
+        return _wait(done, timeout, cancel)
     finally:
         subscriber.undeclare()
+
+
+def _wait(done: threading.Event, timeout: float, cancel: Callable[[], bool] | None) -> bool:
+    """Wait for `done` at most `timeout` s, giving up early once `cancel()` says so."""
+    deadline = time.monotonic() + timeout
+    while not done.wait(min(0.1, max(0.0, deadline - time.monotonic()))):
+        if time.monotonic() >= deadline or (cancel is not None and cancel()):
+            break
+    return done.is_set()
