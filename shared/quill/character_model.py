@@ -18,7 +18,7 @@ import numpy as np
 from quill.anchors import Anchors, find_anchors
 from quill.blas import one_blas_thread
 from quill.estimator import LeafDensity, MemberDensity
-from quill.gaussian import LeafMixture
+from quill.gaussian import LeafMixture, LowRankGaussian
 from quill.kinematic_model import StrokeKinematics, derive, fit_kinematics
 from quill.preprocessing import Prepared, group_by_stroke_count, stroke_points
 
@@ -511,6 +511,7 @@ class AnchorDrawn:
     def __init__(self, reg_covar: float, anchors: Anchors | None = None) -> None:
         self.reg_covar = reg_covar
         self.anchors = anchors
+        self._leaves: tuple[Anchors, list[LowRankGaussian]] | None = None  # of these anchors
 
     def get_params(self, deep: bool = True) -> dict[str, Any]:
         return {"reg_covar": self.reg_covar}
@@ -522,25 +523,24 @@ class AnchorDrawn:
         )
 
     def score_samples(self, X: np.ndarray) -> np.ndarray:
-        """(n,) log density of the anchors' mixture at the rows of X (Woodbury, batched)."""
+        """(n,) log density of the anchors' mixture at the rows of X: each anchor a
+        LowRankGaussian (quill.gaussian; its factor's SVD), weighted as synthesis draws them."""
         if self.anchors is None:
             raise self._no("score letters")
         from scipy.special import logsumexp
 
+        a = self.anchors
+        if self._leaves is None or self._leaves[0] is not a:  # the centres may come later
+            U, sv, _ = np.linalg.svd(a.factor.astype(float), full_matrices=False)
+            self._leaves = (
+                a,
+                [LowRankGaussian(c, u, v) for c, u, v in zip(a.centre, U, sv, strict=True)],
+            )
         X = np.atleast_2d(np.asarray(X, dtype=float))
-        C = self.anchors.centre  # (A, D)
-        F = self.anchors.factor.astype(float)  # (A, D, r)
         lam = max(self.reg_covar, 1e-9)
-        A, D, r = F.shape
-        M = np.eye(r) + np.einsum("adr,ads->ars", F, F) / lam  # (A, r, r)
-        _, logdet_m = np.linalg.slogdet(M)
-        diff = X[None, :, :] - C[:, None, :]  # (A, n, D)
-        proj = np.einsum("and,adr->anr", diff, F)  # (A, n, r)
-        sol = np.linalg.solve(M[:, None], proj[..., None])[..., 0]  # (A, n, r)
-        quad = (diff**2).sum(-1) / lam - (proj * sol).sum(-1) / lam**2
-        logpdf = -0.5 * (quad + D * np.log(2 * np.pi * lam) + logdet_m[:, None])
-        w = self.anchors.weight
-        w = np.full(A, 1.0 / A) if w is None or not w.sum() > 0 else w / w.sum()
+        logpdf = np.stack([g.logpdf(X, lam) for g in self._leaves[1]])  # (A, n)
+        w = a.weight
+        w = np.full(len(logpdf), 1.0 / len(logpdf)) if w is None or not w.sum() > 0 else w / w.sum()
         with np.errstate(divide="ignore"):
             return logsumexp(logpdf + np.log(w)[:, None], axis=0)
 
