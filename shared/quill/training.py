@@ -154,11 +154,19 @@ def train_prepared(
             result.guard = guard_models(result.models, readers, params["random_state"], reader)
         bar.advance(task)
     for char, model in result.models.items():
-        payload = to_bytes(model, version, params, [p.strokes for p in groups[char]])
-        result.snapshots[char] = payload
-        digest = split(payload)[0]["hash"]
-        result.training[char] = train_store.to_bytes(model, groups[char], version, params, digest)
+        result.snapshots[char], result.training[char] = _encoded(
+            model, groups[char], version, params
+        )
     return result
+
+
+def _encoded(
+    model: CharacterModel, items: Sequence[Prepared], version: int, params: Mapping
+) -> tuple[bytes, bytes]:
+    """(snapshot bytes, training store bytes) of a fitted, guarded model."""
+    payload = to_bytes(model, version, params, [p.strokes for p in items])
+    digest = split(payload)[0]["hash"]
+    return payload, train_store.to_bytes(model, list(items), version, params, digest)
 
 
 def guarded_snapshot(
@@ -175,9 +183,7 @@ def guarded_snapshot(
     params = {**DEFAULT_PARAMS, **params}
     if params["guard"] and params.get("kinematics") and reader is not None:
         guard_models({char: model}, (), params["random_state"], reader)
-    payload = to_bytes(model, version, params, [p.strokes for p in items])
-    digest = split(payload)[0]["hash"]
-    return payload, train_store.to_bytes(model, list(items), version, params, digest)
+    return _encoded(model, items, version, params)
 
 
 def _all(groups: dict[str, list[Prepared]]) -> list[Prepared]:
