@@ -214,3 +214,15 @@ def test_writer_splits_hold_out_four_distinct_writers():
     many = writer_folds([f"w{i}" for i in range(60)], 3, 4)
     tests = [set(t) for _, t in many]
     assert all(len(t) == 20 for t in tests) and not (tests[0] & tests[1])  # disjoint folds
+
+
+def test_outer_folds_in_processes_give_the_same_scores_as_in_one():
+    rng = np.random.default_rng(3)
+    X_real, X_synth = rng.normal(size=(120, 12)), rng.normal(0.4, 1.0, size=(40, 12))
+    writers = np.repeat(np.arange(6), 20).astype(str)
+    one = judge.cross_fit_scores(X_real, writers, X_synth, "logistic", 3, 0)
+    two = judge.cross_fit_scores(X_real, writers, X_synth, "logistic", 3, 0, n_jobs=2)
+    assert np.all(np.isfinite(one[0])) and np.all(np.isfinite(one[1]))
+    np.testing.assert_allclose(two[0], one[0])
+    np.testing.assert_allclose(two[1], one[1])
+    assert one[1].mean() > one[0].mean()  # the shifted class scores as synthetic

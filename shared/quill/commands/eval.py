@@ -106,7 +106,12 @@ def eval_command(
     ] = None,
     jobs: Annotated[
         int | None,
-        typer.Option("--jobs", min=1, show_default=False, help="training processes (default 2)"),
+        typer.Option(
+            "--jobs",
+            min=1,
+            show_default=False,
+            help="processes for training and judging (default 2)",
+        ),
     ] = None,
     no_kinematics: Annotated[
         bool, typer.Option("--no-kinematics", help="evaluate the position-space model only")

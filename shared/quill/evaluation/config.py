@@ -25,7 +25,7 @@ class EvalConfig:
     chars: str | None = None  # None: n_chars letters of a-z, A-Z drawn with the seed
     n_chars: int = N_CHARS  # 0: every letter in the data
     kinematics: bool = True  # train as `quill train` does (sigma-lognormal per leaf)
-    n_jobs: int = 2  # processes for training
+    n_jobs: int = 2  # processes for training and for each judge's outer folds
     n_folds: int = 3  # writer splits
     min_test_writers: int = 4  # = the decoys of a 5-choice trial, each from its own writer
     max_folds: int | None = None  # run only the first few folds

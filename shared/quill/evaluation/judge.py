@@ -49,6 +49,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from joblib import Parallel, delayed, parallel_config
 from sklearn.ensemble import HistGradientBoostingClassifier
 from sklearn.impute import SimpleImputer
 from sklearn.linear_model import LogisticRegression
@@ -418,6 +419,7 @@ def cross_fit_scores(
     X_extra: np.ndarray | None = None,
     writers_extra: Sequence[str] | None = None,
     chars_extra: Sequence[str] | None = None,
+    n_jobs: int = 1,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Out-of-fold scores (higher = synthetic) of every real and synthesized row.
 
@@ -429,6 +431,7 @@ def cross_fit_scores(
     to every training fold and never scored, so the judge learns what is common to people
     rather than which few writers are real (with few writers a held-out writer otherwise
     looks unlike the real class it was removed from, which biases scores of real rows up).
+    n_jobs: processes for the outer folds (the scores are the same for any n_jobs).
     """
     writers = np.asarray(writers)
     f_real, f_synth = fold_ids(writers, len(X_synth), n_folds, random_state, synth_groups)
@@ -462,24 +465,29 @@ def cross_fit_scores(
         f_extra = np.array([fold_of.get(w, -1) for w in w_e], dtype=int)
         fold = np.concatenate([fold, f_extra])
     s = np.full(len(X), np.nan)
-    with threadpool_limits(limits=1):  # small fits; threads only oversubscribe the cores
-        for k in np.unique(f_real):
-            tr, te = fold != k, fold == k
-            if len(np.unique(y[tr])) < 2:  # one class left to learn from: not scored (NaN)
-                continue
-            s[te] = _fit_score(
-                kind,
-                X[tr],
-                y[tr],
-                c[tr],
-                g[tr],
-                X[te],
-                c[te],
-                random_state,
-                char_z and not one,
-                n_inner,
+    # one outer fold per task; one process each when n_jobs > 1 (the folds are independent)
+    folds = [k for k in np.unique(f_real) if len(np.unique(y[fold != k])) >= 2]  # else NaN
+    args = [
+        (kind, X[fold != k], y[fold != k], c[fold != k], g[fold != k], X[fold == k], c[fold == k])
+        for k in folds
+    ]
+    rest = (random_state, char_z and not one, n_inner)
+    if n_jobs > 1 and len(folds) > 1:
+        with parallel_config(backend="loky", inner_max_num_threads=1):
+            got = Parallel(n_jobs=min(n_jobs, len(folds)))(
+                delayed(_fit_score_1)(*a, *rest) for a in args
             )
+    else:
+        got = [_fit_score_1(*a, *rest) for a in args]
+    for k, scores in zip(folds, got, strict=True):
+        s[fold == k] = scores
     return s[: len(X_real)], s[len(X_real) : len(X_real) + len(X_synth)]
+
+
+def _fit_score_1(*args) -> np.ndarray:
+    """_fit_score on one BLAS/OpenMP thread (small fits: threads only oversubscribe)."""
+    with threadpool_limits(limits=1):
+        return _fit_score(*args)
 
 
 @dataclass(frozen=True)
@@ -603,6 +611,7 @@ def judge_panel(
     char_z: bool = True,
     extra_real: Sequence[Prepared] | None = None,
     X_extra: np.ndarray | None = None,
+    n_jobs: int = 1,
 ) -> dict[str, JudgeResult]:
     """Every judge of the panel on real vs synth: cross-fitted scores, 5-choice trials, C2ST.
 
@@ -611,7 +620,7 @@ def judge_panel(
     (real, synth); columns: a boolean mask of the features to use (ablations; the k-NN judge
     always uses the trajectory columns). extra_real (features X_extra): real letters of
     writers in neither set, real in every training fold and never scored (see
-    `cross_fit_scores`).
+    `cross_fit_scores`); n_jobs: processes for each judge's outer folds.
     """
     Xr, Xs = X if X is not None else (feature_matrix(real), feature_matrix(synth))
     writers = [p.writer for p in real]
@@ -642,6 +651,7 @@ def judge_panel(
             X_extra=A_e if extra else None,
             writers_extra=w_extra,
             chars_extra=c_extra,
+            n_jobs=n_jobs,
         )
         trials = five_choice(
             chars_r, s_r, chars_s, s_s, random_state=random_state, writers_real=distinct

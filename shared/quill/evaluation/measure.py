@@ -44,9 +44,16 @@ def panel(
     judges: Sequence[str] | None = None,
     **kwargs,
 ) -> dict[str, judge.JudgeResult]:
-    """Every judge of the panel (or `judges`) on real against synth, cross-fitted."""
+    """Every judge of the panel (or `judges`) on real against synth, cross-fitted, each
+    judge's outer folds in cfg.n_jobs processes."""
     return judge.judge_panel(
-        real, synth, seed, cfg.judge_folds, judges=tuple(judges or cfg.judges), **kwargs
+        real,
+        synth,
+        seed,
+        cfg.judge_folds,
+        judges=tuple(judges or cfg.judges),
+        n_jobs=cfg.n_jobs,
+        **kwargs,
     )
 
 
