@@ -8,7 +8,7 @@ once, on the link it came in by.
 
 | role | may, besides reading |
 |---|---|
-| learner | publish `quill/model/*` (and its history), answer demos and `quill/learner/models` |
+| learner | publish `quill/model/*`, `.../writer/*` (with history), answer demos and listings |
 | synthesizer | answer `quill/synth`, `quill/synth/<c>`, `quill/synthesizer/models`, `quill/check` |
 | controller | answer `quill/controller/{write,cancel}`; publish state, pen, ink, result, frames |
 | recorder | answer `quill/recorder/control`; hold `quill/recorder/recording/<id>` (recording) |
@@ -19,7 +19,8 @@ once, on the link it came in by.
 Each service also announces `quill/alive/<name>` and `quill/ready/<name>[/<char>]` and
 publishes `quill/events/<name>/...` for its own name only (synthesizer replicas: any name
 starting with `synthesizer`); the learner also publishes its `LoadPlan` on
-`quill/learner/plan` (with its history for late joiners).
+`quill/learner/plan` (with its history for late joiners). Writers' adapted models
+(`quill/model/<c>/writer/<id>`) are models too: only the learner publishes them.
 
 Identities: `RoleMap` (from a YAML file `role: {usernames: [...], cert_common_names: [...]}`;
 by default each role's user name is the role name). `access_control(roles)` is the zenoh
@@ -77,6 +78,8 @@ MODELS = f"{keys.ROOT}/model/*"
 # zenoh-ext advanced publishers/subscribers (the models' history and miss detection) talk on
 # `<key>/@adv/...`; a verbatim `@adv` chunk is matched by no wildcard, so it is named here.
 MODELS_ADV = f"{MODELS}/@adv/**"
+WRITER_MODELS = keys.WRITER_MODELS_ALL  # each writer's adapted models (issue 16.3)
+WRITER_MODELS_ADV = f"{WRITER_MODELS}/@adv/**"
 PLAN_ADV = f"{keys.LEARNER_PLAN}/@adv/**"  # the learner's LoadPlan, kept for late joiners
 DEMOS = f"{keys.ROOT}/demo/*"
 WRITE = keys.controller("write")
@@ -106,13 +109,16 @@ _SENDER = Grant((PUT, QUERY), (DEMOS, WRITE, CANCEL, keys.RECORDER_CONTROL))
 # Role -> what it may send (ingress at the router). "*" is everyone, authenticated or not.
 GRANTS: dict[str, tuple[Grant, ...]] = {
     "*": (
-        Grant((SUB, LIVELINESS_SUB, LIVELINESS_QUERY), ("**", MODELS_ADV)),
+        Grant((SUB, LIVELINESS_SUB, LIVELINESS_QUERY), ("**", MODELS_ADV, WRITER_MODELS_ADV)),
         Grant((QUERY,), (keys.SYNTH, SYNTH_CHAR, keys.SYNTH_MODELS, keys.LEARNER_MODELS)),
         Grant((QUERY,), (keys.CHECK,)),
-        Grant((QUERY,), (MODELS_ADV, PLAN_ADV)),  # a late subscriber asks for the history
+        Grant((QUERY,), (MODELS_ADV, WRITER_MODELS_ADV, PLAN_ADV)),  # late subscribers: history
     ),
     "learner": (
-        Grant((PUT, DELETE, QUERYABLE, REPLY, TOKEN), (MODELS, MODELS_ADV)),
+        Grant(
+            (PUT, DELETE, QUERYABLE, REPLY, TOKEN),
+            (MODELS, MODELS_ADV, WRITER_MODELS, WRITER_MODELS_ADV),
+        ),
         Grant((PUT, QUERYABLE, REPLY, TOKEN), (keys.LEARNER_PLAN, PLAN_ADV)),
         Grant((QUERYABLE, REPLY), (DEMOS, keys.LEARNER_MODELS)),
         *_service("learner"),
@@ -212,7 +218,7 @@ def access_control(roles: RoleMap | None = None) -> dict[str, Any]:
             "messages": list(ALL_MESSAGES),
             "flows": ["egress"],
             "permission": "allow",
-            "key_exprs": ["**", MODELS_ADV],
+            "key_exprs": ["**", MODELS_ADV, WRITER_MODELS_ADV],
         }
     ]
     subjects: list[dict[str, Any]] = [{"id": "everyone"}]

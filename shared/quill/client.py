@@ -4,6 +4,8 @@
         letters = quill.synthesize("a", deform={"slant": 0.5}, count=3, seed=1)
         word = quill.synthesize_word("cat", deform=[{"index": 2, "kind": "slant", "amount": 0.6}])
         ack = quill.teach("a", strokes, writer="child-07")
+        quill.teach("b", strokes, writer="child-07", adapt=True)  # one of the writer's own
+        mine = quill.synthesize("a", writer="child-07")  # in their style (after 3 letters)
         held = quill.models()            # {"a": ModelInfo(version=.., hash=..), ...}
 
 Every call raises `RequestError` (`.code`: the service's error code; `no_service` when
@@ -201,9 +203,12 @@ class QuillClient:
         speed: float = 1.0,
         timeout: float | None = None,
         cov: bool = False,
+        writer: str | None = None,
     ) -> SynthReply:
         """The whole reply (letters, model version and hash, the seed used); `cov`: with each
-        point's covariance (the controller's learned stiffness needs it)."""
+        point's covariance (the controller's learned stiffness needs it); `writer`: in that
+        writer's style (their adapted model; the reply's `writer_model` is false, and `note`
+        says why, when the general model drew instead)."""
         try:
             req = SynthRequest(
                 char=char,
@@ -214,6 +219,7 @@ class QuillClient:
                 speed=float(speed),
                 encoding=self.encoding,
                 cov=cov,
+                writer=writer,
             )
         except ValidationError as exc:  # a limit broken keeps its code (out_of_range, ...)
             raise RequestError(error_code(exc), f"bad synthesis request: {exc}") from None
@@ -231,9 +237,13 @@ class QuillClient:
         height_mm: float | None = None,
         speed: float = 1.0,
         cov: bool = False,
+        writer: str | None = None,
     ) -> list[Trajectory]:
-        """`count` letters `char` in mm, deformed as asked ({'slant': 0.5} or ['slant=0.5'])."""
-        return self.synth(char, deform, count, seed, height_mm, speed, cov=cov).trajectories
+        """`count` letters `char` in mm, deformed as asked ({'slant': 0.5} or ['slant=0.5']);
+        `writer`: in that writer's style when their adapted model is held (else the general
+        model's letters: use `synth` to see which drew them)."""
+        reply = self.synth(char, deform, count, seed, height_mm, speed, cov=cov, writer=writer)
+        return reply.trajectories
 
     def synth_word(
         self,
@@ -245,6 +255,7 @@ class QuillClient:
         speed: float = 1.0,
         join: bool = False,
         timeout: float | None = None,
+        writer: str | None = None,
     ) -> SynthReply:
         """The whole reply for `count` words (`words[k].letters`: word k's letters alone)."""
         try:
@@ -256,6 +267,7 @@ class QuillClient:
                 deform=_word_deform_specs(deform),
                 height_mm=None if x_height_mm is None else float(x_height_mm),
                 speed=float(speed),
+                writer=writer,
             )
         except ValidationError as exc:
             raise RequestError(error_code(exc), f"bad word request: {errors_text(exc)}") from None
@@ -302,8 +314,12 @@ class QuillClient:
         session: str | None = None,
         note: str | None = None,
         timeout: float | None = None,
+        adapt: bool = False,
     ) -> DemoAck:
-        """Send one demonstration of `char`; the ack says it is stored and a retrain queued."""
+        """Send one demonstration of `char`; the ack says it is stored and a retrain queued.
+        `adapt`: one of `writer`'s own letters (writer: an id such as child-07), kept for
+        their style only (never in the general model); from 3 of them the learner adapts
+        every model to the writer and `synthesize(..., writer=...)` draws in their style."""
         try:
             demo = Demonstration(
                 char=char,
@@ -314,6 +330,7 @@ class QuillClient:
                 note=note,
                 time_ns=time.time_ns(),
                 request_id=new_request_id(),
+                adapt=adapt,
             )
         except (ValueError, TypeError) as exc:
             raise RequestError("invalid", f"bad demonstration: {exc}") from None

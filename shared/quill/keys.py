@@ -32,6 +32,11 @@ __all__ = [
     "char_segment",
     "char_of",
     "model",
+    "WRITER_ID_PATTERN",
+    "WRITER_MODELS_ALL",
+    "writer_segment",
+    "writer_model",
+    "model_key_of",
     "synth",
     "demo",
     "controller",
@@ -65,6 +70,11 @@ LEARNER_PLAN = f"{ROOT}/learner/plan"
 EVENTS_ALL = f"{ROOT}/events/**"
 CONTROLLER_TOPICS = ("write", "cancel", "state", "pen", "ink", "result", "frames", "robot")
 STUDY_RESPONSE = f"{ROOT}/study/response"  # each stored answer of the study page
+
+# A writer id (a pseudonym the tutor gives a child, e.g. "child-07"; never a name): the key
+# segment of that writer's adapted models, `quill/model/<char>/writer/<id>`.
+WRITER_ID_PATTERN = r"^[a-z0-9][a-z0-9_-]{0,63}$"
+WRITER_MODELS_ALL = f"{ROOT}/model/*/writer/*"
 
 _RESERVED = "/*$#?%"
 _NAME = re.compile(r"^[a-z][a-z0-9_-]{0,63}$")
@@ -107,6 +117,34 @@ def _name(kind: str, name: str) -> str:
 def model(char: str) -> str:
     """Snapshots of one character's model: `quill/model/<char>`."""
     return f"{ROOT}/model/{char_segment(char)}"
+
+
+def writer_segment(writer: str) -> str:
+    """A writer id as a key segment (validated: WRITER_ID_PATTERN, not "unknown")."""
+    if not isinstance(writer, str) or not re.fullmatch(WRITER_ID_PATTERN, writer):
+        raise KeyExprError(
+            f"writer id {writer!r} is invalid: 1-64 lower-case letters, digits, '-' or '_', "
+            "starting with a letter or digit (a pseudonym such as child-07, not a name)"
+        )
+    if writer == "unknown":
+        raise KeyExprError("writer id 'unknown' names no writer; give the writer's id")
+    return writer
+
+
+def writer_model(char: str, writer: str) -> str:
+    """Snapshots of one character's model adapted to one writer (quill.adaptation), published
+    by the learner only: `quill/model/<char>/writer/<id>`."""
+    return f"{model(char)}/writer/{writer_segment(writer)}"
+
+
+def model_key_of(key: str) -> tuple[str, str | None]:
+    """(char, writer id or None) of a `quill/model/<char>[/writer/<id>]` key."""
+    parts = str(key).split("/")
+    if len(parts) == 3 and parts[:2] == [ROOT, "model"]:
+        return char_of(parts[2]), None
+    if len(parts) == 5 and parts[:2] == [ROOT, "model"] and parts[3] == "writer":
+        return char_of(parts[2]), writer_segment(parts[4])
+    raise KeyExprError(f"{key!r} is not a model key ({ROOT}/model/<char>[/writer/<id>])")
 
 
 def synth(char: str | None = None) -> str:

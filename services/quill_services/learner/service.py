@@ -73,12 +73,20 @@ from quill.messages.demo import MAX_DEMO_BYTES, DemoAck, Demonstration, DemoReje
 from quill.messages.events import ErrorReply, ServiceFault, ServiceStatus
 from quill.messages.model import (
     LEARNER_MODELS_KEY,
+    AdaptReport,
     ModelSnapshot,
     ModelsQuery,
     ModelsReply,
     RetrainReport,
 )
-from quill.model_store import LoadedModel, from_bytes, save, snapshot_name, snapshot_paths
+from quill.model_store import (
+    LoadedModel,
+    from_bytes,
+    save,
+    snapshot_name,
+    snapshot_paths,
+    to_bytes,
+)
 from quill.preprocessing import prepare_all
 from quill.samples import Sample, per_char
 from quill.signing import Signer, SigningKeyError, learner_key_path
@@ -93,6 +101,7 @@ from quill_services.learner.plan import PlanTracker
 from quill_services.learner.rate_limit import RateLimiter
 from quill_services.learner.retrain import Retrainer, RetryLater
 from quill_services.learner.sources import SourceKeys
+from quill_services.learner.writers import WRITERS_DIR, WriterLetters
 
 log = logging.getLogger("quill.learner")
 SERVICE = "learner"
@@ -266,6 +275,10 @@ class Learner:
         )
         self.state = LearnerState(self.model_dir / STATE_FILE)
         self.models: dict[str, LoadedModel] = {}
+        # write in my style (writers.py): each writer's letters and adapted models
+        self.writers = WriterLetters(self.model_dir / WRITERS_DIR)
+        self.writer_models: dict[tuple[str, str], LoadedModel] = {}  # (char, writer id)
+        self._full: dict[str, tuple[str, object]] = {}  # char -> (snapshot hash, full model)
         self.outdated: set[str] = set()  # old-format snapshots found, to be retrained
         self.ready = threading.Event()
         self._pubs: dict[str, zext.AdvancedPublisher] = {}
@@ -273,6 +286,15 @@ class Learner:
         self._closed = False
         self.retrainer = Retrainer(
             self._retrain, on_retry=self._retry_fault, on_give_up=self._give_up_fault
+        )
+        self.adapter = Retrainer(  # one writer at a time, coalescing like the retrains
+            self._adapt,
+            on_retry=lambda w, n, delay, why: self._fault(
+                "adapt", f"writer {w}: {why}", attempt=n, retry_in_s=delay
+            ),
+            on_give_up=lambda w, n, why: self._fault(
+                "adapt", f"writer {w}: gave up after {n} attempts: {why}", gave_up=True
+            ),
         )
         self.work = WorkQueue("learner-demo", maxsize=DEMO_QUEUE, workers=1)
         self._entities: list = []
@@ -306,6 +328,7 @@ class Learner:
             entity.undeclare()
         self.work.close(timeout=2.0)
         self.retrainer.close()
+        self.adapter.close()
         with self._lock:
             pubs, self._pubs = list(self._pubs.values()), {}
         for pub in pubs:
@@ -423,13 +446,13 @@ class Learner:
 
     # -- models on disk and on the wire --
 
-    def _publisher(self, char: str) -> zext.AdvancedPublisher:
+    def _publisher(self, key: str) -> zext.AdvancedPublisher:
         with self._lock:
-            pub = self._pubs.get(char)
+            pub = self._pubs.get(key)
             if pub is None:
-                pub = self._pubs[char] = zext.declare_advanced_publisher(
+                pub = self._pubs[key] = zext.declare_advanced_publisher(
                     self.session,
-                    keys.model(char),
+                    key,
                     congestion_control=zenoh.CongestionControl.BLOCK,
                     cache=zext.CacheConfig(
                         1,
@@ -448,16 +471,25 @@ class Learner:
         """Hold `loaded` as the model of `char` and publish it."""
         with self._lock:
             self.models[char] = loaded
+        self._publish(keys.model(char), char, payload)
+        self.plan.held(char)
+
+    def install_writer(self, char: str, writer: str, loaded: LoadedModel, payload: bytes) -> None:
+        """Hold `loaded` as `writer`'s model of `char` and publish it on its writer key."""
+        with self._lock:
+            self.writer_models[char, writer] = loaded
+        self._publish(keys.writer_model(char, writer), char, payload)
+
+    def _publish(self, key: str, char: str, payload: bytes) -> None:
         message = snapshot_message(payload).to_json()
         if len(message) > ModelSnapshot.MAX_BYTES:
-            log.error("snapshot of %r is %d bytes, over the wire limit", char, len(message))
+            log.error("snapshot on %s is %d bytes, over the wire limit", key, len(message))
             return
         try:
-            self._publisher(char).put(message)
+            self._publisher(key).put(message)
         except zenoh.ZError as exc:  # the session is closing (or closed)
             if not self._closed:
-                log.warning("could not publish %r: %s", char, exc)
-        self.plan.held(char)
+                log.warning("could not publish %r on %s: %s", char, key, exc)
 
     def _load_file(self, path: Path) -> tuple[LoadedModel, bytes, bool]:
         """(model, signed payload, adopted) of one file; SnapshotError/OSError if refused."""
@@ -554,6 +586,9 @@ class Learner:
         self.state.load()
         self.plan.loading(_chars_on_disk(self.model_dir))
         self._load_dir()
+        for path, why in self.writers.load().items():
+            print(f"{SERVICE}: skipped a writer's letter {path}: {why}", file=sys.stderr)
+        self._load_writers()
         loaded = "".join(sorted(self.models))
         say(f"loaded {len(self.models)} snapshots from {self.model_dir} ({loaded})")
         self.plan.held(*self.models)
@@ -580,6 +615,9 @@ class Learner:
             lm = self.models.get(char)
             if lm is not None and set(self.store.ids(char)) - self.state.demos_in(char, lm):
                 self.retrainer.request(char)
+        for writer in self.writers.writers():  # letters stored but never adapted to
+            if self.writers.count(writer) and not self.writers.snapshot_paths(writer):
+                self.adapter.request(writer)
         self.ready.set()
         if on_ready is not None:
             on_ready()
@@ -622,6 +660,8 @@ class Learner:
                 f"{self.model_dir}: {exc.strerror or exc} ({exc.filename or ''})"
             ) from None
         self.install(char, loaded, payload)
+        for writer in sorted({w for c, w in self.writer_models if c == char}):
+            self.adapter.request(writer)  # their model of `char` adapted the old general one
         seconds = time.perf_counter() - started
         snap = loaded.snapshot
         say(f"retrained {char!r} v{snap.version} with {len(ids)} demonstrations in {seconds:.1f} s")
@@ -635,6 +675,120 @@ class Learner:
             seconds=seconds,
         )
         self._event("retrained", report)
+
+    # -- writers' own models (write in my style, writers.py) --
+
+    def _load_writers(self) -> None:
+        """Publish every writer's stored adapted snapshots (signed by this learner only)."""
+        assert self.signer is not None
+        for writer in self.writers.writers():
+            for path in self.writers.snapshot_paths(writer):
+                try:
+                    payload = path.read_bytes()
+                    loaded = from_bytes(payload, self.signer.verifier())
+                    if loaded.model.writer_ != writer:
+                        raise SnapshotError(f"holds no model of writer {writer!r}")
+                except (OSError, SnapshotError) as exc:
+                    self._fault("snapshot", f"skipped {path}: {exc}", code="bad_snapshot")
+                    continue
+                self.install_writer(loaded.snapshot.char, writer, loaded, payload)
+
+    def _accept_writer(self, demo: Demonstration, key: str, current: LoadedModel | None) -> DemoAck:
+        """Keep one of a writer's letters in their store and queue their adaptation."""
+        try:
+            added = self.writers.add(demo, key)
+        except OSError as exc:
+            self._fault("demo", f"cannot store a writer's letter of {demo.char!r}: {exc}")
+            raise DemoError(
+                "storage_error",
+                f"the learner cannot store letters now ({exc.strerror or exc}); "
+                "nothing was kept, send it again later",
+            ) from None
+        queued = self.adapter.request(demo.writer) if added.new else False
+        return DemoAck(
+            demo_id=added.demo_id,
+            char=demo.char,
+            status="accepted" if added.new else "duplicate",
+            n_demos=added.n_demos,
+            current_version=current.snapshot.version if current else 0,
+            retrain_queued=queued,
+            request_id=demo.request_id,
+        )
+
+    def _full_models(self) -> dict:
+        """The full fit (quill.train_store) of every held character's model, refitted once
+        per snapshot and kept; characters without a training store are left out."""
+        with self._lock:
+            held = {c: lm.snapshot.hash for c, lm in self.models.items()}
+        out = {}
+        for char, digest in sorted(held.items()):
+            got = self._full.get(char)
+            if got is None or got[0] != digest:
+                try:
+                    ts = train_store.load(self.model_dir, char)
+                except SnapshotError as exc:
+                    log.warning("no full model of %r to adapt: %s", char, exc)
+                    continue
+                got = self._full[char] = (digest, ts.model)
+            out[char] = got[1]
+        return out
+
+    def _adapt(self, writer: str) -> None:
+        """Adapt every general model to `writer`'s letters; save and publish their snapshots
+        (event `adapted`, an AdaptReport that names the writer by id only)."""
+        from quill.adaptation import MIN_LETTERS, AdaptError, adapt_models
+
+        started = time.perf_counter()
+        try:
+            letters, _ = prepare_all(self.writers.samples(writer))
+        except OSError as exc:
+            raise RetryLater(f"cannot read writer {writer!r}'s letters: {exc}") from None
+        if len(letters) < MIN_LETTERS:
+            message = f"{len(letters)} letters stored; adaptation needs {MIN_LETTERS}"
+            self._event("adapted", AdaptReport(writer=writer, ok=False, message=message))
+            return
+        try:
+            adapted, style = adapt_models(self._full_models(), letters, writer)
+        except (AdaptError, ValueError) as exc:
+            report = AdaptReport(writer=writer, ok=False, message=one_line(exc))
+            self._event("adapted", report)
+            log.error("adapting to %r failed: %s", writer, exc)
+            return
+        folder = self.writers.folder(writer)
+        saved: list[tuple[str, LoadedModel, bytes]] = []
+        try:
+            for char, model in sorted(adapted.items()):
+                with self._lock:
+                    general = self.models.get(char)
+                    held = self.writer_models.get((char, writer))
+                if general is None:
+                    continue
+                version = (held.snapshot.version if held else 0) + 1
+                params = {**general.snapshot.params, "writer": writer}
+                payload = self._sign(to_bytes(model, version, params, []))
+                save(folder, payload, char)
+                saved.append((char, from_bytes(payload), payload))
+        except OSError as exc:
+            raise RetryLater(f"cannot save writer {writer!r}'s models in {folder}: {exc}") from None
+        if self._closed:
+            return
+        for char, loaded, payload in saved:
+            self.install_writer(char, writer, loaded, payload)
+        seconds = time.perf_counter() - started
+        say(f"adapted {len(saved)} models to writer {writer!r} ({len(letters)} letters)")
+        W = style.map
+        self._event(
+            "adapted",
+            AdaptReport(
+                writer=writer,
+                ok=True,
+                chars="".join(c for c, _, _ in saved),
+                n_letters=style.n_letters,
+                style_map=[[float(W[0, 0]), float(W[0, 1])], [float(W[1, 0]), float(W[1, 1])]],
+                size=float(style.size),
+                seconds=seconds,
+            ),
+        )
 
     # -- demonstrations --
 
@@ -669,6 +823,8 @@ class Learner:
             known = {c: lm.model.stroke_counts_.tolist() for c, lm in self.models.items()}
             current = self.models.get(char)
         check(demo, known)
+        if demo.adapt:
+            return self._accept_writer(demo, key, current)
         if not self.data.ensure():
             raise DemoError("no_data", f"no original data to retrain on: {self.data.error}")
         try:

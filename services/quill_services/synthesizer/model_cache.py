@@ -6,6 +6,10 @@ key, the content hash, that the model rebuilds and draws. A bad snapshot leaves 
 in place and is `rejected` (code `bad_signature` for an unsigned or foreign one). "Newest" is
 the highest (version, created) among verified snapshots only, so a forged version 999 never
 makes the learner's real next version stale; an older or repeated one changes nothing.
+
+A writer's adapted model (`quill/model/<char>/writer/<id>`, issue 16.3) is held apart from the
+general one, per (char, writer); it is refused (`wrong_key`) unless the model inside is that
+writer's (and a general key refuses a writer's model), so no key can shadow another's model.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from quill.synthesis import synthesize
 from quill.wire import load_snapshot, model_info
 
 MAX_CHARS = 4096
+MAX_WRITER_MODELS = 65536  # writers' adapted models held, (char, writer) pairs
 
 
 class SnapshotTrust:
@@ -78,10 +83,19 @@ class ModelCache:
         self.trust = trust
         self.max_chars = max_chars
         self._models: dict[str, LoadedModel] = {}
+        self._writers: dict[tuple[str, str], LoadedModel] = {}  # (char, writer id)
         self._lock = threading.Lock()
 
-    def get(self, char: str) -> LoadedModel | None:
-        return self._models.get(char)
+    def get(self, char: str, writer: str | None = None) -> LoadedModel | None:
+        """The general model of `char`, or `writer`'s adapted one (None if not held)."""
+        return self._models.get(char) if writer is None else self._writers.get((char, writer))
+
+    def writers(self) -> dict[str, list[str]]:
+        """Writer id -> the characters of theirs held."""
+        out: dict[str, list[str]] = {}
+        for char, writer in sorted(self._writers):
+            out.setdefault(writer, []).append(char)
+        return out
 
     def __len__(self) -> int:
         return len(self._models)
@@ -98,24 +112,32 @@ class ModelCache:
             message, raw = self._decode(key, payload)  # verifies the signature first
             loaded = load_snapshot(message, raw)  # SnapshotError unless the content hash matches
             char, snap = message.char, loaded.snapshot
-            held = self._models.get(char)
+            writer = _writer_of(key)
+            if loaded.model.writer_ != writer:
+                whose = f"writer {writer!r}'s" if writer else "the general"
+                raise MessageError("wrong_key", f"{key} carries no model of {whose} {char!r}")
+            models: dict = self._models if writer is None else self._writers
+            slot = char if writer is None else (char, writer)
+            held = models.get(slot)
             if held is not None and held.snapshot.hash == snap.hash:
-                return self._status(char, snap.version, snap.hash, "duplicate")
+                return self._status(char, snap.version, snap.hash, "duplicate", writer=writer)
             _warm_up(loaded)
         except (MessageError, SnapshotError) as exc:
             code = exc.code
-            return self._status(char_of(key), 0, "", "rejected", code, str(exc))
+            return self._status(char_of(key), 0, "", "rejected", code, str(exc), _writer_of(key))
         with self._lock:
-            held = self._models.get(char)
+            held = models.get(slot)
             if held is not None and _order(held) >= _order(loaded):
                 why = f"v{snap.version} is not newer than the held v{held.snapshot.version}"
-                return self._status(char, snap.version, snap.hash, "stale", "stale", why)
-            if held is None and len(self._models) >= self.max_chars:
+                return self._status(char, snap.version, snap.hash, "stale", "stale", why, writer)
+            most = self.max_chars if writer is None else MAX_WRITER_MODELS
+            if held is None and len(models) >= most:
+                full = "model cache is full"
                 return self._status(
-                    char, snap.version, snap.hash, "rejected", "too_many", "model cache is full"
+                    char, snap.version, snap.hash, "rejected", "too_many", full, writer
                 )
-            self._models[char] = loaded
-        return self._status(char, snap.version, snap.hash, "loaded")
+            models[slot] = loaded
+        return self._status(char, snap.version, snap.hash, "loaded", writer=writer)
 
     def _decode(self, key: str, payload: bytes) -> tuple[ModelSnapshot, bytes]:
         if len(payload) > ModelSnapshot.MAX_BYTES:
@@ -128,11 +150,19 @@ class ModelCache:
         return message, raw
 
     def _status(
-        self, char: str, version: int, hash_: str, outcome: str, code: str = "", message: str = ""
+        self,
+        char: str,
+        version: int,
+        hash_: str,
+        outcome: str,
+        code: str = "",
+        message: str = "",
+        writer: str | None = None,
     ) -> SnapshotStatus:
-        held = self._models.get(char) if char else None
+        held = self.get(char, writer) if char else None
         return SnapshotStatus(
             char=char,
+            writer=writer,
             version=version,
             hash=hash_,
             outcome=outcome,
@@ -147,11 +177,19 @@ def _order(loaded: LoadedModel) -> tuple[int, float]:
 
 
 def char_of(key: str) -> str:
-    """The character of a `quill/model/<char>` key ("" if it names none)."""
+    """The character of a `quill/model/<char>[/writer/<id>]` key ("" if it names none)."""
     try:
-        return keys.char_of(key)
+        return keys.model_key_of(key)[0]
     except keys.KeyExprError:
         return ""
+
+
+def _writer_of(key: str) -> str | None:
+    """The writer id of a writer's model key (None: a general model's key)."""
+    try:
+        return keys.model_key_of(key)[1]
+    except keys.KeyExprError:
+        return None
 
 
 def _warm_up(loaded: LoadedModel) -> None:

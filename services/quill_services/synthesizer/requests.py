@@ -5,7 +5,8 @@ Two forms:
 - `quill/synth/<char>?count=3&deform=slant:0.5&seed=1` (also `;` between parameters), with
   no payload. Parameters: `count`, `seed`, `deform` (repeatable or comma-separated,
   `KIND:AMOUNT`, `KIND=AMOUNT`, optionally `@TARGET`), `height_mm` (or `height`), `speed`,
-  `encoding` (`json` or `binary`), `cov` (`1`/`true` or `0`/`false`).
+  `encoding` (`json` or `binary`), `cov` (`1`/`true` or `0`/`false`), `writer` (a writer
+  id: that writer's adapted model).
   Unknown or repeated parameters, bad numbers and out-of-range values are errors.
 Codes: `too_large` (payload, parameters, count), `out_of_range` (speed, height_mm outside
 the bounds of quill.messages.synth), `bad_json`, `invalid`.
@@ -28,7 +29,7 @@ MAX_REQUEST_BYTES = 64 * 1024
 MAX_PARAMETERS_CHARS = 2048
 _INT = re.compile(r"^\+?[0-9]{1,19}$")
 _ALIASES = {"height": "height_mm"}
-_SINGLE = ("count", "seed", "height_mm", "speed", "encoding", "cov")
+_SINGLE = ("count", "seed", "height_mm", "speed", "encoding", "cov", "writer")
 _BOOLEANS = {"1": True, "true": True, "yes": True, "0": False, "false": False, "no": False}
 
 
@@ -109,14 +110,14 @@ def from_parameters(char: str, text: str) -> SynthRequest:
         if name == "deform":
             deform.extend(_deformities(value))
         elif name not in _SINGLE:
-            known = ", ".join(("count", "seed", "deform", "height_mm", "speed", "encoding", "cov"))
+            known = ", ".join(("count", "seed", "deform", *_SINGLE[2:]))
             raise MessageError("invalid", f"unknown parameter {raw_name!r}; known: {known}")
         elif name in fields:
             raise MessageError("invalid", f"parameter {name!r} is given twice")
         elif name in ("count", "seed"):
             fields[name] = _integer(name, value)
-        elif name == "encoding":
-            fields[name] = value.lower()
+        elif name in ("encoding", "writer"):
+            fields[name] = value.lower() if name == "encoding" else value
         elif name == "cov":
             if value.lower() not in _BOOLEANS:
                 raise MessageError("invalid", f"cov={value!r}: give 1/true or 0/false")

@@ -23,6 +23,10 @@ to learn the layout. `quill/synthesizer/models` lists what it holds. Queries on 
 holds while the learner is down. A request with `encoding="binary"` is answered in
 quill.messages.synth_binary (its event carries the JSON header only), each point's
 covariance only with `cov`.
+A request with `writer` (issue 16.3) is drawn with that writer's adapted model, received on
+`quill/model/<char>/writer/<id>` (a second AdvancedSubscriber, verified the same way); when
+the synthesizer holds none, the general model draws it and the reply says so
+(`writer_model` false, `note`). A word is that writer's when every letter of it is.
 
 Readiness: its liveliness token `quill/alive/<name>` is visible once every key above is
 declared; `quill/ready/<name>/<char>` once it can serve `char` (declared after the model is
@@ -54,6 +58,7 @@ from quill.messages.model import SYNTH_MODELS_KEY, ModelsQuery, ModelsReply, Sna
 from quill.messages.readiness import LoadPlan, ModelLoading
 from quill.messages.synth import MAX_SEED, SynthReply, SynthRequest, WordLetters
 from quill.messages.trajectory import MAX_LETTER_S
+from quill.model_store import LoadedModel
 from quill.preprocessing import prepare
 from quill.signing import trusted_key_path
 from quill.stroke_order import check_order
@@ -123,6 +128,13 @@ class Synthesizer:
             ),
             zext.declare_advanced_subscriber(
                 self.session,
+                keys.WRITER_MODELS_ALL,
+                self._on_snapshot,
+                history=zext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+                recovery=zext.RecoveryConfig(periodic_queries=None, heartbeat=True),
+            ),
+            zext.declare_advanced_subscriber(
+                self.session,
                 keys.LEARNER_PLAN,
                 self._on_plan,
                 history=zext.HistoryConfig(detect_late_publishers=True, max_samples=1),
@@ -152,7 +164,8 @@ class Synthesizer:
     def _on_snapshot(self, sample: zenoh.Sample) -> None:
         key, payload = str(sample.key_expr), sample.payload.to_bytes()
         char = char_of(key)
-        if char and self.cache.get(char) is None:
+        general = key == keys.model(char) if char else False  # not a writer's model
+        if general and self.cache.get(char) is None:
             self._arriving.setdefault(char, time.monotonic())
         if not self.intake.submit(lambda: self._offer(key, payload)):
             status = SnapshotStatus(outcome="rejected", code="busy", message=f"dropped ({key})")
@@ -161,6 +174,9 @@ class Synthesizer:
     def _offer(self, key: str, payload: bytes) -> None:
         started = time.monotonic()
         status = self.cache.offer(key, payload)
+        if status.writer is not None:  # a writer's model: no readiness, no loading estimate
+            self._event(f"snapshot_{status.outcome}", status)
+            return
         self._arriving.pop(status.char, None)
         if status.outcome == "loaded":
             self._verify_s = [*self._verify_s[-15:], time.monotonic() - started]
@@ -254,9 +270,7 @@ class Synthesizer:
         with the held models of their letters)."""
         if request.word is not None:
             return self.handle_word(request)
-        loaded = self.cache.get(request.char)
-        if loaded is None:
-            raise self._missing(request.char)
+        loaded, mine, note = self._model_for(request.char, request.writer)
         seed = request.seed if request.seed is not None else secrets.randbelow(MAX_SEED)
         deform = [deformity_of(d) for d in request.deform]
         started = time.perf_counter()
@@ -289,7 +303,31 @@ class Synthesizer:
             deform=request.deform,
             trajectories=trajectories,
             compute_ms=(time.perf_counter() - started) * 1e3,
+            writer=request.writer,
+            writer_model=mine,
+            note=note,
         )
+
+    def _model_for(self, char: str, writer: str | None) -> tuple[LoadedModel, bool, str]:
+        """(model, whether it is `writer`'s adapted one, a note when it is not) for `char`;
+        the general model when the writer has none here (MessageError if neither is held)."""
+        if writer is not None:
+            mine = self.cache.get(char, writer)
+            if mine is not None:
+                return mine, True, ""
+        loaded = self.cache.get(char)
+        if loaded is None:
+            raise self._missing(char)
+        if writer is None:
+            return loaded, False, ""
+        held = self.cache.writers().get(writer)
+        why = (
+            f"writer {writer!r} has no adapted model of {char!r} here"
+            if held
+            else f"no adapted models of writer {writer!r} here (the learner adapts once it "
+            f"holds 3 of their letters: QuillClient.teach(..., writer=ID, adapt=True))"
+        )
+        return loaded, False, f"{why}; drawn with the general model"
 
     def handle_word(self, request: SynthRequest) -> SynthReply:
         """Draw `request.count` words `request.word` (quill.word_synthesis)."""
@@ -298,6 +336,8 @@ class Synthesizer:
             why = self.layout or "no word layout was given"
             raise MessageError("no_layout", f"cannot write words: {why}")
         held = {c: self.cache.get(c) for c in set(word)}
+        mine = {c: self.cache.get(c, request.writer) for c in held} if request.writer else {}
+        held.update({c: lm for c, lm in mine.items() if lm is not None})
         missing = sorted(c for c, lm in held.items() if lm is None)
         if missing:
             if not len(self.cache):
@@ -360,6 +400,9 @@ class Synthesizer:
             trajectories=trajectories,
             words=words,
             compute_ms=(time.perf_counter() - started) * 1e3,
+            writer=request.writer,
+            writer_model=bool(mine) and all(lm is not None for lm in mine.values()),
+            note=_word_note(request.writer, mine),
         )
 
     def _check(self, request: OrderCheckRequest, _key: str) -> OrderCheckReply:
@@ -380,6 +423,14 @@ class Synthesizer:
 
     def _event(self, what: str, message: Message) -> None:
         publish(self.session, keys.event(self.name, what), message.to_json())
+
+
+def _word_note(writer: str | None, mine: dict) -> str:
+    """Which letters of a word the writer's models did not draw ("" if all did)."""
+    general = sorted(c for c, lm in mine.items() if lm is None)
+    if writer is None or not general:
+        return ""
+    return f"writer {writer!r} has no adapted model of {''.join(general)}: general models drew them"
 
 
 def encode_reply(request: SynthRequest, reply: SynthReply) -> tuple[bytes, bytes]:

@@ -22,7 +22,7 @@ from quill.commands.options import (
     deform_text,
     refuse_overwrite,
 )
-from quill.commands.output import emit, fail, say
+from quill.commands.output import emit, fail, say, warn
 from quill.config import load_settings
 from quill.errors import QuillError
 from quill.messages.demo import Demonstration
@@ -48,6 +48,10 @@ def synth(
     out: OutFileOption = None,
     timeout: TimeoutOption = 15.0,
     force: ForceOption = False,
+    writer: Annotated[
+        str | None,
+        typer.Option("--writer", metavar="ID", help="in this writer's style (their adapted model)"),
+    ] = None,
 ) -> None:
     """Ask the running synthesizer for letters (JSON strokes, or a picture, default CHAR.png)."""
     target = (out or Path(f"{char}.png")).with_suffix(".png") if fmt == "png" else out
@@ -55,14 +59,16 @@ def synth(
         refuse_overwrite(target, force=force)
     try:
         with QuillClient(timeout=timeout) as quill:
-            reply = quill.synth(char, deform or [], count, seed, height_mm, speed)
+            reply = quill.synth(char, deform or [], count, seed, height_mm, speed, writer=writer)
     except (RequestError, ConnectionError) as exc:
         fail(f"{getattr(exc, 'code', 'no_connection')}: {exc}")
+    _writer_note(reply)
     if fmt == "json":
         doc = {
             "char": reply.char,
             "model": {"version": reply.model_version, "hash": reply.model_hash},
             "seed": reply.seed,
+            **({"writer": reply.writer, "writer_model": reply.writer_model} if writer else {}),
             "deform": [d.model_dump() for d in reply.deform],
             "samples": [
                 {"strokes": [{"t": s.t, "x": s.x, "y": s.y} for s in tr.strokes]}
@@ -135,10 +141,20 @@ def teach(
         ),
     ] = None,
     timeout: TimeoutOption = 15.0,
+    adapt: Annotated[
+        bool,
+        typer.Option(
+            "--adapt",
+            help="one of --writer's own letters: kept for their style only (not the general "
+            "model); from 3 the learner adapts every model to them (`quill synth --writer`)",
+        ),
+    ] = False,
 ) -> None:
     """Send a demonstration to the running learner (it retrains that character)."""
     try:
         demo = load_demonstration(file, char, sample, writer, source)
+        if adapt:
+            demo = Demonstration.model_validate({**demo.model_dump(), "adapt": True})
     except (OSError, ValueError, TypeError) as exc:
         fail(f"cannot read {file}: {exc}")
     try:
@@ -152,3 +168,8 @@ def teach(
     except ConnectionError as exc:
         fail(f"no_connection: {exc}")
     emit(json.dumps(ack.to_dict()))
+
+
+def _writer_note(reply) -> None:
+    if reply.writer and not reply.writer_model:
+        warn(f"note: {reply.note}")

@@ -266,6 +266,15 @@ def sample(
     ] = "json",
     out: OutFileOption = None,
     force: ForceOption = False,
+    writer: Annotated[
+        str | None,
+        typer.Option(
+            "--writer",
+            metavar="ID",
+            help="in this writer's style: their adapted models in MODEL/writers/ID (the "
+            "learner's, or `quill adapt --out MODEL/writers/ID`); general ones where none",
+        ),
+    ] = None,
 ) -> None:
     """Synthesize letters (--char) or words (--word) from a model folder: JSON strokes or a
     picture (default CHAR.FORMAT or WORD.FORMAT)."""
@@ -278,11 +287,16 @@ def sample(
     if word is not None:
         every = [LetterDeformity(d) for d in deformities] + list(deform_letter or [])
         models, layout = load_word(model_dir(model), word)
+        if writer is not None:
+            mine = {c: _writer_model(model_dir(model), writer, c) for c in models}
+            models.update({c: lm.model for c, lm in mine.items() if lm is not None})
         _sample_words(models, layout, word, count, seed, every, x_height_mm, join, fmt, out, force)
         return
     if deform_letter:
         fail("--deform-letter goes with --word")
     lm = load_model(model_dir(model), char)
+    if writer is not None:
+        lm = _writer_model(model_dir(model), writer, char) or lm
     if fmt == "json":
         _sample_json(lm, char, count, seed, deformities, height_mm, out, force)
     else:
@@ -290,6 +304,21 @@ def sample(
         refuse_overwrite(target, force=force)
         _sample_picture(lm, char, count, seed, deformities, height_mm, sweep, overlay, target)
         say(f"wrote {target}")
+
+
+def _writer_model(folder: Path, writer: str, char: str) -> model_store.LoadedModel | None:
+    """`writer`'s adapted model of `char` in `folder/writers/<id>` (write in my style), or
+    None with a note that the general model draws it."""
+    from quill import keys
+
+    try:
+        mine = folder / "writers" / keys.writer_segment(writer)
+    except keys.KeyExprError as exc:
+        fail(f"--writer: {exc.message}")
+    if not (mine / model_store.snapshot_name(char)).exists():
+        warn(f"note: no adapted model of {char!r} for writer {writer!r} in {mine}: general model")
+        return None
+    return load_model(mine, char)
 
 
 def _sample_words(models, layout, word, count, seed, deform, x_height_mm, join, fmt, out, force):

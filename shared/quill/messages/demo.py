@@ -11,8 +11,9 @@ from __future__ import annotations
 import json
 from typing import Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
+from quill.keys import writer_segment
 from quill.messages.base import Message
 from quill.messages.synth import check_char
 from quill.messages.trajectory import StrokeMsg
@@ -61,6 +62,16 @@ class Demonstration(Message):
     # with the first outcome and stores nothing new. Empty: no such guarantee.
     request_id: str = Field(default="", pattern=REQUEST_ID_PATTERN)
     signature: DemoSignature | None = None  # by the source's key (see the module docstring)
+    # One of `writer`'s own letters for their style (issue 16.3): the learner keeps it in that
+    # writer's store only (never in the general model) and adapts their models to it;
+    # `writer` must then be a writer id (quill.keys.writer_segment), a pseudonym, not a name.
+    adapt: bool = False
+
+    @model_validator(mode="after")
+    def _adapt_writer(self) -> Demonstration:
+        if self.adapt:
+            writer_segment(self.writer)  # KeyExprError (a ValueError) saying what is allowed
+        return self
 
     @field_validator("char")
     @classmethod
@@ -69,7 +80,9 @@ class Demonstration(Message):
 
     def signed_bytes(self) -> bytes:
         """What the signature covers: canonical JSON of every field but `signature`."""
-        body = self.model_dump(mode="json", by_alias=True, exclude={"signature"})
+        # `adapt` only when set: a demonstration signed before the field existed still verifies
+        exclude = {"signature"} if self.adapt else {"signature", "adapt"}
+        body = self.model_dump(mode="json", by_alias=True, exclude=exclude)
         return json.dumps(body, sort_keys=True, separators=(",", ":")).encode()
 
 

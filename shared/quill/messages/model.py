@@ -29,6 +29,7 @@ __all__ = [
     "ModelsReply",
     "SnapshotStatus",
     "RetrainReport",
+    "AdaptReport",
 ]
 
 MAX_MODELS = 4096
@@ -103,6 +104,7 @@ class SnapshotStatus(Message):
     code: str = ""
     message: str = Field(default="", max_length=4096)
     held_version: int = 0  # the version served for `char` after this offer (0: none)
+    writer: str | None = Field(default=None, max_length=64)  # a writer's model (issue 16.3)
 
 
 class RetrainReport(Message):
@@ -115,5 +117,21 @@ class RetrainReport(Message):
     hash: str = ""
     n_train: int = 0
     n_demos: int = 0
+    seconds: float = 0.0
+    message: str = Field(default="", max_length=4096)
+
+
+class AdaptReport(Message):
+    """The learner adapted (or could not adapt) every model to one writer's letters (event
+    `adapted`; issue 16.3): the writer by id only, which characters it published on
+    `quill/model/<char>/writer/<id>`, how many letters, and the writer's style."""
+
+    SCHEMA = "quill.AdaptReport"
+    writer: str = Field(max_length=64)
+    ok: bool
+    chars: str = Field(default="", max_length=MAX_MODELS)
+    n_letters: int = 0
+    style_map: list[list[float]] = Field(default_factory=list, max_length=2)
+    size: float = 1.0
     seconds: float = 0.0
     message: str = Field(default="", max_length=4096)

@@ -24,7 +24,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from quill.keys import char_segment
+from quill.keys import char_segment, writer_segment
 from quill.messages.base import Message, limit_error
 from quill.messages.trajectory import Trajectory
 
@@ -133,6 +133,19 @@ class SynthRequest(Message):
         default="json", description="reply as JSON, or binary (quill.messages.synth_binary)"
     )
     cov: bool = Field(default=False, description="include each point's 2x2 covariance")
+    # --- write in my style (issue 16.3): draw with that writer's adapted models
+    writer: str | None = Field(
+        default=None,
+        description="a writer id (quill.keys.writer_segment): their adapted models, or the "
+        "general ones with `writer_model` false in the reply when they have none",
+    )
+
+    @field_validator("writer")
+    @classmethod
+    def _writer(cls, value: str | None) -> str | None:
+        return None if value is None else writer_segment(value)
+
+    # --- end write in my style
 
     @field_validator("char")
     @classmethod
@@ -217,3 +230,8 @@ class SynthReply(Message):
     trajectories: list[Trajectory] = Field(max_length=MAX_COUNT)
     words: list[WordLetters] = Field(default_factory=list, max_length=MAX_COUNT)
     compute_ms: float = 0.0
+    # --- write in my style: the writer asked for, whether their adapted model drew (every
+    # letter of a word), and why not when it did not (the general model drew instead)
+    writer: str | None = None
+    writer_model: bool = False
+    note: str = Field(default="", max_length=1024)

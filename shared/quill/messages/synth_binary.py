@@ -83,6 +83,9 @@ class SynthReplyHeader(Message):
     compute_ms: float = 0.0
     cov: bool = False
     letters: list[LetterShape] = Field(max_length=MAX_COUNT)
+    writer: str | None = Field(default=None, max_length=64)  # as in SynthReply (issue 16.3)
+    writer_model: bool = False
+    note: str = Field(default="", max_length=1024)
 
 
 def is_binary(payload: bytes) -> bool:
@@ -119,6 +122,9 @@ def encode(reply: SynthReply, cov: bool = False) -> tuple[bytes, bytes]:
         deform=reply.deform,
         compute_ms=reply.compute_ms,
         cov=cov,
+        writer=reply.writer,
+        writer_model=reply.writer_model,
+        note=reply.note,
         letters=[
             LetterShape.model_construct(char=tr.char, points=[len(s.x) for s in tr.strokes])
             for tr in reply.trajectories
@@ -213,4 +219,7 @@ def decode(payload: bytes) -> SynthReply:
         deform=header.deform,
         trajectories=letters,
         compute_ms=header.compute_ms,
+        writer=header.writer,
+        writer_model=header.writer_model,
+        note=header.note,
     )
