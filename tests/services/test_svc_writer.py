@@ -4,9 +4,10 @@ The general models of CHARS are trained on every UJI v1 writer but WRITER. Three
 letters, sent as their own (`adapt`), make the learner adapt every model to them and publish
 them on `quill/model/<c>/writer/<id>`; the synthesizer then draws `writer=` letters with them
 (the general model, flagged, before), which differ from the general letters, and the model
-that drew them is the writer's snapshot (its hash is the reply's). Their letters are nearer
-WRITER's other letters in size than the general model's (the log-likelihood gain is measured
-in-process over every writer by `quill bench style`, not on four letters here).
+that drew them is the writer's snapshot (its hash is the reply's). In style (each letter's
+map and size against the general model, as `quill bench style` reads them) their letters are
+nearer WRITER's other letters than the general model's are (the log-likelihood gain and the
+judge are measured over every writer by `quill bench style`, not on four letters here).
 """
 
 from __future__ import annotations
@@ -17,14 +18,15 @@ from quill.transport import wait_until
 from svc_harness import start_learner, start_synthesizer
 
 CHARS = "abcd"
-WRITER = "uji-w05"  # held out of the general models
-WRITER_ID = "child-05"  # the pseudonym the tutor gives them
+WRITER = "uji-w08"  # held out of the general models
+WRITER_ID = "child-08"  # the pseudonym the tutor gives them
 PARAMS = {"kinematics": True, "n_estimators": 4, "random_state": 0}
 
 
 @pytest.fixture
-def general_dir(tmp_path, uji_v1):
-    """Snapshots and training stores (adaptation refits the population's letters) of CHARS."""
+def general(tmp_path, uji_v1):
+    """(folder, models): snapshots and training stores (adaptation refits the population's
+    letters) of CHARS, and the fitted models."""
     from quill import model_store, train_store
     from quill.training import select, train
 
@@ -35,16 +37,20 @@ def general_dir(tmp_path, uji_v1):
     for char, payload in result.snapshots.items():
         model_store.save(out, payload, char)
         train_store.save(out, char, result.training[char])
-    return out
+    return out, result.models
 
 
 def test_a_writers_letters_adapt_the_models_the_synthesizer_serves_for_them(
-    spawn, env, client, tmp_path, uji_v1, uji_v1_dir, general_dir
+    spawn, env, client, tmp_path, uji_v1, uji_v1_dir, general
 ):
     import importlib.util
     from pathlib import Path
 
     from quill import model_store
+    from quill.bench.style import _descriptor, _prepared_of
+    from quill.preprocessing import prepare_all
+
+    general_dir, models = general
 
     path = Path(__file__).resolve().parents[1] / "tablet" / "conftest.py"
     spec = importlib.util.spec_from_file_location("tablet_conftest", path)
@@ -73,32 +79,26 @@ def test_a_writers_letters_adapt_the_models_the_synthesizer_serves_for_them(
     ), "the synthesizer never served the writer's models"
     folder = general_dir / "writers" / WRITER_ID
 
-    held_out = [s for s in mine if not any(s is t for t in sent)]
-    nearer = []
+    held_out, _ = prepare_all([s for s in mine if not any(s is t for t in sent)])
+    drawn: dict[str, list] = {"adapted": [], "general": []}
     for c in CHARS:
-        general = client.synth(c, count=8, seed=7)
+        plain = client.synth(c, count=8, seed=7)
         adapted = client.synth(c, count=8, seed=7, writer=WRITER_ID)
         assert adapted.writer_model and adapted.note == ""
         a = np.concatenate([s.x for tr in adapted.trajectories for s in tr.strokes])
-        g = np.concatenate([s.x for tr in general.trajectories for s in tr.strokes])
+        g = np.concatenate([s.x for tr in plain.trajectories for s in tr.strokes])
         assert a.shape != g.shape or not np.allclose(a, g, atol=1e-3), f"{c}: same letters"
         ours = model_store.load_file(folder / model_store.snapshot_name(c))
         assert ours.snapshot.hash == adapted.model_hash  # the writer's snapshot drew them
         assert ours.model.writer_ == WRITER_ID and ours.model.writer_map_ is not None
-        real = [_height(s.strokes) for s in held_out if s.char == c]
-        if real:  # the writer's size: their other letters' height, against each model's
-            want = np.log(np.mean(real))
-            off = [
-                abs(np.log(np.mean([_height(t.strokes) for t in r.trajectories])) - want)
-                for r in (adapted, general)
-            ]
-            nearer.append(off)
-    off = np.array(nearer)
-    print("log height off (adapted, general) per char:", off.round(3).tolist())
-    assert off[:, 0].mean() < off[:, 1].mean(), off
-
-
-def _height(strokes) -> float:
-    """A letter's bounding-box height (mm)."""
-    y = np.concatenate([np.asarray(s.y, float) for s in strokes])
-    return float(np.ptp(y))
+        drawn["adapted"] += adapted.trajectories
+        drawn["general"] += plain.trajectories
+    # Style as `quill bench style` reads it: each letter's map (slant, shear, width) and log
+    # size against the general model; the writer's other letters set the target.
+    target = np.mean([_descriptor(models, p) for p in held_out], axis=0)
+    off = {}
+    for name, letters in drawn.items():
+        d = [_descriptor(models, q) for tr in letters if (q := _prepared_of(tr, WRITER))]
+        off[name] = float(np.linalg.norm(np.mean([x for x in d if x is not None], 0) - target))
+    print("style distance to the writer's other letters:", off)
+    assert off["adapted"] < 0.9 * off["general"], off
