@@ -102,11 +102,12 @@ def adapt(
     characters) and save the writer's models in --out."""
     import numpy as np
 
-    from quill import model_store
+    from quill import model_store, train_store
     from quill.adaptation import AdaptError, adapt_models
     from quill.datasets import NoDataError, load_paths
     from quill.preprocessing import prepare_all
     from quill.samples import DataFormatError
+    from quill.snapshot import SnapshotError
     from quill.training import DEFAULT_PARAMS
 
     src = model_dir(model)
@@ -135,8 +136,16 @@ def adapt(
     mine = [mine[i] for i in np.sort(rng.permutation(len(mine))[:max_letters])]
     letters, _ = prepare_all(mine)
     refuse_overwrite(*(out / model_store.snapshot_name(c) for c in loaded), force=force)
+    full = {}  # adaptation refits the population's letters: the full fit, not the snapshot
+    for c in loaded:
+        try:
+            full[c] = train_store.load(src, c).model
+        except SnapshotError as exc:
+            warn(f"  {c!r} stays general: {exc}")
+    if not full:
+        fail(f"--model {src}: no training store to adapt from (`quill train --out DIR` writes one)")
     try:
-        adapted, style = adapt_models({c: lm.model for c, lm in loaded.items()}, letters, writer)
+        adapted, style = adapt_models(full, letters, writer)
     except AdaptError as exc:
         fail(exc.message)
     for c, m in adapted.items():
