@@ -6,12 +6,11 @@ From a writer's few letters (any characters), every character model becomes that
   least-squares map from the population's letters to theirs, W_ls = sum x m^T (sum m m^T)^-1
   over the points of each letter x and m, the mean of its N_NEAREST nearest training letters
   of the same character and stroke count (the population's way of writing what they wrote),
-  shrunk toward I entry by entry with the evidence (empirical Bayes): W = I + n / (n +
-  MAP_PRIOR_LETTERS) (W_ls - I) for n letters, MAP_PRIOR_LETTERS the within-writer over the
-  between-writer variance of each entry of the per-letter maps (measured on real writers; the
-  slant entry is the most writer-specific, the x-row's scale and the y-row's shear the least);
-- their size: mm per normalized unit over the model's, a geometric mean shrunk the same way
-  with SIZE_PRIOR_LETTERS (size differs between writers far more than slant does);
+  moved from I as far as the writer's own letters, each left out in turn, support it:
+  W = I + s (W_ls - I), s in SHARES (a map from three letters may be noise, and then s = 0);
+- their size: mm per normalized unit over the model's, a geometric mean shrunk toward the
+  model's with SIZE_PRIOR_LETTERS (empirical Bayes: n / (n + SIZE_PRIOR_LETTERS) of the way
+  for n letters; size differs between writers far more than it varies within one writer);
 - every model's training letters are mapped by W (and normalized again, as preprocessing
   would), and its leaves refitted on the same partitions, so letters the writer never wrote
   take the writer's global style from the letters they did;
@@ -46,9 +45,9 @@ from quill.preprocessing import Prepared, stroke_points
 __all__ = [
     "MIN_LETTERS",
     "PRIOR_LETTERS",
-    "MAP_PRIOR_LETTERS",
     "SIZE_PRIOR_LETTERS",
     "N_NEAREST",
+    "SHARES",
     "AdaptError",
     "WriterStyle",
     "letter_map",
@@ -62,11 +61,11 @@ __all__ = [
 MIN_LETTERS = 3  # a writer's letters in all (any characters) adaptation needs
 PRIOR_LETTERS = 3.0  # letters' worth of evidence the population's leaf weights and P(S) keep
 N_NEAREST = 5  # population letters whose mean a writer's letter is compared with
-# Letters' worth of evidence the population keeps for each entry of the style map W and for
-# the size: within-writer / between-writer variance of per-letter maps and log sizes (each
-# letter against models of other writers), measured on UNIPEN donors (111 donors with >= 10
-# letters against models of the other half; `quill bench style` evaluates on UJI v1).
-MAP_PRIOR_LETTERS = np.array([[308.0, 27.5], [313.0, 41.0]])
+SHARES = (0.0, 0.25, 0.5, 1.0)  # how far the writer's map may move from I (chosen by them)
+# Letters' worth of evidence the population's size keeps: the within-writer over the
+# between-writer variance of log letter size (each letter against a model of other writers),
+# measured on UNIPEN donors (111 donors with >= 10 letters, against models of the other half
+# of the donors; 1.15 on UJI v1's 9 writers, which `quill bench style` evaluates on).
 SIZE_PRIOR_LETTERS = 0.21
 
 
@@ -94,13 +93,15 @@ def letter_points(v: np.ndarray) -> np.ndarray:
 
 def population_match(model: CharacterModel, p: Prepared) -> np.ndarray | None:
     """(100 S, 2) the mean of the N_NEAREST training letters nearest to p, or None when the
-    model has no letters of p's stroke count."""
+    model has no letters of p's stroke count. A training letter is never its own match (a
+    letter of the training set is compared with the others, as a new writer's letter is)."""
     est = model.models_.get(p.n_strokes)
     if est is None or not hasattr(est, "X_"):
         return None
     X = est.X_
     d = np.linalg.norm(X - p.strokes.reshape(-1), axis=1)
-    near = np.argsort(d)[:N_NEAREST]
+    d[d < 1e-9] = np.inf  # p itself
+    near = np.argsort(d)[: min(N_NEAREST, max(int(np.isfinite(d).sum()), 1))]
     return letter_points(X[near].mean(axis=0))
 
 
@@ -113,10 +114,12 @@ def letter_map(m: np.ndarray, x: np.ndarray) -> np.ndarray:
 def fit_style(
     models: Mapping[str, CharacterModel], letters: Sequence[Prepared], writer: str = ""
 ) -> WriterStyle:
-    """The writer's global style from their letters (module docstring): W_ls shrunk toward I
-    entry by entry with MAP_PRIOR_LETTERS, the size toward the population's with
-    SIZE_PRIOR_LETTERS. Letters of unmodelled characters or stroke counts are left out."""
-    xm, mm, sizes = np.zeros((2, 2)), np.zeros((2, 2)), []
+    """The writer's global style from their letters (module docstring). How far W moves from
+    I is chosen among SHARES by the writer's own letters, each left out in turn: letter i
+    scored by its model mapped with the W of the others (a W from few letters can be noise,
+    and then I wins); the size is shrunk toward the population's with SIZE_PRIOR_LETTERS.
+    Letters of unmodelled characters or stroke counts are left out."""
+    used, xms, mms, sizes = [], [], [], []
     for p in letters:
         model = models.get(p.char)
         m = None if model is None else population_match(model, p)
@@ -124,16 +127,28 @@ def fit_style(
             continue
         x = letter_points(p.strokes.reshape(-1))
         m, x = m - m.mean(0), x - x.mean(0)
-        xm += x.T @ m
-        mm += m.T @ m
+        used.append(p)
+        xms.append(x.T @ m)
+        mms.append(m.T @ m)
         sizes.append(np.log(p.norm.scale / model.scale_mm_))
-    n = len(sizes)
+    n = len(used)
     if n == 0:
         return WriterStyle(writer, np.eye(2), 1.0, 0)
+    xm, mm = np.sum(xms, axis=0), np.sum(mms, axis=0)
     W = xm @ np.linalg.inv(mm + 1e-9 * np.eye(2))
-    W = np.eye(2) + n / (n + MAP_PRIOR_LETTERS) * (W - np.eye(2))
     size = float(np.exp(n / (n + SIZE_PRIOR_LETTERS) * np.mean(sizes)))
-    return WriterStyle(writer, W, size, n)
+    if n < 2:
+        share = n / (n + PRIOR_LETTERS)
+        return WriterStyle(writer, np.eye(2) + share * (W - np.eye(2)), size, n)
+    gain = np.zeros(len(SHARES))
+    for i, p in enumerate(used):
+        W_i = (xm - xms[i]) @ np.linalg.inv(mm - mms[i] + 1e-9 * np.eye(2))
+        est = models[p.char].models_[p.n_strokes]
+        for c, s in enumerate(SHARES):
+            mapped = _refit(est, np.eye(2) + s * (W_i - np.eye(2)), p.n_strokes)
+            gain[c] += mapped.score_samples(p.strokes.reshape(1, -1))[0]
+    best = SHARES[int(np.argmax(gain))]
+    return WriterStyle(writer, np.eye(2) + best * (W - np.eye(2)), size, n)
 
 
 def _refit(est: EnsembleIOC, W: np.ndarray, S: int) -> EnsembleIOC:

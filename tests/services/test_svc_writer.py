@@ -78,6 +78,11 @@ def test_a_writers_letters_adapt_the_models_the_synthesizer_serves_for_them(
         interval=0.2,
     ), "the synthesizer never served the writer's models"
     folder = general_dir / "writers" / WRITER_ID
+    assert {m.version for m in client.models().values()} == {1}  # the general ones: untouched
+    assert len(list((folder / "demonstrations").glob("char-*/*.json"))) == 3  # theirs only
+    assert not (general_dir / "demonstrations").exists() or not any(
+        (general_dir / "demonstrations").rglob("*.json")
+    )
 
     held_out, _ = prepare_all([s for s in mine if not any(s is t for t in sent)])
     drawn: dict[str, list] = {"adapted": [], "general": []}

@@ -13,7 +13,10 @@
   and size relative to the general model) trained on real letters only, that writer's other
   letters against every other writer's, reads letters synthesized by the adapted and by the
   general models for the writer's other characters; the gain is the share it calls the
-  writer's among adapted letters minus that among general ones.
+  writer's among adapted letters minus that among general ones. Every letter's style is read
+  against the general model's letters other than itself (quill.adaptation.population_match):
+  the other writers' letters are in its training set, and matched with themselves they looked
+  plainer than any letter from outside it, so "not a training letter" passed for the writer.
 The general models here are position-space (no kinematics) so that a fold trains in seconds.
 """
 
