@@ -68,6 +68,9 @@ def test_a_writers_letters_stay_in_their_own_store(tmp_path):
     got = WriterLetters(tmp_path / "writers").samples("w1")  # from disk
     assert {s.writer for s in got} == {"w1"} and sorted(s.char for s in got) == ["a", "a", "b"]
     assert MAX_LETTERS >= 10
+    assert store.stale("w1")  # letters, no models yet: adapt them
+    (tmp_path / "writers" / "w1" / "char-0061.snap").write_bytes(b"")  # models saved after
+    assert not store.stale("w1")
 
 
 @pytest.fixture

@@ -615,8 +615,8 @@ class Learner:
             lm = self.models.get(char)
             if lm is not None and set(self.store.ids(char)) - self.state.demos_in(char, lm):
                 self.retrainer.request(char)
-        for writer in self.writers.writers():  # letters stored but never adapted to
-            if self.writers.count(writer) and not self.writers.snapshot_paths(writer):
+        for writer in self.writers.writers():  # letters stored since their models were made
+            if self.writers.stale(writer):
                 self.adapter.request(writer)
         self.ready.set()
         if on_ready is not None:

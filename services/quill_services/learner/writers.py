@@ -103,3 +103,10 @@ class WriterLetters:
 
     def snapshot_paths(self, writer: str) -> list[Path]:
         return snapshot_paths(self.folder(writer))
+
+    def stale(self, writer: str) -> bool:
+        """Whether a letter of `writer` was stored after their models were last saved (or
+        they have letters and no models): their adaptation must run (again)."""
+        letters = [p.stat().st_mtime for p in self.store(writer).root.glob("char-*/*.json")]
+        models = [p.stat().st_mtime for p in self.snapshot_paths(writer)]
+        return bool(letters) and (not models or max(letters) > min(models))
