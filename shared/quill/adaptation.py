@@ -3,12 +3,14 @@
 From a writer's few letters (any characters), every character model becomes that writer's:
 
 - the writer's style map W (2 x 2, in the normalized letter frame: slant, shear, width) is the
-  least-squares map from the population's letters to theirs, W = sum x m^T (sum m m^T)^-1
+  least-squares map from the population's letters to theirs, W_ls = sum x m^T (sum m m^T)^-1
   over the points of each letter x and m, the mean of its N_NEAREST nearest training letters
   of the same character and stroke count (the population's way of writing what they wrote),
   moved from I as far as the writer's own letters, each left out in turn, support it:
   W = I + s (W_ls - I), s in SHARES (a map from three letters may be noise, and then s = 0);
-- their size: mm per normalized unit over the model's, a geometric mean shrunk the same way;
+- their size: mm per normalized unit over the model's, a geometric mean shrunk toward the
+  model's with SIZE_PRIOR_LETTERS (empirical Bayes: n / (n + SIZE_PRIOR_LETTERS) of the way
+  for n letters; size differs between writers far more than it varies within one writer);
 - every model's training letters are mapped by W (and normalized again, as preprocessing
   would), and its leaves refitted on the same partitions, so letters the writer never wrote
   take the writer's global style from the letters they did;
@@ -43,6 +45,7 @@ from quill.preprocessing import Prepared, stroke_points
 __all__ = [
     "MIN_LETTERS",
     "PRIOR_LETTERS",
+    "SIZE_PRIOR_LETTERS",
     "N_NEAREST",
     "SHARES",
     "AdaptError",
@@ -56,9 +59,14 @@ __all__ = [
 ]
 
 MIN_LETTERS = 3  # a writer's letters in all (any characters) adaptation needs
-PRIOR_LETTERS = 3.0  # letters' worth of evidence the population keeps
+PRIOR_LETTERS = 3.0  # letters' worth of evidence the population's leaf weights and P(S) keep
 N_NEAREST = 5  # population letters whose mean a writer's letter is compared with
 SHARES = (0.0, 0.25, 0.5, 1.0)  # how far the writer's map may move from I (chosen by them)
+# Letters' worth of evidence the population's size keeps: the within-writer over the
+# between-writer variance of log letter size (each letter against a model of other writers),
+# measured on UNIPEN donors (111 donors with >= 10 letters, against models of the other half
+# of the donors; 1.15 on UJI v1's 9 writers, which `quill bench style` evaluates on).
+SIZE_PRIOR_LETTERS = 0.21
 
 
 class AdaptError(QuillError, ValueError):
@@ -85,13 +93,15 @@ def letter_points(v: np.ndarray) -> np.ndarray:
 
 def population_match(model: CharacterModel, p: Prepared) -> np.ndarray | None:
     """(100 S, 2) the mean of the N_NEAREST training letters nearest to p, or None when the
-    model has no letters of p's stroke count."""
+    model has no letters of p's stroke count. A training letter is never its own match (a
+    letter of the training set is compared with the others, as a new writer's letter is)."""
     est = model.models_.get(p.n_strokes)
     if est is None or not hasattr(est, "X_"):
         return None
     X = est.X_
     d = np.linalg.norm(X - p.strokes.reshape(-1), axis=1)
-    near = np.argsort(d)[:N_NEAREST]
+    d[d < 1e-9] = np.inf  # p itself
+    near = np.argsort(d)[: min(N_NEAREST, max(int(np.isfinite(d).sum()), 1))]
     return letter_points(X[near].mean(axis=0))
 
 
@@ -107,8 +117,8 @@ def fit_style(
     """The writer's global style from their letters (module docstring). How far W moves from
     I is chosen among SHARES by the writer's own letters, each left out in turn: letter i
     scored by its model mapped with the W of the others (a W from few letters can be noise,
-    and then I wins); the size is shrunk toward the population's with PRIOR_LETTERS. Letters
-    of unmodelled characters or stroke counts are left out."""
+    and then I wins); the size is shrunk toward the population's with SIZE_PRIOR_LETTERS.
+    Letters of unmodelled characters or stroke counts are left out."""
     used, xms, mms, sizes = [], [], [], []
     for p in letters:
         model = models.get(p.char)
@@ -126,9 +136,9 @@ def fit_style(
         return WriterStyle(writer, np.eye(2), 1.0, 0)
     xm, mm = np.sum(xms, axis=0), np.sum(mms, axis=0)
     W = xm @ np.linalg.inv(mm + 1e-9 * np.eye(2))
-    share = n / (n + PRIOR_LETTERS)
-    size = float(np.exp(share * np.mean(sizes)))
+    size = float(np.exp(n / (n + SIZE_PRIOR_LETTERS) * np.mean(sizes)))
     if n < 2:
+        share = n / (n + PRIOR_LETTERS)
         return WriterStyle(writer, np.eye(2) + share * (W - np.eye(2)), size, n)
     gain = np.zeros(len(SHARES))
     for i, p in enumerate(used):
