@@ -154,3 +154,30 @@ def test_a_letter_deformity_changes_only_that_letter(models, word_layout):
     with pytest.raises(WordError, match="no model of 'c'") as err:
         synthesize_word(models, word_layout, "cab", 1)
     assert err.value.code == "unknown_char"
+
+
+def test_the_letter_bank_draws_what_synthesis_draws(models):
+    from quill import letter_bank
+    from quill.synthesis import draw, draw_anchor_centres
+
+    m = models["a"]
+    S = int(m.stroke_counts_[0])
+    rng = np.random.default_rng(3)
+    # noise 0: every bank letter is the centre of the anchor it drew, durations near its mean
+    centres = draw_anchor_centres(m, S)
+    for _ in range(20):
+        pts, covs, T = letter_bank.draw_letters([m], rng, [True], 0.0)[0]
+        v = np.concatenate([p.T.reshape(-1) for p in pts])
+        assert np.abs(centres - v).max(1).min() < 1e-5
+        assert covs.shape == (S, 100, 2, 2) and np.all(covs[:, :, 0, 0] > 0)
+    # default noise: the same distribution as quill.synthesis.draw without a style map
+    bank = np.array([letter_bank.draw_letters([m], rng, [True], 0.4)[0][0] for _ in range(600)])
+    ours = np.array([np.stack(d.strokes) for d in draw(m, 600, 5, style_noise=0.0)])
+    sd = ours.std(0).mean()
+    assert np.abs(bank.mean(0) - ours.mean(0)).mean() < 0.15 * sd
+    assert bank.std(0).mean() == pytest.approx(sd, rel=0.1)
+    # a letter left out (deformed, drawn alone by the caller) leaves the others' draws alone
+    both = letter_bank.draw_letters([m, m], np.random.default_rng(8), [True, True], 0.4)
+    one = letter_bank.draw_letters([m, m], np.random.default_rng(8), [False, True], 0.4)
+    assert one[0] is None
+    np.testing.assert_allclose(both[1][0], one[1][0])

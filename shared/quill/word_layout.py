@@ -46,7 +46,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError
 from scipy.optimize import lsq_linear
 
 from quill.blas import one_blas_thread
@@ -125,6 +125,25 @@ class WordLayout(BaseModel):
     speed_xh_per_s: float = Field(gt=0.0, le=1000.0)
     x_height_mm: float = Field(gt=0.0, le=100.0)  # median over the words, as recorded
     n_words: int = Field(ge=1)
+    # per letter (top, bottom, joins_after), memoized for word synthesis's hot path; valid
+    # while `letters`, `classes` and `join` are the objects it was built from (model_copy)
+    _memo: tuple | None = PrivateAttr(default=None)
+
+    def placement(self, char: str) -> tuple[float, float, bool]:
+        """(top, bottom, joins_after(char)) of a letter, computed once per layout."""
+        memo = self._memo
+        if (
+            memo is None
+            or memo[0] is not self.letters
+            or memo[1] is not self.classes
+            or (memo[2] is not self.join)
+        ):
+            memo = self._memo = (self.letters, self.classes, self.join, {})
+        got = memo[3].get(char)
+        if got is None:
+            b = self.box(char)
+            got = memo[3][char] = (float(b.top), float(b.bottom), self.joins_after(char))
+        return got
 
     def box(self, char: str) -> LetterBox:
         """The letter's box: measured, else its class's median."""

@@ -1,7 +1,9 @@
 """Word synthesis: letters of one writer laid on a common baseline, optionally joined.
 
-Each letter is drawn by its own character model (quill.synthesis.draw, its named deformities
-applied to that letter only) and then given the word's one style: a single style map
+Each letter is drawn by its own character model: the word's natural letters together in one
+batch (quill.letter_bank, the same draw as quill.synthesis.draw), a deformed letter alone by
+quill.synthesis.draw (its named deformities applied to that letter only; the others' draws do
+not change). Every letter is then given the word's one style: a single style map
 A = I + E, E ~ N(0, style_noise^2) per entry, drawn once per word and applied to every
 letter (points p -> A p, covariances C -> A C A^T), as one writer slants and stretches all
 their letters alike; the same neatness (`noise`) and x-height for all of them. The layout
@@ -36,13 +38,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from quill import letter_bank
 from quill import lognormal as lgn
 from quill.character_model import CharacterModel
 from quill.deformities import Deformity, LetterDeformity, normalize
 from quill.errors import QuillError
 from quill.messages.trajectory import Trajectory
 from quill.placement import PEN_UP_GAP_S
-from quill.synthesis import STYLE_NOISE, draw
+from quill.synthesis import NOISE, STYLE_NOISE, draw
 from quill.word_layout import WordLayout
 
 __all__ = [
@@ -159,80 +162,97 @@ def synthesize_word(
     seeds = rng.integers(0, 2**63 - 1, size=n)
     xh = DEFAULT_X_HEIGHT_MM if x_height_mm is None else float(x_height_mm)
     jitter = rng.standard_normal((n, 2)) * _JITTER_SHARE
-    AA = np.kron(A, A)  # vec(A C A^T) = (A (x) A) vec(C)
+    letter_models = [models[c] for c in word]
+    drawn = letter_bank.draw_letters(  # undeformed letters: one batched draw
+        letter_models, rng, [not s for s in specs], NOISE if noise is None else noise
+    )
+    pts_l, cov_l, dur_l = [], [], []
+    for i in range(n):
+        d = drawn[i]
+        if d is None:  # deformed (or no kinematic anchors): the letter's own draw
+            one = draw(letter_models[i], 1, int(seeds[i]), specs[i], noise, style_noise=0.0)[0]
+            d = (np.stack(one.strokes), np.stack(one.covs), np.asarray(one.durations, float))
+        pts_l.append(d[0])
+        cov_l.append(d[1])
+        dur_l.append(d[2])
+    counts = np.array([len(p) for p in pts_l])
+    first = np.cumsum(counts) - counts  # each letter's first stroke
+    of = np.repeat(np.arange(n), counts)  # each stroke's letter
+    pts = np.concatenate(pts_l) @ A.T  # (N, 100, 2)
+    AA = (A[:, None, :, None] * A[None, :, None, :]).reshape(4, 4)  # A (x) A
+    covs = (np.concatenate(cov_l).reshape(len(pts), -1, 4) @ AA.T).reshape(len(pts), -1, 2, 2)
+    T = np.concatenate(dur_l) / speed
 
-    placed: list[list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = []  # per letter: pts, cov, T
-    cursor = 0.0
-    for i, c in enumerate(word):
-        d = draw(models[c], 1, int(seeds[i]), specs[i], noise, style_noise=0.0)[0]
-        pts = [p @ A.T for p in d.strokes]
-        covs = [(C.reshape(-1, 4) @ AA.T).reshape(-1, 2, 2) for C in d.covs]
-        allp = np.concatenate(pts)
-        lo, hi = allp.min(0), allp.max(0)
-        box = layout.box(c)
-        height = (box.top - box.bottom) * np.exp(jitter[i, 0] * layout.x_height_sd)
-        body = pts[0] if c in DOTTED else allp  # i, j: sized by the stem, the dot above it
-        own_h = float(np.ptp(body[:, 1]))
-        k = height * xh * _size_factor(specs[i]) / max(own_h, 1e-9)
-        lo = np.array([lo[0], body[:, 1].min()])
-        bottom = (box.bottom + jitter[i, 1] * layout.baseline_sd) * xh
-        shift = np.array([cursor, bottom]) - lo * k
-        T = np.asarray(d.durations, float) / speed
-        placed.append(
-            [
-                (p * k + shift, C * k * k, T[j])
-                for j, (p, C) in enumerate(zip(pts, covs, strict=True))
-            ]
-        )
-        cursor += float(hi[0] - lo[0]) * k + layout.gap * xh
+    # the layout, for all letters at once (module docstring)
+    place = np.array([layout.placement(c)[:2] for c in word])  # (n, 2) top, bottom
+    s_lo, s_hi = pts.min(1), pts.max(1)  # (N, 2) per stroke
+    lo = np.minimum.reduceat(s_lo, first, axis=0)
+    hi = np.maximum.reduceat(s_hi, first, axis=0)
+    dotted = np.array([c in DOTTED for c in word])  # i, j: sized by the stem, the dot above
+    body_lo = np.where(dotted, s_lo[first, 1], lo[:, 1])
+    body_hi = np.where(dotted, s_hi[first, 1], hi[:, 1])
+    size = np.array([_size_factor(s) for s in specs]) if any(specs) else 1.0
+    height = (place[:, 0] - place[:, 1]) * np.exp(jitter[:, 0] * layout.x_height_sd)
+    k = height * xh * size / np.maximum(body_hi - body_lo, 1e-9)
+    bottom = (place[:, 1] + jitter[:, 1] * layout.baseline_sd) * xh
+    advance = (hi[:, 0] - lo[:, 0]) * k + layout.gap * xh
+    cursor = np.cumsum(advance) - advance
+    shift = np.column_stack([cursor - lo[:, 0] * k, bottom - body_lo * k])
+    pts = pts * k[of, None, None] + shift[of, None, :]
+    covs = covs * (k * k)[of, None, None, None]
 
-    joined = [join and layout.joins_after(word[i]) and word[i + 1].islower() for i in range(n - 1)]
-    return _assemble(word, placed, joined, layout, xh, speed)
+    joined = [join and layout.placement(word[i])[2] and word[i + 1].islower() for i in range(n - 1)]
+    return _assemble(word, pts, covs, T, first, joined, layout, xh, speed)
 
 
-def _assemble(word, placed, joined, layout: WordLayout, xh: float, speed: float) -> WordResult:
+def _assemble(word, pts, covs, T, first, joined, layout: WordLayout, xh, speed) -> WordResult:
     """Time-stamp the strokes through the word, merge joins, shift to the box's lower left."""
-    every = np.concatenate([p for letter in placed for p, _, _ in letter])
-    origin = every.min(0)
-    strokes: list[list] = []  # [t, pts, covs] of the word's pen-down strokes
-    letters: list[list] = []
-    t0 = 0.0
-    for i, letter in enumerate(placed):
-        own = []
-        for j, (p, C, T) in enumerate(letter):
-            t = t0 + T * np.linspace(0.0, 1.0, len(p))
-            own.append((t, p - origin, C))
-            if j == 0 and i > 0 and joined[i - 1]:
-                prev_t, prev_p, prev_C = strokes[-1]
-                conn_t, conn_p, conn_C = _join(
-                    prev_t[-1], prev_p[-1], p[0] - origin, prev_C[-1], C[0], layout, xh, speed
-                )
-                shift = conn_t[-1] - t[0]
-                t = t + shift
-                own[-1] = (t, p - origin, C)
-                strokes[-1] = [
-                    np.concatenate([prev_t, conn_t[1:-1], t]),
-                    np.concatenate([prev_p, conn_p[1:-1], p - origin]),
-                    np.concatenate([prev_C, conn_C[1:-1], C]),
-                ]
-            else:
-                strokes.append([t, p - origin, C])
-            t0 = t[-1] + PEN_UP_GAP_S / speed
-        letters.append(own)
-        t0 = t0 - PEN_UP_GAP_S / speed + layout.pen_up_s / speed
-    word_traj = Trajectory.from_points(word, [_row(t, p, C) for t, p, C in strokes])
+    origin = pts.reshape(-1, 2).min(0)
+    pts = pts - origin
+    N, n_pts = pts.shape[:2]
+    last = np.append(first[1:], N) - 1  # each letter's last stroke
+    gap = np.full(N, PEN_UP_GAP_S / speed)  # pen up after each stroke
+    gap[last] = layout.pen_up_s / speed
+    joins = [i for i, j in enumerate(joined) if j]
+    conns = {}
+    for i in joins:  # the connector takes the pen-up's place
+        a, b = last[i], first[i + 1]
+        conns[i] = _join(pts[a, -1], pts[b, 0], covs[a, -1], covs[b, 0], layout, xh, speed)
+        gap[a] = conns[i][0][-1]
+    step = T + gap
+    t0 = np.cumsum(step) - step
+    t = t0[:, None] + T[:, None] * np.linspace(0.0, 1.0, n_pts)[None]
+    cov3 = np.stack([covs[..., 0, 0], covs[..., 0, 1], covs[..., 1, 1]], axis=-1)
+    rows = [(t[s], pts[s, :, 0], pts[s, :, 1], cov3[s]) for s in range(N)]
+    for i in reversed(joins):  # a's last stroke, the connector and b's first: one stroke
+        a = last[i]
+        ct, cp, cc = conns[i]
+        ct = ct + t[a, -1]
+        c3 = np.stack([cc[:, 0, 0], cc[:, 0, 1], cc[:, 1, 1]], axis=-1)
+        ra, rb = rows[a], rows[a + 1]
+        rows[a : a + 2] = [
+            (
+                np.concatenate([ra[0], ct[1:-1], rb[0]]),
+                np.concatenate([ra[1], cp[1:-1, 0], rb[1]]),
+                np.concatenate([ra[2], cp[1:-1, 1], rb[2]]),
+                np.concatenate([ra[3], c3[1:-1], rb[3]]),
+            )
+        ]
+    word_traj = Trajectory.from_points(word, rows)
+    letters = [
+        [(t[s], pts[s], covs[s]) for s in range(f, e + 1)] for f, e in zip(first, last, strict=True)
+    ]
     return WordResult(word_traj, list(joined), float(-origin[1]), xh, letters)
 
 
-def _join(t_end, p0, p1, C0, C1, layout: WordLayout, xh: float, speed: float):
-    """Times, points and covariances of the connecting stroke from p0 (at t_end) to p1."""
+def _join(p0, p1, C0, C1, layout: WordLayout, xh: float, speed: float):
+    """Times from 0, points and covariances of the connecting stroke from p0 to p1."""
     dist = float(np.hypot(*(p1 - p0)))
     duration = max(dist / (layout.speed_xh_per_s * xh) / speed, 0.02)
     pts = _connector(p0, p1, duration)
     w = np.linspace(0.0, 1.0, JOIN_POINTS)[:, None, None]
     covs = (1 - w) * C0[None] + w * C1[None]
-    t = t_end + np.linspace(0.0, duration, JOIN_POINTS)
-    return t, pts, covs
+    return np.linspace(0.0, duration, JOIN_POINTS), pts, covs
 
 
 def _row(t: np.ndarray, p: np.ndarray, C: np.ndarray):
