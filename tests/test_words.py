@@ -181,3 +181,26 @@ def test_the_letter_bank_draws_what_synthesis_draws(models):
     one = letter_bank.draw_letters([m, m], np.random.default_rng(8), [False, True], 0.4)
     assert one[0] is None
     np.testing.assert_allclose(both[1][0], one[1][0])
+
+
+def test_a_capital_stands_on_the_baseline_above_the_x_height(models, word_layout):
+    L = word_layout
+    cap = L.box("C")
+    assert cap.bottom == 0.0 and cap.top == L.classes["ascender"].top > 1.2
+    assert L.box("7") == cap  # digits are laid out like capitals
+    # 'a' drawn as a capital and as itself: the same model, two boxes (the layout's only)
+    as_cap = {"A": models["a"], "a": models["a"], "b": models["b"]}
+    heights, bottoms, tops = [], [], []
+    for seed in range(12):
+        res = synthesize_word(as_cap, L, "Aab", seed, x_height_mm=10.0)
+        boxes = _boxes(res)
+        heights.append((boxes[:, 3] - boxes[:, 2]) / 10.0)  # in x-heights
+        bottoms.append((boxes[:, 2] - res.baseline_mm) / 10.0)
+        tops.append((boxes[:, 3] - res.baseline_mm) / 10.0)
+        assert boxes[1, 0] > boxes[0, 1]  # the capital is followed, not overlapped
+    heights, bottoms, tops = np.array(heights), np.array(bottoms), np.array(tops)
+    assert np.median(heights[:, 0]) == pytest.approx(cap.top, rel=0.1)  # capital height
+    assert np.median(heights[:, 1]) == pytest.approx(1.0, rel=0.1)  # the x-height
+    assert np.abs(np.median(bottoms[:, :2], axis=0)).max() < 0.1  # both on the baseline
+    assert np.abs(bottoms[:, 0]).max() < 4 * L.baseline_sd
+    assert np.mean(tops[:, 0] > tops[:, 1] + 0.2) > 0.9  # the capital reaches above the x-line

@@ -7,13 +7,17 @@ recognizer), built lazily, so a group only pays for what it uses.
 Words (section 1):
 - `word_synth_ms`: one 5-letter word ("chair"), single, synthesize_word to the word's
   Trajectory (best of 3 runs of N seeds); the in-run baseline is five single letters drawn and
-  placed one by one (synthesize(model, 1)), the same models.
-- `word_legibility_ratio`: the legibility guard's recognizer (quill.guard.fit_reader, UNIPEN
-  letters, its held-out writers measure it) reads each letter of synthesized words, cut at the
-  known boundaries (WordResult.letters), and the same number of each letter synthesized
-  alone; the figure is the case-folded accuracy of the word letters over that of the lone
-  letters. Models: one per letter of WORDS, trained on UNIPEN letters of their most common
-  stroke count (kinematic, N_TREES trees) and guarded like `quill train` does.
+  placed one by one (synthesize(model, 1)), the same models (`single_letter_ms`: one of them).
+- `word_legibility_ratio`: a recognizer that never learned from the models' writers -- the
+  other corpus, as `quill eval --recognizer-data` does (quill.evaluation.folds.
+  recognizer_training: UJI v1 letters for models of UNIPEN, UNIPEN's for models of UJI;
+  quill.evaluation.legibility.fit_recognizer) -- reads each letter of synthesized words, cut
+  at the known boundaries (WordResult.letters), and the same number of each letter
+  synthesized alone; the figure is the case-folded accuracy of the word letters over that of
+  the lone letters (`same_corpus_ratio`: the same with the guard's recognizer, which learned
+  from the models' corpus, for comparison). Models: one per letter of WORDS, trained on
+  UNIPEN letters of their most common stroke count (kinematic, N_TREES trees) and guarded
+  like `quill train` does.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from quill.benchmark import BenchOptions, best_time, load_by_source, row
 from quill.character_model import CharacterModel
 from quill.ensemble import EnsembleIOC
 from quill.evaluation import legibility
+from quill.evaluation.folds import recognizer_training
 from quill.evaluation.generation import trajectory_sample
 from quill.guard import Reader, fit_reader, guard_models
 from quill.preprocessing import Prepared, prepare_all
@@ -90,6 +95,20 @@ class WordsContext:
         return reader
 
     @cached_property
+    def honest_recognizer(self) -> tuple[legibility.Recognizer, str]:
+        """A recognizer of the other corpus than the models' (module docstring), and a note."""
+        own = "unipen" if self.data.get("unipen") else "uji-v1"
+        other = [s for src, items in self.data.items() if src != own for s in items]
+        if not other:
+            raise RuntimeError(
+                f"word legibility needs letters of a corpus other than {own} for its recognizer "
+                "(give --data with both UNIPEN and UJI v1)"
+            )
+        self.log("fitting the recognizer of the other corpus ...")
+        items, note = recognizer_training(other, [], 300 if self.args.quick else 600)
+        return legibility.fit_recognizer(items), note
+
+    @cached_property
     def models(self) -> dict[str, CharacterModel]:
         chars = sorted(set("".join(WORDS)))
         n = 30 if self.args.quick else 80
@@ -136,11 +155,13 @@ def word_synthesis(args: BenchOptions, ctx: WordsContext) -> Iterator[dict]:
         word=TIMED_WORD,
         target_ms=2.0,
         five_letters_alone_ms=round(t_letters / n * 1e3, 4),
+        single_letter_ms=round(t_letters / n / len(TIMED_WORD) * 1e3, 4),
         joined_ms=round(joined / n * 1e3, 4),
     )
 
     seeds = range(10 if args.quick else 40)
-    recognizer = ctx.reader.recognizer
+    honest, note = ctx.honest_recognizer
+    readers = {"honest": honest, "same_corpus": ctx.reader.recognizer}
     out = {}
     for join in (False, True):
         in_words, alone, k = [], [], 0
@@ -152,10 +173,13 @@ def word_synthesis(args: BenchOptions, ctx: WordsContext) -> Iterator[dict]:
                     lone = synthesize(models[letter.char], 1, 1000 * s + 7 + i)[0]
                     alone.append(trajectory_sample(lone, letter.char, str(k)))
                     k += 1
-        a_words = legibility.read(recognizer, prepare_all(in_words)[0]).accuracy(True)
-        a_alone = legibility.read(recognizer, prepare_all(alone)[0]).accuracy(True)
-        out[join] = (a_words, a_alone, k)
-    (a_w, a_a, k), (j_w, j_a, _) = out[False], out[True]
+        p_words, p_alone = prepare_all(in_words)[0], prepare_all(alone)[0]
+        for name, rec in readers.items():
+            a_words = legibility.read(rec, p_words).accuracy(True)
+            a_alone = legibility.read(rec, p_alone).accuracy(True)
+            out[name, join] = (a_words, a_alone, k)
+    (a_w, a_a, k), (j_w, j_a, _) = out["honest", False], out["honest", True]
+    s_w, s_a, _ = out["same_corpus", False]
     yield row(
         "word_legibility_ratio",
         a_w / a_a,
@@ -167,7 +191,10 @@ def word_synthesis(args: BenchOptions, ctx: WordsContext) -> Iterator[dict]:
         read_alone=round(a_a, 4),
         joined_ratio=round(j_w / j_a, 4),
         joined_read_in_words=round(j_w, 4),
-        reader_accuracy=round(ctx.reader.accuracy, 4),
+        recognizer=note,
+        same_corpus_ratio=round(s_w / s_a, 4),
+        same_corpus_read_in_words=round(s_w, 4),
+        same_corpus_read_alone=round(s_a, 4),
     )
 
 
