@@ -65,3 +65,32 @@ def test_residual_arrays_round_trip_and_stay_bounded(model_B):
         if kin.factor.shape[2] > 1:
             with pytest.raises(ValueError, match="residual"):
                 StrokeKinematics.from_arrays(bad)
+
+
+def test_a_refit_with_one_more_letter_reuses_the_cached_extractions_and_equals_a_fresh_fit(
+    uji_v1,
+):
+    """The learner's retrain path: fitting again after one more letter finds most anchors'
+    extractions in this process's memo (quill.kinematic_model.EXTRACTIONS), and the
+    kinematics are bit for bit those of a fit with an empty memo (same algorithm, same data)."""
+    from quill.kinematic_model import EXTRACTIONS
+
+    items, _ = prepare_all([s for s in uji_v1.samples if s.char == "a"])
+
+    def fit(letters):
+        return CharacterModel(EnsembleIOC(n_estimators=2), kinematics=True).fit(letters)
+
+    EXTRACTIONS.clear()
+    fit(items[:-1])
+    first = EXTRACTIONS.misses
+    assert EXTRACTIONS.hits == 0 and first > 5
+    cached = fit(items)
+    assert EXTRACTIONS.hits >= 3  # the unchanged anchors' extractions (the costly solves)
+    assert EXTRACTIONS.misses - first < first
+    EXTRACTIONS.clear()
+    uncached = fit(items)
+    assert EXTRACTIONS.hits == 0
+    assert cached.kinematics_.keys() == uncached.kinematics_.keys()
+    for key, kin in cached.kinematics_.items():
+        for name, arr in kin.arrays().items():
+            np.testing.assert_array_equal(arr, uncached.kinematics_[key].arrays()[name], name)

@@ -26,6 +26,8 @@ g makes speed profiles jerkier than human ones. R_k keeps RESIDUAL_RANK leading 
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 from functools import cached_property
 from typing import TYPE_CHECKING
@@ -49,6 +51,8 @@ __all__ = [
     "push_forward",
     "timing_scale",
     "residual_factor",
+    "ExtractionCache",
+    "EXTRACTIONS",
     "leaf_fits",
     "LeafKinematics",
     "fit_leaf",
@@ -193,15 +197,74 @@ def residual_factor(
     return U[:, :q] * s[:q], Vt[:q]
 
 
-def leaf_fits(means: np.ndarray) -> list[Fit]:
+class ExtractionCache:
+    """Memo of the two pure steps of `leaf_fits`: `extract(xy)` keyed by the stroke's bytes,
+    `refit(xy, init)` by the stroke's and the initial fit's parameters. A retrain after one
+    more demonstration finds most anchors (their centres, bit for bit) and most warm starts
+    unchanged; their fits come from here, exactly what the solver would return again (both
+    steps are deterministic functions of these inputs). Least recently used entries go first
+    beyond `max_entries`; thread-safe. `hits` and `misses` count look-ups."""
+
+    def __init__(self, max_entries: int = 4096) -> None:
+        self.max_entries = max_entries
+        self.hits = 0
+        self.misses = 0
+        self._entries: OrderedDict[tuple, Fit] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._entries.clear()
+            self.hits = self.misses = 0
+
+    def _get(self, key: tuple, compute) -> Fit:
+        with self._lock:
+            got = self._entries.get(key)
+            if got is not None:
+                self._entries.move_to_end(key)
+                self.hits += 1
+                return got
+            self.misses += 1
+        fit = compute()
+        for a in (fit.params, fit.start):
+            a.flags.writeable = False  # shared between callers: nobody may change it
+        with self._lock:
+            self._entries[key] = fit
+            while len(self._entries) > self.max_entries:
+                self._entries.popitem(last=False)
+        return fit
+
+    def extract(self, xy: np.ndarray) -> Fit:
+        from quill.extraction import extract
+
+        key = np.ascontiguousarray(xy, dtype=float)
+        return self._get(("extract", key.shape, key.tobytes()), lambda: extract(xy))
+
+    def refit(self, xy: np.ndarray, init: Fit) -> Fit:
+        from quill.extraction import refit
+
+        c = np.ascontiguousarray(xy, dtype=float)
+        p = np.ascontiguousarray(init.params, dtype=float)
+        s = np.ascontiguousarray(init.start, dtype=float)
+        key = ("refit", c.shape, c.tobytes(), p.shape, p.tobytes(), s.tobytes())
+        return self._get(key, lambda: refit(xy, init))
+
+
+EXTRACTIONS = ExtractionCache()  # this process's memo (the learner's retrains share it)
+
+
+def leaf_fits(means: np.ndarray, cache: ExtractionCache | None = None) -> list[Fit]:
     """Lognormal fits of every leaf mean (L, 200): warm-started from the nearest fitted leaf.
 
     Leaves of different trees share most members, so their means are close: a refit from a
     neighbour's parameters (one bounded solve) replaces the full extraction when it reaches
-    WARM_ACCEPT_DB; otherwise the leaf is extracted from scratch.
+    WARM_ACCEPT_DB; otherwise the leaf is extracted from scratch. Both go through `cache`
+    (default EXTRACTIONS), which returns what they would compute again.
     """
-    from quill.extraction import extract, refit
-
+    cache = EXTRACTIONS if cache is None else cache
     fits: list[Fit | None] = [None] * len(means)
     done: list[int] = []
     for i in np.argsort(-np.linalg.norm(means - means.mean(0), axis=1))[::-1]:
@@ -210,10 +273,10 @@ def leaf_fits(means: np.ndarray) -> list[Fit]:
         if done:
             j = done[int(np.argmin(np.linalg.norm(means[done] - means[i], axis=1)))]
             if fits[j].ok:
-                fit = refit(xy, fits[j])
+                fit = cache.refit(xy, fits[j])
                 if fit.snr_db < WARM_ACCEPT_DB:
                     fit = None
-        fits[i] = fit if fit is not None else extract(xy)
+        fits[i] = fit if fit is not None else cache.extract(xy)
         done.append(int(i))
     return fits  # type: ignore[return-value]
 

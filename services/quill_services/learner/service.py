@@ -59,7 +59,7 @@ import re
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import zenoh
@@ -79,7 +79,7 @@ from quill.messages.model import (
     RetrainReport,
 )
 from quill.model_store import LoadedModel, from_bytes, save, snapshot_name, snapshot_paths
-from quill.preprocessing import prepare_all
+from quill.preprocessing import Prepared, prepare_all
 from quill.samples import Sample, per_char
 from quill.signing import Signer, SigningKeyError, learner_key_path
 from quill.snapshot import OldSnapshotError, SnapshotError, is_signed, sign, write_atomic
@@ -120,6 +120,7 @@ class OriginalData:
         self.paths = paths
         self.error: str | None = None
         self._by_char: dict[str, list[Sample]] | None = None
+        self._prepared: dict[str, list[Prepared]] = {}
         self._lock = threading.Lock()
         self._reader: Reader | None = None
         self._reader_done = False
@@ -150,6 +151,18 @@ class OriginalData:
         if not self.ensure():
             raise RuntimeError(f"no original data to train on: {self.error}")
         return list((self._by_char or {}).get(char, []))
+
+    def prepared(self, char: str) -> list[Prepared]:
+        """`samples(char)` prepared (quill.preprocessing), once: every retrain of `char`
+        trains on these same letters, so they are normalized and resampled only the first
+        time."""
+        with self._lock:
+            got = self._prepared.get(char)
+        if got is None:
+            got, _ = prepare_all(self.samples(char))
+            with self._lock:
+                got = self._prepared.setdefault(char, got)
+        return list(got)
 
     def reader(self) -> Reader | None:
         """The legibility guard's recognizer (quill.guard), fitted once on every character of
@@ -205,11 +218,19 @@ class LearnerState:
 
 
 def fit_snapshot(
-    char: str, samples: list[Sample], params: dict, version: int, reader: Reader | None = None
+    char: str,
+    samples: list[Sample],
+    params: dict,
+    version: int,
+    reader: Reader | None = None,
+    prepared: Sequence[Prepared] = (),
 ) -> tuple[bytes, bytes]:
     """Train one character's model (guarded by `reader`, see quill.guard) and encode it as
-    (snapshot bytes, training store bytes) (ValueError if it cannot)."""
-    prepared, _ = prepare_all(s for s in samples if s.char == char)
+    (snapshot bytes, training store bytes) (ValueError if it cannot). `prepared`: letters of
+    `char` prepared already (the learner's original data, `OriginalData.prepared`), which
+    come before `samples` in the training set."""
+    mine, _ = prepare_all(s for s in samples if s.char == char)
+    prepared = [*prepared, *mine]
     if not prepared:
         raise ValueError(f"no usable samples of {char!r}")
     result = train_prepared({char: prepared}, params, version, progress=False, reader=reader)
@@ -598,13 +619,14 @@ class Learner:
             return
         ids = self.store.ids(char)
         try:
-            samples = self.data.samples(char) + self.store.samples(char, ids)
+            demos = self.store.samples(char, ids)
         except OSError as exc:
             raise RetryLater(f"cannot read the demonstrations of {char!r}: {exc}") from None
         try:
             params = dict(current.snapshot.params)
+            original = self.data.prepared(char)
             payload, training = fit_snapshot(
-                char, samples, params, current.snapshot.version + 1, self.data.reader()
+                char, demos, params, current.snapshot.version + 1, self.data.reader(), original
             )
             payload = self._sign(payload)
             loaded = from_bytes(payload)
