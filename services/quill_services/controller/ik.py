@@ -18,12 +18,14 @@ from quill_services.controller.robot_model import RobotModel
 
 @dataclass(frozen=True)
 class IKResult:
-    """Solution `q`, whether it converged, the final error norm and iterations used."""
+    """Solution `q`, whether it converged, the final error norm and iterations used; on
+    success the pen's LOCAL_WORLD_ALIGNED Jacobian (6, 7) at `q` (computed anyway)."""
 
     q: np.ndarray
     success: bool
     error: float
     iterations: int
+    jacobian: np.ndarray | None = None
 
 
 def solve_ik(
@@ -50,10 +52,11 @@ def solve_ik(
         pin.computeJointJacobians(model, d, q)
         pin.updateFramePlacement(model, d, fid)
         J = pin.getFrameJacobian(model, d, fid, pin.LOCAL_WORLD_ALIGNED)
+        J6 = J
         e, J = _error(d.oMf[fid], world_T_target, J, free_yaw)
         err = float(np.linalg.norm(e))
         if err < tol:
-            return IKResult(q, True, err, it)
+            return IKResult(q, True, err, it, J6)
         dq = J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(J.shape[0]), e)
         n = float(np.linalg.norm(dq))
         if n > max_step:

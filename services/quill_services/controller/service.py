@@ -26,6 +26,11 @@ start + t, as wall-clock ns), which the recorder takes as their log time: should
 simulation fall behind the wall clock (a loaded machine), a letter still lasts in the recording
 exactly what it lasted for the robot. Without a recorder, writes run as fast as they simulate
 (tests, benchmarks), with `stamp_ns` 0.
+Rest: between writes the arm hovers 3 mm above where its last letter began (writer.py,
+`WriterConfig.rest = "hover"`); the next write is planned from that pose and approaches its
+first stroke at hover height, so its first ink comes ~0.1-0.2 s after the request (from the
+ready pose 5 cm up at the sheet's centre it took ~2 s). The first write after start-up
+still comes from the ready pose.
 One arm: writes run one at a time on a worker thread; up to WRITE_QUEUE more wait their turn
 and a write beyond that is answered `busy`. Letters and plans over the limits of
 quill.messages.trajectory / writing_plan.PlanParams (`too_long`, `too_large`) are refused
@@ -66,7 +71,7 @@ from quill.transport import Endpoint, Outcome, ServiceRunner, WorkQueue
 from quill_services.controller.faults import REFUSALS, Fault
 from quill_services.controller.frames import LinkFrameTree, robot_description
 from quill_services.controller.simulation import StepView
-from quill_services.controller.writer import Writer
+from quill_services.controller.writer import Writer, WriterConfig
 
 SERVICE = "controller"
 WRITE_QUEUE = 4  # writes waiting behind the one in progress; more are refused `busy`
@@ -299,7 +304,9 @@ class ControllerService:
 def run(settings: Settings | None = None, *, realtime: bool = False) -> int:
     """Serve until SIGINT/SIGTERM (module docstring); `realtime` forces real-time pacing."""
     settings = settings or load_settings()
-    writer = Writer()  # loads the model and checks the sheet before going on the network
+    # loads the model and checks the sheet before going on the network; between writes the
+    # arm rests hovering above where its last letter began (writer.py)
+    writer = Writer(config=WriterConfig(rest="hover"))
     pace = "realtime" if realtime else settings.controller_pace
     with ServiceRunner(SERVICE, settings, ready=False) as runner:
         session = runner.session

@@ -1,8 +1,19 @@
 """`Writer`: the arm, the sheet and the controller together; `write(trajectory)` → outcome.
 
 Start-up: load the model, check the sheet (refuses an unreachable one), solve the ready pose.
-Each write: plan → pre-move reachability check (sheet bounds + IK along the plan) → simulate
-from rest at the ready pose → figures. Faults end the write with a code, never an exception.
+Each write: plan from where the arm is → pre-move reachability check (sheet bounds + IK along
+the plan, a point at least every `ik_check_every_mm` of pen travel) → simulate from rest there
+→ figures. Faults end the write with a code, never an exception.
+
+Where the arm rests (`WriterConfig.rest`): "hover" (the controller service's) ends every write
+`PlanParams.rest_height_m` (3 mm) above where that letter began, the arm's joints as the
+simulation left them, and the next write starts from there: it is planned from that pose, and a
+letter begun within `hover_reach_m` of it is approached directly at hover height and landed on
+(writing_plan.approach) instead of from the ready pose 5 cm up at the sheet's centre (~2 s of
+approach). The tablet writes its letters at one place, so the next one begins a few mm to a
+few cm away. "ready" (the default of a Writer made in-process: benches, tests, `quill write`)
+returns to the ready pose after every write, so that every write starts the same way whatever
+was written before (paired comparisons stay paired).
 """
 
 from __future__ import annotations
@@ -10,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import pinocchio as pin
 from quill.messages.controller import (
     MAX_SERIES,
     Placement,
@@ -41,6 +53,7 @@ from quill_services.controller.writing_plan import (
     Sheet,
     WritingPlan,
     build_plan,
+    letter_start_m,
 )
 
 
@@ -137,7 +150,9 @@ class WriterConfig:
     disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)  # off
     ink_threshold_n: float = 0.5
     sheet_margin_mm: float = 2.0
-    ik_check_every_s: float = 0.02
+    rest: str = "ready"  # or "hover" (the service's): where the arm waits between writes
+    ik_check_every_mm: float = 3.0  # pen travel (3-D) between two points the IK check solves
+    ik_check_tol: float = 1e-5  # its IK's error norm (m, rad), from a first-order prediction
     ik_min_joint_margin: float = 0.05
     ik_max_position_cond: float = 15.0
 
@@ -161,6 +176,20 @@ class Writer:
         if not res.success:  # cannot happen after check_plane passed at 0.03 m; be explicit
             raise RuntimeError(f"no IK for the ready pose (error {res.error:.3g})")
         self.q_ready = res.q
+        self._data = self.robot.data()  # the IK check's (writes run one at a time)
+        self.q_now = res.q.copy()  # where the arm is now (at rest): it starts at the ready pose
+        self.pen_m = self._paper_m(res.q)  # its pen tip, paper frame m
+
+    def _paper_m(self, q: np.ndarray) -> np.ndarray:
+        """The pen tip of joints q in the paper frame, m."""
+        world = self.robot.world_T_pen(q).translation
+        T = self.plane.world_T_paper
+        return T.rotation.T @ (world - T.translation)
+
+    def rest_at(self, q: np.ndarray) -> None:
+        """The arm is at rest at joints q (a write ended there, or a test puts it there)."""
+        self.q_now = np.asarray(q, dtype=float).copy()
+        self.pen_m = self._paper_m(self.q_now)
 
     def handle(self, request: WriteRequest, observer: Observer | None = None) -> WriteResult:
         """Serve a WriteRequest: the same as `write`, as a WriteResult message."""
@@ -183,20 +212,34 @@ class Writer:
         time_scale: float = 1.0,
         fixed_k: float | None = None,
     ) -> WritingPlan:
-        """The 1 kHz reference for a letter (raises PlanError); fixed_k overrides the fixed K."""
+        """The 1 kHz reference for a letter from where the arm is now, ending where it will
+        rest (raises PlanError); fixed_k overrides the fixed K."""
         cfg = self.config
         sp = cfg.stiffness if fixed_k is None else replace(cfg.stiffness, fixed=fixed_k)
-        return build_plan(
+        placement = placement or Placement()
+        pp = replace(cfg.plan, press_stiffness=cfg.gains.k_normal)
+        hover = cfg.rest == "hover"
+        plan = build_plan(
             trajectory,
-            placement or Placement(),
+            placement,
             stiffness,
             target_force_n,
             ready_mm=self.ready_mm,
             time_scale=time_scale,
-            params=replace(cfg.plan, press_stiffness=cfg.gains.k_normal),
+            params=pp,
             stiffness_params=sp,
             sheet=Sheet(self.plane.width_mm, self.plane.height_mm, cfg.sheet_margin_mm),
+            start=self.pen_m if hover else None,
+            rest=self.rest_m(trajectory, placement) if hover else None,
         )
+        plan.q_start = self.q_now.copy() if hover else self.q_ready.copy()
+        return plan
+
+    def rest_m(self, trajectory: Trajectory, placement: Placement) -> np.ndarray:
+        """Where the arm rests after writing this letter: `rest_height_m` above its start."""
+        where = letter_start_m(trajectory, placement)
+        where[2] = self.config.plan.rest_height_m
+        return where
 
     def write(
         self,
@@ -259,7 +302,8 @@ class Writer:
         observer: Observer | None = None,
         disturbance: DisturbanceParams | None = None,
     ) -> WriteOutcome:
-        """Simulate an already-checked plan from the ready pose and measure it."""
+        """Simulate an already-checked plan from its start pose (at rest) and measure it;
+        the arm then rests where the simulation left it."""
         cfg = self.config
         dist = realize(plan, cfg.disturbance if disturbance is None else disturbance)
         ctrl = ImpedanceController(
@@ -270,11 +314,12 @@ class Writer:
             plan.target_force_n,
             cfg.gains,
         )
+        q0 = self.q_ready if plan.q_start is None else plan.q_start
         sim = simulate(
             self.robot,
             plan,
             ctrl,
-            self.q_ready,
+            q0,
             contact=cfg.contact,
             ink=InkRecorder(cfg.ink_threshold_n),
             faults=cfg.faults,
@@ -293,6 +338,8 @@ class Writer:
             disturbance=dist,
         )
         out.metrics = measure(plan, sim)
+        if cfg.rest == "hover" and sim.steps and np.isfinite(sim.log.q[-1]).all():
+            self.rest_at(sim.log.q[-1])
         return out
 
     def check_reachable(self, plan: WritingPlan) -> str:
@@ -306,31 +353,62 @@ class Writer:
                 f"but the sheet is {self.plane.width_mm:.0f} x {self.plane.height_mm:.0f} mm "
                 f"(keep {cfg.sheet_margin_mm} mm from the edges); change the placement"
             )
-        every = max(int(round(cfg.ik_check_every_s / plan.dt)), 1)
-        data = self.robot.data()
-        q = self.q_ready
-        for i in range(0, len(plan), every):
-            x, y, z = plan.pos[i]
+        q = self.q_ready if plan.q_start is None else plan.q_start
+        R = self.plane.world_T_paper.rotation @ self.check.paper_R_pen
+        idx = check_points(plan.pos, cfg.ik_check_every_mm / 1e3)
+        world = self.plane.paper_to_world(plan.pos[idx])
+        qs, Js, failed = [], [], None
+        dq = np.zeros_like(q)  # first-order prediction of the next solution: J⁺ Δp
+        for k, p in enumerate(world):
             res = solve_ik(
                 self.robot,
-                self.check.world_T_pen(self.plane, x * 1e3, y * 1e3, z),
-                q,
-                data=data,
+                pin.SE3(R, p),
+                q + dq,
+                data=self._data,
                 max_iter=50,
+                tol=cfg.ik_check_tol,
             )
             if not res.success:
-                return f"no IK at t = {plan.t[i]:.2f} s (paper {x * 1e3:.1f}, {y * 1e3:.1f} mm)"
-            margin = self.robot.limits.position_margin(res.q)
-            if margin < cfg.ik_min_joint_margin:
-                return (
-                    f"at t = {plan.t[i]:.2f} s a joint comes within {margin:.3f} rad of its limit"
-                )
-            J = self.robot.pen_jacobian(res.q, data)[:3]
-            s = np.linalg.svd(J, compute_uv=False)
-            if s[0] / s[-1] > cfg.ik_max_position_cond:
-                return f"at t = {plan.t[i]:.2f} s the arm is near a singularity"
-            q = res.q
+                failed = k
+                break
+            q, J = res.q, res.jacobian[:3]
+            qs.append(q)
+            Js.append(J)
+            if k + 1 < len(world):
+                dq = J.T @ np.linalg.solve(J @ J.T, world[k + 1] - p)
+        # joint margins and conditioning of every solved point at once; the first fault wins
+        lim = self.robot.limits
+        if qs:
+            Q = np.array(qs)
+            margin = np.minimum(Q - lim.q_min, lim.q_max - Q).min(axis=1)
+            sv = np.linalg.svd(np.array(Js), compute_uv=False)
+            bad_margin = np.flatnonzero(margin < cfg.ik_min_joint_margin)
+            bad_cond = np.flatnonzero(sv[:, 0] > cfg.ik_max_position_cond * sv[:, -1])
+            first = min([*bad_margin[:1].tolist(), *bad_cond[:1].tolist()], default=None)
+            if first is not None:
+                t = plan.t[idx[first]]
+                if first in bad_margin[:1]:
+                    return (
+                        f"at t = {t:.2f} s a joint comes within {margin[first]:.3f} rad of its "
+                        "limit"
+                    )
+                return f"at t = {t:.2f} s the arm is near a singularity"
+        if failed is not None:
+            i = idx[failed]
+            x, y, _z = plan.pos[i]
+            return f"no IK at t = {plan.t[i]:.2f} s (paper {x * 1e3:.1f}, {y * 1e3:.1f} mm)"
         return ""
+
+
+def check_points(pos: np.ndarray, every_m: float) -> np.ndarray:
+    """Indices of the plan rows the IK check solves: the first, the first row after every
+    `every_m` of pen travel (3-D path length), and the last; a still pen adds none."""
+    if len(pos) == 0:
+        return np.zeros(0, dtype=int)
+    travel = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pos, axis=0), axis=1))])
+    bins = np.floor(travel / max(every_m, 1e-6))
+    first = np.flatnonzero(np.diff(bins, prepend=-1.0) > 0)
+    return np.union1d(first, [len(pos) - 1])
 
 
 def measure(plan: WritingPlan, sim: SimOutcome) -> WriteMetrics:

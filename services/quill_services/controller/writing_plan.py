@@ -1,11 +1,19 @@
 """Writing plan: the whole motion as a time-indexed reference sampled at 1 kHz.
 
-Sequence: hold at the ready pose (above the sheet's centre) → approach above the first stroke
-→ pen down (descend to the surface, come to rest, press to `press` = −f*/k_z below it, dwell;
-while pressing, the normal reference moves but its velocity and acceleration are zero, so the
-force builds on the spring alone and the damper only acts on the pen's own motion)
+Sequence: hold where the pen is (`start`: by default the ready pose above the sheet's centre)
+→ approach above the first stroke → pen down (descend to the surface, come to rest, press to
+`press` = −f*/k_z below it, dwell; while pressing, the normal reference moves but its velocity
+and acceleration are zero, so the force builds on the spring alone and the damper only acts on
+the pen's own motion)
 → stroke along the trajectory with its own time stamps → pen up (lift `lift_m`) → travel to
-the next stroke → … → retreat to ready. Pen-up moves are minimum-jerk.
+the next stroke → … → retreat to `rest` (by default the ready pose). Pen-up moves are
+minimum-jerk. From a hover (a pen at most `hover_max_m` above the sheet: the controller's rest
+pose, `rest_height_m` above where its last letter began) the first stroke is approached
+directly (`approach`): the pen slides at its height to above the stroke's start (min-jerk within
+`approach_acc` and `approach_speed`), lands on it at rest (the landing starts when the slide is
+half done and ends after it; the height only ever decreases, so the pen stays above the sheet
+and touches it only at the stroke's start) and presses in
+`approach_touch_s`, so the first ink comes ~0.1-0.2 s after the plan starts instead of ~2 s.
 
 A letter whose pen speed or acceleration would exceed `max_speed` / `max_acc` is slowed down
 uniformly (all stroke clocks stretched by the same factor; a warning says so).
@@ -81,6 +89,18 @@ class PlanParams:
     hold_s: float = 0.20
     press_stiffness: float = 1000.0  # N/m of the pen-up normal spring (sets the press depth)
     max_duration_s: float = 120.0  # a longer plan is refused before it is sampled
+    # From a hover (the rest pose after a write, `rest_height_m` above where that letter
+    # began) the first stroke is approached directly (`approach`): the pen slides over the
+    # sheet at hover height, then lands on the stroke's start at rest; then presses in
+    # `approach_touch_s`. A pen higher than `hover_max_m`, or further than `hover_reach_m` from
+    # the first stroke (in the plane), takes the full approach instead (up, over, down).
+    rest_height_m: float = 0.003
+    hover_max_m: float = 0.01
+    hover_reach_m: float = 0.06  # a first stroke further away (in the plane): full approach
+    approach_acc: float = 8.0  # m/s², peak of the hover approach (min-jerk)
+    approach_speed: float = 0.3  # m/s, likewise
+    approach_min_s: float = 0.04  # shortest in-plane move and shortest landing
+    approach_touch_s: float = 0.10  # surface -> press depth on landing from a hover
 
 
 PLAN_ROW_BYTES = 8 * (1 + 3 * 4 + 1) + 4 + 8  # t, pos/vel/acc/stiffness, var; flags, stroke
@@ -109,6 +129,7 @@ class WritingPlan:
     warnings: list[str] = field(default_factory=list)
     writing: np.ndarray | None = None  # (n,) bool: tracing a stroke (force_on minus the dwell)
     var_across_mm2: np.ndarray | None = None  # (n,) σ⊥² = n̂ᵀΣn̂ while writing, NaN elsewhere
+    q_start: np.ndarray | None = None  # joints the arm starts from (None: the ready pose)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -182,6 +203,63 @@ def check_on_sheet(traj: Trajectory, placement: Placement, sheet: Sheet) -> None
         f"{h:.0f} mm) but the sheet's writable area is x {lo_x:g}..{hi_x:g}, y {lo_y:g}..{hi_y:g}"
         f" mm; {hint}",
     )
+
+
+def _jerk_time(distance: float, acc: float, speed: float, shortest: float) -> float:
+    """Seconds of a rest-to-rest min-jerk move over `distance` m within peak `acc` and
+    `speed` (peaks 5.7735 d / T² and 1.875 d / T), at least `shortest`."""
+    return max(shortest, float(np.sqrt(5.7735 * distance / acc)), 1.875 * distance / speed)
+
+
+def approach_times(
+    here: np.ndarray, start: np.ndarray, pp: PlanParams
+) -> tuple[float, float, float]:
+    """(slide, landing start, landing) seconds of the hover approach from `here` to `start`:
+    the landing starts once the slide is half done and ends half a landing after the slide,
+    so the pen is at rest in the plane before it gets near the sheet."""
+    slide = _jerk_time(
+        float(np.linalg.norm(start[:2] - here[:2])),
+        pp.approach_acc,
+        pp.approach_speed,
+        pp.approach_min_s,
+    )
+    land = _jerk_time(
+        max(float(here[2] - start[2]), 0.0), pp.approach_acc, pp.approach_speed, pp.approach_min_s
+    )
+    return slide, max(0.5 * slide, slide - 0.5 * land), land
+
+
+def hovers(here: np.ndarray, first: _StrokeCurve, pp: PlanParams) -> bool:
+    """Whether the pen at `here` (m) takes the hover approach to the stroke `first`."""
+    reach = float(np.hypot(first.xy[0, 0] * 1e-3 - here[0], first.xy[0, 1] * 1e-3 - here[1]))
+    return bool(0.0 <= here[2] <= pp.hover_max_m and reach <= pp.hover_reach_m)
+
+
+def letter_start_m(traj: Trajectory, placement: Placement) -> np.ndarray:
+    """Where the placed letter's first stroke begins on the sheet, (x, y, 0) m."""
+    scale = placement_scale(traj, placement)
+    s = traj.strokes[0]
+    return np.array(
+        [(placement.x_mm + scale * s.x[0]) / 1e3, (placement.y_mm + scale * s.y[0]) / 1e3, 0.0]
+    )
+
+
+def approach(here: np.ndarray, start: np.ndarray, pp: PlanParams) -> tuple:
+    """(pos, vel, acc) of the hover approach: in-plane min-jerk over `slide` s, the height
+    min-jerk over the last `land` s, starting when the slide is half done (module doc)."""
+    dt = pp.dt
+    slide, t_land, land = approach_times(here, start, pp)
+    n = max(int(round((t_land + land) / dt)), 1)
+    pos, vel, acc = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+    n_xy = min(max(int(round(slide / dt)), 1), n)
+    p, v, a = _min_jerk(here[:2], start[:2], n_xy * dt, dt)
+    pos[:n_xy, :2], vel[:n_xy, :2], acc[:n_xy, :2] = p, v, a
+    pos[n_xy:, :2] = start[:2]
+    k0 = min(int(round(t_land / dt)), n - 1)
+    p, v, a = _min_jerk(here[2:], start[2:], (n - k0) * dt, dt)
+    pos[:k0, 2] = here[2]
+    pos[k0:, 2], vel[k0:, 2], acc[k0:, 2] = p[:, 0], v[:, 0], a[:, 0]
+    return pos, vel, acc
 
 
 def _min_jerk(p0: np.ndarray, p1: np.ndarray, duration: float, dt: float) -> tuple:
@@ -316,8 +394,13 @@ def build_plan(
     params: PlanParams | None = None,
     stiffness_params: StiffnessParams | None = None,
     sheet: Sheet | None = None,
+    start: np.ndarray | None = None,
+    rest: np.ndarray | None = None,
 ) -> WritingPlan:
-    """Turn a Trajectory (mm, y up) into a 1 kHz reference on the sheet (module docstring)."""
+    """Turn a Trajectory (mm, y up) into a 1 kHz reference on the sheet (module docstring).
+
+    start: where the pen is (paper frame, m) when the plan begins; rest: where it ends (m); both
+    default to the ready pose (`ready_mm` at `ready_height_m`)."""
     pp = params or PlanParams()
     sp = stiffness_params or StiffnessParams()
     dt = pp.dt
@@ -331,9 +414,11 @@ def build_plan(
     cov_knots = _knot_covariance(traj, scale)
     press = -target_force_n / pp.press_stiffness
     ready = np.array([ready_mm[0] / 1e3, ready_mm[1] / 1e3, pp.ready_height_m])
+    here = ready if start is None else np.asarray(start, dtype=float)
+    rest = ready if rest is None else np.asarray(rest, dtype=float)
     curves = [_stroke_curve(s, scale, offset) for s in traj.strokes]
     ts = effective_time_scale(curves, time_scale, pp)
-    planned = plan_duration_s(curves, ts, pp, ready, press)
+    planned = plan_duration_s(curves, ts, pp, ready, press, start=here, rest=rest)
     if not planned <= pp.max_duration_s:
         raise PlanError(
             "too_long",
@@ -346,19 +431,25 @@ def build_plan(
             f"{pp.max_speed} m/s and {pp.max_acc} m/s²"
         )
     b = _Builder(dt, sp.nominal)  # pen-up moves: the nominal stiffness in both modes
-    b.hold(ready, pp.hold_s)
-    here = ready
+    hover = hovers(here, curves[0], pp)
+    if not hover:
+        b.hold(here, pp.hold_s)
     for i, curve in enumerate(curves):
         pos, vel, acc, tau = curve.samples(ts, pp)
         ks = _interp_rows(tau, curve.t, k_knots[i][curve.keep])
         xy_knots = curve.xy
         n_dwell = max(int(round(pp.dwell_s / dt)), 1)
         start = pos[0].copy()
-        above = start + np.array([0.0, 0.0, pp.lift_m])
-        dist = float(np.linalg.norm(above - here))
-        b.move(here, above, max(pp.min_move_s, 1.875 * dist / pp.travel_speed))
-        b.move(above, start, pp.descend_s)
-        touch = _min_jerk(start, start + [0.0, 0.0, press], pp.touch_s, dt)
+        if i == 0 and hover:
+            b.add(*approach(here, start, pp))
+            touch_s = pp.approach_touch_s
+        else:
+            above = start + np.array([0.0, 0.0, pp.lift_m])
+            dist = float(np.linalg.norm(above - here))
+            b.move(here, above, max(pp.min_move_s, 1.875 * dist / pp.travel_speed))
+            b.move(above, start, pp.descend_s)
+            touch_s = pp.touch_s
+        touch = _min_jerk(start, start + [0.0, 0.0, press], touch_s, dt)
         touch[1][:] = touch[2][:] = 0.0  # pressing into the sheet: no feed-forward motion
         b.add(*touch, k=ks[:1].repeat(len(touch[0]), 0), down=True, stroke=i)
         b.hold(
@@ -376,9 +467,9 @@ def build_plan(
         top = end + np.array([0.0, 0.0, pp.lift_m - press])
         b.move(end, top, pp.lift_s)
         here = top
-    dist = float(np.linalg.norm(ready - here))
-    b.move(here, ready, max(pp.min_move_s, 1.875 * dist / pp.travel_speed))
-    b.hold(ready, pp.hold_s)
+    dist = float(np.linalg.norm(rest - here))
+    b.move(here, rest, max(pp.min_move_s, 1.875 * dist / pp.travel_speed))
+    b.hold(rest, pp.hold_s)
     pos, vel, acc, k, var, down, force, idx, writing = b.arrays()
     t = np.arange(len(pos)) * dt
     return WritingPlan(
@@ -414,21 +505,36 @@ def check_letter(traj: Trajectory) -> None:
 
 
 def plan_duration_s(
-    curves: list[_StrokeCurve], ts: float, pp: PlanParams, ready: np.ndarray, press: float
+    curves: list[_StrokeCurve],
+    ts: float,
+    pp: PlanParams,
+    ready: np.ndarray,
+    press: float,
+    *,
+    start: np.ndarray | None = None,
+    rest: np.ndarray | None = None,
 ) -> float:
     """Seconds `build_plan` will sample for these curves at time scale `ts` (no arrays made)."""
 
     def move(a: np.ndarray, b: np.ndarray) -> float:
         return max(pp.min_move_s, 1.875 * float(np.linalg.norm(b - a)) / pp.travel_speed)
 
-    total, here = 2 * pp.hold_s, ready
-    for c in curves:
-        start = np.array([c.xy[0, 0] * 1e-3, c.xy[0, 1] * 1e-3, 0.0])
-        above = start + np.array([0.0, 0.0, pp.lift_m])
+    here = ready if start is None else start
+    rest = ready if rest is None else rest
+    hover = hovers(here, curves[0], pp)
+    total = pp.hold_s * (1 if hover else 2)
+    for i, c in enumerate(curves):
+        first = np.array([c.xy[0, 0] * 1e-3, c.xy[0, 1] * 1e-3, 0.0])
         stroke = c.duration * ts + min(pp.ramp_s, c.duration * ts)
-        total += move(here, above) + pp.descend_s + pp.touch_s + pp.dwell_s + stroke + pp.lift_s
+        if i == 0 and hover:
+            _slide, t_land, land = approach_times(here, first, pp)
+            total += t_land + land + pp.approach_touch_s
+        else:
+            above = first + np.array([0.0, 0.0, pp.lift_m])
+            total += move(here, above) + pp.descend_s + pp.touch_s
+        total += pp.dwell_s + stroke + pp.lift_s
         here = np.array([c.xy[-1, 0] * 1e-3, c.xy[-1, 1] * 1e-3, pp.lift_m])
-    return total + move(here, ready)
+    return total + move(here, rest)
 
 
 def _knot_stiffness(

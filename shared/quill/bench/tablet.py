@@ -233,15 +233,33 @@ def _train(model_dir: Path, data: list[str] | None, chars: str) -> None:
         model_store.save(model_dir, payload, char)
 
 
+def uji_paths(data: list[str] | None) -> list[str]:
+    """The UJI v1 folder(s) under the given (or configured) data: the letters the bench's
+    models are trained on and the learner retrains them on (with UNIPEN beside it, a retrain
+    of 'a' would fit 3700 more letters than the model it replaces was trained on)."""
+    from quill.datasets import resolve_paths
+
+    out = []
+    for base in resolve_paths(data):
+        for folder in (base, base / "uji-v1"):
+            if folder.is_dir() and any(folder.glob("UJIpenchars-w*")):
+                out.append(str(folder))
+                break
+    if not out:
+        raise FileNotFoundError(f"no UJI v1 files (UJIpenchars-w*) under {data or 'QUILL_DATA'}")
+    return out
+
+
 def run(options: BenchOptions) -> Iterator[dict[str, Any]]:
     n = N_REQUESTS_QUICK if options.quick else N_REQUESTS
     work = Path(tempfile.mkdtemp(prefix="quill-bench-tablet-"))
     say = (lambda _m: None) if options.json else (lambda m: print(f"bench tablet: {m}", flush=True))
     try:
         say("training UJI a, b (4 trees) ...")
-        _train(work / "models", options.data, "ab")
+        uji = uji_paths(options.data)
+        _train(work / "models", uji, "ab")
         say("starting the five services ...")
-        env = {**os.environ, "QUILL_DATA": os.pathsep.join(options.data)} if options.data else None
+        env = {**os.environ, "QUILL_DATA": os.pathsep.join(uji)}
         with TabletStack(work / "models", work / "stack", env) as stack, browser() as b:
             page = b.new_page(viewport={"width": 1400, "height": 1000})
             page.goto(stack.url + "/")
@@ -281,9 +299,14 @@ def run(options: BenchOptions) -> Iterator[dict[str, Any]]:
                 target=150,
                 letter_p50_ms=round(float(np.median(letters)), 1) if letters else None,
                 first_pen_state_p50_ms=round(float(np.median(motion)), 1) if motion else None,
+                approach_p50_ms=(
+                    round(float(np.median(np.subtract(latencies, motion))), 1) if motion else None
+                ),
                 note="click to first ink drawn includes the arm's approach to the sheet, in "
-                "real time; letter: click to the synthesized letter on the page; "
-                "first_pen_state: click to the arm's first state on the page",
+                "real time, from its rest 3 mm above where the last letter began (letters "
+                "alternate a, b); letter: click to the synthesized letter on the page; "
+                "first_pen_state: click to the arm's first state on the page (synthesis, "
+                "planning and the IK check before it); approach: first state to first ink",
             )
             yield row(
                 "lost_events",
@@ -329,7 +352,8 @@ def run(options: BenchOptions) -> Iterator[dict[str, Any]]:
                 first_s=round(seconds[0], 3),
                 target=3,
                 note="median after the first; the first retrain also fits the learner's "
-                "legibility guard on all of its data (first_s)",
+                "legibility guard on all of its data (UJI v1) and fills its extraction memo "
+                "(first_s)",
             )
             # replay the recorded tutor session
             replay = b.new_page(viewport={"width": 1200, "height": 800})

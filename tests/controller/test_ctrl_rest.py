@@ -1,0 +1,95 @@
+"""Where the arm waits between writes (WriterConfig.rest = "hover", the service's): just above
+where its last letter began, within its limits; the next letter is approached from there,
+above the sheet, and its first ink comes a fraction of a second after the plan starts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from quill.messages.controller import Placement
+
+PLACE = Placement(x_mm=60, y_mm=40)
+
+
+@pytest.fixture(scope="module")
+def hovering(writer, plus_traj, circle_traj):
+    """A hovering Writer after '+' then 'o' (and the outcomes)."""
+    from quill_services.controller.writer import Writer, WriterConfig
+
+    w = Writer(writer.robot, writer.plane, WriterConfig(rest="hover"))
+    first = w.write(plus_traj, PLACE, "learned")
+    rest_after_first = w.pen_m.copy()
+    second = w.write(circle_traj, PLACE, "fixed")
+    return w, first, rest_after_first, second
+
+
+def _within_limits(writer, out) -> None:
+    assert out.ok, out.fault_detail
+    assert out.metrics.torque_violations == 0 and out.metrics.torque_saturated_steps == 0
+    assert out.metrics.joint_limit_violations == 0
+    assert np.all(np.abs(out.sim.log.tau) <= writer.robot.limits.tau_max + 1e-12)
+
+
+def test_the_arm_rests_a_few_mm_above_where_the_letter_began_within_its_limits(
+    writer, hovering, plus_traj
+):
+    from quill_services.controller.writing_plan import PlanParams, letter_start_m
+
+    w, first, rest, _second = hovering
+    _within_limits(writer, first)
+    start = letter_start_m(plus_traj, PLACE)
+    assert np.hypot(*(rest[:2] - start[:2])) < 0.5e-3  # above the letter's start
+    assert abs(rest[2] - PlanParams().rest_height_m) < 0.5e-3  # 3 mm up, not 5 cm
+    assert first.sim.log.force[-200:].max() == 0.0  # not touching the sheet
+    lim = writer.robot.limits
+    q_rest = first.sim.log.q[-1]
+    assert lim.within(q_rest, 0.1)  # well inside the joint limits
+    assert np.abs(first.sim.log.q[-50:] - q_rest).max() < 1e-3  # and at rest there
+
+
+def test_the_next_letter_is_approached_from_the_hover_above_the_sheet(
+    writer, hovering, circle_traj
+):
+    from quill_services.controller.writing_plan import letter_start_m
+
+    w, first, rest, second = hovering
+    _within_limits(writer, second)
+    plan, log = second.plan, second.sim.log
+    assert np.allclose(plan.pos[0], rest, atol=0.5e-3)  # planned from where the arm was
+    down = int(np.flatnonzero(plan.pen_down)[0])
+    assert plan.t[down] < 0.25  # from the ready pose this took ~1.7 s
+    approach = plan.pos[:down]
+    assert np.all(np.diff(approach[:, 2]) <= 1e-12) and approach[:, 2].min() >= -1e-12
+    ink = second.sim.ink.strokes[0]
+    assert ink.t[0] < 0.3
+    start = letter_start_m(circle_traj, PLACE) * 1e3
+    assert np.hypot(ink.x[0] - start[0], ink.y[0] - start[1]) < 0.5  # ink begins at the start
+    touching = log.force[:down] > 0  # the pen touches the sheet only where it lands
+    far = np.hypot(*(log.tip[:down, :2] * 1e3 - start[:2]).T) > 0.5
+    assert not np.any(touching & far)
+    assert log.tip[:down, 2].min() > -0.2e-3  # never pressed into the sheet on the way
+    assert second.metrics.ink_between_strokes_mm < 0.01  # mm: the landing, not a drag
+    # the first ink of the first letter, approached from the ready pose, came much later
+    assert first.sim.ink.strokes[0].t[0] > 1.0
+
+
+def test_a_letter_far_from_the_hover_gets_the_full_approach(writer, hovering, line_traj):
+    from quill_services.controller.writing_plan import PlanParams
+
+    w = hovering[0]
+    far = w.plan(line_traj, Placement(x_mm=150, y_mm=110))
+    pp = PlanParams()
+    assert far.pos[: int(np.flatnonzero(far.pen_down)[0]), 2].max() >= pp.lift_m - 1e-9
+
+
+def test_the_ik_check_solves_a_point_every_few_mm_of_pen_travel():
+    from quill_services.controller.writer import check_points
+
+    pos = np.zeros((1000, 3))
+    pos[200:700, 0] = np.linspace(0.0, 0.05, 500)  # 50 mm in x, then still
+    pos[700:, 0] = 0.05
+    idx = check_points(pos, 3e-3)
+    assert idx[0] == 0 and idx[-1] == 999
+    gaps = np.linalg.norm(np.diff(pos[idx], axis=0), axis=1)
+    assert gaps.max() <= 3e-3 + 1e-4  # never more than the spacing (plus one row) apart
+    assert 17 <= len(idx) <= 20  # 50 mm / 3 mm, and none while the pen is still
