@@ -11,9 +11,12 @@ minimum-jerk. From a hover (a pen at most `hover_max_m` above the sheet: the con
 pose, `rest_height_m` above where its last letter began) the first stroke is approached
 directly (`approach`): the pen slides at its height to above the stroke's start (min-jerk within
 `approach_acc` and `approach_speed`), lands on it at rest (the landing starts when the slide is
-half done and ends after it; the height only ever decreases, so the pen stays above the sheet
-and touches it only at the stroke's start) and presses in
-`approach_touch_s`, so the first ink comes ~0.1-0.2 s after the plan starts instead of ~2 s.
+half done and ends after it, `approach_gap_m` above the start: landing at speed on the
+surface itself makes the pen bounce; the height only ever decreases, so the pen stays above the
+sheet and touches it only at the stroke's start), takes the reference to the press depth in
+`approach_touch_s` and holds it there for `approach_press_s` while the force builds on the
+spring (as the slower touch does), so the first ink comes ~0.1-0.15 s after the plan starts
+instead of ~2 s.
 
 A letter whose pen speed or acceleration would exceed `max_speed` / `max_acc` is slowed down
 uniformly (all stroke clocks stretched by the same factor; a warning says so).
@@ -91,16 +94,18 @@ class PlanParams:
     max_duration_s: float = 120.0  # a longer plan is refused before it is sampled
     # From a hover (the rest pose after a write, `rest_height_m` above where that letter
     # began) the first stroke is approached directly (`approach`): the pen slides over the
-    # sheet at hover height, then lands on the stroke's start at rest; then presses in
-    # `approach_touch_s`. A pen higher than `hover_max_m`, or further than `hover_reach_m` from
+    # sheet at hover height, then lands just above the stroke's start at rest; then presses
+    # (module docstring). A pen higher than `hover_max_m`, or further than `hover_reach_m` from
     # the first stroke (in the plane), takes the full approach instead (up, over, down).
     rest_height_m: float = 0.003
     hover_max_m: float = 0.01
     hover_reach_m: float = 0.06  # a first stroke further away (in the plane): full approach
-    approach_acc: float = 8.0  # m/s², peak of the hover approach (min-jerk)
+    approach_acc: float = 10.0  # m/s², peak of the hover approach (min-jerk)
     approach_speed: float = 0.3  # m/s, likewise
     approach_min_s: float = 0.04  # shortest in-plane move and shortest landing
-    approach_touch_s: float = 0.10  # surface -> press depth on landing from a hover
+    approach_gap_m: float = 5e-5  # the landing stops this far above the stroke's start
+    approach_touch_s: float = 0.03  # that gap -> press depth (the pen touches on the way)
+    approach_press_s: float = 0.20  # then held there while the force builds on the spring
 
 
 PLAN_ROW_BYTES = 8 * (1 + 3 * 4 + 1) + 4 + 8  # t, pos/vel/acc/stiffness, var; flags, stroke
@@ -441,15 +446,23 @@ def build_plan(
         n_dwell = max(int(round(pp.dwell_s / dt)), 1)
         start = pos[0].copy()
         if i == 0 and hover:
-            b.add(*approach(here, start, pp))
-            touch_s = pp.approach_touch_s
+            landed = start + np.array([0.0, 0.0, pp.approach_gap_m])
+            b.add(*approach(here, landed, pp))
+            touch = _min_jerk(landed, start + [0.0, 0.0, press], pp.approach_touch_s, dt)
+            touch[1][:] = touch[2][:] = 0.0
+            b.add(*touch, k=ks[:1].repeat(len(touch[0]), 0), down=True, stroke=i)
+            n_press = max(int(round(pp.approach_press_s / dt)), 1)
+            touch = (
+                np.repeat((start + [0.0, 0.0, press])[None, :], n_press, 0),
+                np.zeros((n_press, 3)),
+                np.zeros((n_press, 3)),
+            )
         else:
             above = start + np.array([0.0, 0.0, pp.lift_m])
             dist = float(np.linalg.norm(above - here))
             b.move(here, above, max(pp.min_move_s, 1.875 * dist / pp.travel_speed))
             b.move(above, start, pp.descend_s)
-            touch_s = pp.touch_s
-        touch = _min_jerk(start, start + [0.0, 0.0, press], touch_s, dt)
+            touch = _min_jerk(start, start + [0.0, 0.0, press], pp.touch_s, dt)
         touch[1][:] = touch[2][:] = 0.0  # pressing into the sheet: no feed-forward motion
         b.add(*touch, k=ks[:1].repeat(len(touch[0]), 0), down=True, stroke=i)
         b.hold(
@@ -527,8 +540,8 @@ def plan_duration_s(
         first = np.array([c.xy[0, 0] * 1e-3, c.xy[0, 1] * 1e-3, 0.0])
         stroke = c.duration * ts + min(pp.ramp_s, c.duration * ts)
         if i == 0 and hover:
-            _slide, t_land, land = approach_times(here, first, pp)
-            total += t_land + land + pp.approach_touch_s
+            _slide, t_land, land = approach_times(here, first + [0.0, 0.0, pp.approach_gap_m], pp)
+            total += t_land + land + pp.approach_touch_s + pp.approach_press_s
         else:
             above = first + np.array([0.0, 0.0, pp.lift_m])
             total += move(here, above) + pp.descend_s + pp.touch_s
