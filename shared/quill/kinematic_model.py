@@ -122,7 +122,7 @@ class StrokeKinematics:
         mean = self.mean[keep].astype(np.float32)
         J = _unit_jacobians(mean.astype(float), self.n_components[keep])
         return {
-            "kin_rho": _ridge(J.transpose(0, 2, 1) @ J),
+            "kin_rho": _ridge(_gram(J)),
             "kin_mean": mean,
             "kin_k": self.n_components[keep],
             "kin_snr": self.snr_db[keep],
@@ -173,9 +173,10 @@ def push_forward(params: np.ndarray, start: np.ndarray, factor: np.ndarray) -> n
 
 def _push_forward(J: np.ndarray, factor: np.ndarray) -> np.ndarray:
     """(J^T J + rho I)^-1 J^T F for a Jacobian J (200, P)."""
-    JtJ = J.T @ J
+    Jt = np.ascontiguousarray(J.T)  # see _gram: J.T @ J of the view is ~300x slower at P = 50
+    JtJ = Jt @ J
     rho = JACOBIAN_RIDGE * max(float(np.linalg.eigvalsh(JtJ)[-1]), 1e-12)
-    return np.linalg.solve(JtJ + rho * np.eye(len(JtJ)), J.T @ factor)
+    return np.linalg.solve(JtJ + rho * np.eye(len(JtJ)), Jt @ factor)
 
 
 def timing_scale(n_components: int, timing: float = RESIDUAL_TIMING) -> np.ndarray:
@@ -326,6 +327,13 @@ def _unit_jacobians(mean: np.ndarray, ks: np.ndarray) -> np.ndarray:
     return J
 
 
+def _gram(J: np.ndarray) -> np.ndarray:
+    """(A, P, P) J^T J of a stack (A, 200, P). Through a contiguous copy of J^T (the same
+    numbers): NumPy's matmul of the transposed view takes ~25x longer (0.4 s for 20 units;
+    its A^T A path is slow here from P ~ 50)."""
+    return np.ascontiguousarray(J.transpose(0, 2, 1)) @ J
+
+
 def _ridge(JtJ: np.ndarray) -> np.ndarray:
     """rho of `_push_forward` for a stack of J^T J (A, P, P)."""
     return JACOBIAN_RIDGE * np.maximum(np.linalg.eigvalsh(JtJ)[:, -1], 1e-12)
@@ -349,7 +357,7 @@ def derive(a: dict[str, np.ndarray], factors: np.ndarray) -> StrokeKinematics:
     if A == 0 or ks.min() < 1 or ks.max() > K or not np.all(rho > 0):
         raise ValueError("kinematic units must have 1..K components and a positive ridge")
     J = _unit_jacobians(mean, ks)
-    Jt = J.transpose(0, 2, 1)
+    Jt = np.ascontiguousarray(J.transpose(0, 2, 1))  # see _gram
     G = np.linalg.solve(Jt @ J + rho[:, None, None] * np.eye(P), Jt @ F)
     R = F - J @ (timing_scale(K)[:, None] * G)
     r = F.shape[2]

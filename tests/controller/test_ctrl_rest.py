@@ -95,3 +95,16 @@ def test_the_ik_check_solves_a_point_every_few_mm_of_pen_travel():
     gaps = np.linalg.norm(np.diff(pos[idx], axis=0), axis=1)
     assert gaps.max() <= 3e-3 + 1e-4  # never more than the spacing (plus one row) apart
     assert 17 <= len(idx) <= 20  # 50 mm / 3 mm, and none while the pen is still
+
+
+def test_the_first_ink_reaches_the_observer_the_step_the_pen_touches(writer, hovering, line_traj):
+    """Observers see every 10th step and the step an ink trace begins (not up to 9 ms later)."""
+    w = hovering[0]
+    seen = []
+    out = w.write(line_traj, PLACE, "fixed", observer=lambda v: seen.append((v.t, v.inking)))
+    first = out.sim.ink.strokes[0].t[0]
+    inked = [t for t, inking in seen if inking]
+    assert inked and inked[0] == first  # the very step, whatever its phase in the 10 ms grid
+    off_grid = [t for t, _ in seen if round(t * 1000) % 10]
+    assert len(off_grid) <= len(out.sim.ink.strokes)  # only where a trace began
+    assert len(seen) >= out.metrics.duration_s * 100 - 1  # and still every 10 ms

@@ -144,6 +144,9 @@ def simulate(
 ) -> SimOutcome:
     """Run `plan` from rest at q0; stop with a retract on a fault (module docstring).
 
+    The observer sees every `observe_every`-th step, and the step where an ink trace begins
+    (so the first ink of a letter is streamed the millisecond the pen touches).
+
     Deliberately one flat loop: it runs 1000 times per simulated second, and Python function
     calls and small NumPy operations (~0.5-1 µs each) are what it costs. Hence: the plan is
     turned into Python lists once; the state (q, q̇, q̈) lives in the controller's product
@@ -179,7 +182,7 @@ def simulate(
     retract = Retract([], [], np.zeros((0, 6)))
     j, i_retract, n_end = 0, n_max, n_plan if fault is None else 0
     t0, c0 = time.perf_counter(), time.process_time()
-    i = 0
+    i, was_inking = 0, False
     while i < n_end:
         t = i * dt
         ctrl.sense(q, v)
@@ -221,7 +224,9 @@ def simulate(
             tau_plant += f6.dot(ctrl.J)  # + J_tipᵀ f (paper axes)
         qdd[:] = pin.aba(model, pdata, q, v, tau_plant)
         trace.record(i, p, pd, fn, q, tau)
-        if observer is not None and i % observe_every == 0:
+        touched = inking and not was_inking  # a trace begins: show it now, not ≤ 10 ms later
+        was_inking = inking
+        if observer is not None and (i % observe_every == 0 or touched):
             tip_mm = (p[0] * 1e3, p[1] * 1e3, p[2] * 1e3)
             view = StepView(
                 t, q.copy(), v.copy(), tau.copy(), tip_mm, fn, inking, planned, ink, k_now

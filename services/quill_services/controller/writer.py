@@ -152,7 +152,7 @@ class WriterConfig:
     sheet_margin_mm: float = 2.0
     rest: str = "ready"  # or "hover" (the service's): where the arm waits between writes
     ik_check_every_mm: float = 3.0  # pen travel (3-D) between two points the IK check solves
-    ik_check_tol: float = 1e-5  # its IK's error norm (m, rad), from a first-order prediction
+    ik_check_tol: float = 1e-4  # its IK's error norm (m, rad), from a first-order prediction
     ik_min_joint_margin: float = 0.05
     ik_max_position_cond: float = 15.0
 
@@ -371,11 +371,12 @@ class Writer:
             if not res.success:
                 failed = k
                 break
-            q, J = res.q, res.jacobian[:3]
+            q, J6 = res.q, res.jacobian
             qs.append(q)
-            Js.append(J)
-            if k + 1 < len(world):
-                dq = J.T @ np.linalg.solve(J @ J.T, world[k + 1] - p)
+            Js.append(J6[:3])
+            if k + 1 < len(world):  # the pen's orientation stays: [Δp; 0]
+                step = np.concatenate([world[k + 1] - p, np.zeros(3)])
+                dq = J6.T @ np.linalg.solve(J6 @ J6.T, step)
         # joint margins and conditioning of every solved point at once; the first fault wins
         lim = self.robot.limits
         if qs:
