@@ -98,13 +98,18 @@ def test_the_ik_check_solves_a_point_every_few_mm_of_pen_travel():
 
 
 def test_the_first_ink_reaches_the_observer_the_step_the_pen_touches(writer, hovering, line_traj):
-    """Observers see every 10th step and the step an ink trace begins (not up to 9 ms later)."""
+    """Observers see every 10th step and the steps an ink trace begins and ends (not up to
+    9 ms later)."""
     w = hovering[0]
     seen = []
     out = w.write(line_traj, PLACE, "fixed", observer=lambda v: seen.append((v.t, v.inking)))
     first = out.sim.ink.strokes[0].t[0]
     inked = [t for t, inking in seen if inking]
     assert inked and inked[0] == first  # the very step, whatever its phase in the 10 ms grid
+    force, dt = out.sim.log.force, out.plan.dt
+    i0 = int(round(first / dt))
+    lift = i0 + int(np.flatnonzero(force[i0:] <= w.config.ink_threshold_n)[0])  # the trace ends
+    assert any(abs(t - lift * dt) < 1e-9 and not inking for t, inking in seen)
     off_grid = [t for t, _ in seen if round(t * 1000) % 10]
-    assert len(off_grid) <= len(out.sim.ink.strokes)  # only where a trace began
+    assert len(off_grid) <= 2 * len(out.sim.ink.strokes)  # only where a trace began or ended
     assert len(seen) >= out.metrics.duration_s * 100 - 1  # and still every 10 ms

@@ -8,7 +8,8 @@
   still waiting (or not yet sent) is answered `cancelled` when its turn comes, unmoved.
 - `quill/controller/state` (JointState), `quill/controller/pen` (PenState, with the
   commanded stiffness) every 10 ms of simulated time (100 Hz) and when an ink trace begins
-  (its first point goes out the step the pen touches), `quill/controller/frames`
+  or ends (its first point goes out the step the pen touches, its last the step it lifts),
+  `quill/controller/frames`
   (LinkFrames: the URDF's link poses from Pinocchio, frames.py) every 40 ms, and
   `quill/controller/robot` (RobotDescription: that URDF) at the start of every write,
   `quill/controller/ink` (InkChunk) when new ink was laid, `quill/controller/result`

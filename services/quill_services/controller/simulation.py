@@ -144,8 +144,9 @@ def simulate(
 ) -> SimOutcome:
     """Run `plan` from rest at q0; stop with a retract on a fault (module docstring).
 
-    The observer sees every `observe_every`-th step, and the step where an ink trace begins
-    (so the first ink of a letter is streamed the millisecond the pen touches).
+    The observer sees every `observe_every`-th step, and the steps where an ink trace begins
+    and ends (so the first ink of a letter is streamed the millisecond the pen touches, and a
+    trace's last points the millisecond it lifts: their messages' times span the trace).
 
     Deliberately one flat loop: it runs 1000 times per simulated second, and Python function
     calls and small NumPy operations (~0.5-1 µs each) are what it costs. Hence: the plan is
@@ -224,9 +225,9 @@ def simulate(
             tau_plant += f6.dot(ctrl.J)  # + J_tipᵀ f (paper axes)
         qdd[:] = pin.aba(model, pdata, q, v, tau_plant)
         trace.record(i, p, pd, fn, q, tau)
-        touched = inking and not was_inking  # a trace begins: show it now, not ≤ 10 ms later
+        edge = inking != was_inking  # a trace begins or ends: show it now, not ≤ 10 ms later
         was_inking = inking
-        if observer is not None and (i % observe_every == 0 or touched):
+        if observer is not None and (i % observe_every == 0 or edge):
             tip_mm = (p[0] * 1e3, p[1] * 1e3, p[2] * 1e3)
             view = StepView(
                 t, q.copy(), v.copy(), tau.copy(), tip_mm, fn, inking, planned, ink, k_now

@@ -14,7 +14,12 @@ timestamp-only tracking they do).
 Demonstrations arrive on `quill/demo/<char>` as a put or a query (`Demonstration` -> `DemoAck`
 or an error reply). A good one is stored with its provenance (demonstrations.py) and the
 character is retrained in the background (retrain.py) on the original data plus every accepted
-demonstration, then published as version + 1 (the snapshot file holds the version). A bad one
+demonstration, then published as version + 1 (the snapshot file holds the version). A retrain
+does nothing twice: the original letters are prepared once (`OriginalData.prepared`), the
+guard's recognizer is fitted once, and the lognormal extraction of every anchor the new fit
+shares with an earlier one (most of them, after one more demonstration) comes from the
+process's memo (quill.kinematic_model.EXTRACTIONS: the solver's own results, the model is the
+one a fresh fit makes, bit for bit). A bad one
 changes nothing and is reported on `quill/events/learner/demo_rejected`. `quill/learner/models`
 lists what the learner holds. A restart resumes from disk: same versions, no retraining, except
 for demonstrations stored but not yet in a model (learner-state.json says which are in).
