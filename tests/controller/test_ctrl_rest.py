@@ -71,6 +71,8 @@ def test_the_next_letter_is_approached_from_the_hover_above_the_sheet(
     assert len(second.sim.ink.strokes) == 1  # no bounce on landing: one trace, the 'o'
     assert log.force[: down + 400].max() < 4.0  # pressed to the 2 N target, no hammering
     assert second.metrics.ink_between_strokes_mm < 0.01  # mm: the landing, not a drag
+    load = np.abs(log.tau[:down]) / writer.robot.limits.tau_max
+    assert load.max() < 0.85  # the quick approach leaves every joint torque headroom
     # the first ink of the first letter, approached from the ready pose, came much later
     assert first.sim.ink.strokes[0].t[0] > 1.0
 

@@ -100,7 +100,8 @@ class PlanParams:
     rest_height_m: float = 0.003
     hover_max_m: float = 0.01
     hover_reach_m: float = 0.06  # a first stroke further away (in the plane): full approach
-    approach_acc: float = 10.0  # m/s², peak of the hover approach (min-jerk)
+    approach_acc: float = 7.0  # m/s², peak of the hover approach (min-jerk): the shoulder
+    # (S1) then peaks at ~0.8 of its effort limit on the default sheet (0.95 at 10 m/s²)
     approach_speed: float = 0.3  # m/s, likewise
     approach_min_s: float = 0.04  # shortest in-plane move and shortest landing
     approach_gap_m: float = 5e-5  # the landing stops this far above the stroke's start
