@@ -290,6 +290,12 @@ def run(options: BenchOptions) -> Iterator[dict[str, Any]]:
             rec_ink = sum(len(d["x"]) for _t, k, d in recorded if k == "quill/controller/ink")
             rec_results = sum(1 for _t, k, _d in recorded if k == "quill/controller/result")
             lost_recorded = max(0, laid_total - rec_ink) + max(0, len(latencies) - rec_results)
+            robot_first: dict[str, float] = {}  # write id -> its first ink, robot time (s)
+            for _t, k, d in recorded:
+                if k == "quill/controller/ink" and d["t"]:
+                    rid = d["request_id"]
+                    robot_first[rid] = min(robot_first.get(rid, np.inf), float(d["t"][0]))
+            robot_ms = sorted(1e3 * v for v in robot_first.values())[1:]  # not the first letter's
             yield row(
                 "tablet_request_to_first_ink_ms",
                 round(float(np.median(latencies)), 1) if latencies else float("nan"),
@@ -302,11 +308,14 @@ def run(options: BenchOptions) -> Iterator[dict[str, Any]]:
                 approach_p50_ms=(
                     round(float(np.median(np.subtract(latencies, motion))), 1) if motion else None
                 ),
+                robot_first_ink_p50_ms=round(float(np.median(robot_ms)), 1) if robot_ms else None,
                 note="click to first ink drawn includes the arm's approach to the sheet, in "
                 "real time, from its rest 3 mm above where the last letter began (letters "
                 "alternate a, b); letter: click to the synthesized letter on the page; "
                 "first_pen_state: click to the arm's first state on the page (synthesis, "
-                "planning and the IK check before it); approach: first state to first ink",
+                "planning and the IK check before it); approach: first state to first ink; "
+                "robot_first_ink: the write's start to its first ink in the robot's own time "
+                "(the arm's approach as planned and simulated, letters 2..n)",
             )
             yield row(
                 "lost_events",
