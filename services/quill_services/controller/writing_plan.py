@@ -221,8 +221,8 @@ def approach_times(
     here: np.ndarray, start: np.ndarray, pp: PlanParams
 ) -> tuple[float, float, float]:
     """(slide, landing start, landing) seconds of the hover approach from `here` to `start`:
-    the landing starts once the slide is half done and ends half a landing after the slide,
-    so the pen is at rest in the plane before it gets near the sheet."""
+    the landing starts once the slide is half done and ends at least half a landing after
+    the slide, so the pen is at rest in the plane before it gets near the sheet."""
     slide = _jerk_time(
         float(np.linalg.norm(start[:2] - here[:2])),
         pp.approach_acc,
