@@ -30,7 +30,7 @@ exactly what it lasted for the robot. Without a recorder, writes run as fast as 
 (tests, benchmarks), with `stamp_ns` 0.
 Rest: between writes the arm hovers 3 mm above where its last letter began (writer.py,
 `WriterConfig.rest = "hover"`); the next write is planned from that pose and approaches its
-first stroke at hover height, so its first ink comes ~0.1-0.2 s after the request (from the
+first stroke at hover height, so its first ink comes ~0.1-0.25 s after the write starts (from the
 ready pose 5 cm up at the sheet's centre it took ~2 s). The first write after start-up
 still comes from the ready pose.
 One arm: writes run one at a time on a worker thread; up to WRITE_QUEUE more wait their turn

@@ -15,7 +15,7 @@ half done and ends after it, `approach_gap_m` above the start: landing at speed 
 surface itself makes the pen bounce; the height only ever decreases, so the pen stays above the
 sheet and touches it only at the stroke's start), takes the reference to the press depth in
 `approach_touch_s` and holds it there for `approach_press_s` while the force builds on the
-spring (as the slower touch does), so the first ink comes ~0.1-0.15 s after the plan starts
+spring (as the slower touch does), so the first ink comes ~0.1-0.25 s after the plan starts
 instead of ~2 s.
 
 A letter whose pen speed or acceleration would exceed `max_speed` / `max_acc` is slowed down
