@@ -14,7 +14,12 @@ timestamp-only tracking they do).
 Demonstrations arrive on `quill/demo/<char>` as a put or a query (`Demonstration` -> `DemoAck`
 or an error reply). A good one is stored with its provenance (demonstrations.py) and the
 character is retrained in the background (retrain.py) on the original data plus every accepted
-demonstration, then published as version + 1 (the snapshot file holds the version). A bad one
+demonstration, then published as version + 1 (the snapshot file holds the version). A retrain
+does nothing twice: the original letters are prepared once (`OriginalData.prepared`), the
+guard's recognizer is fitted once, and the lognormal extraction of every anchor the new fit
+shares with an earlier one (most of them, after one more demonstration) comes from the
+process's memo (quill.kinematic_model.EXTRACTIONS: the solver's own results, the model is the
+one a fresh fit makes, bit for bit). A bad one
 changes nothing and is reported on `quill/events/learner/demo_rejected`. `quill/learner/models`
 lists what the learner holds. A restart resumes from disk: same versions, no retraining, except
 for demonstrations stored but not yet in a model (learner-state.json says which are in).
@@ -59,7 +64,7 @@ import re
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import zenoh
@@ -87,7 +92,7 @@ from quill.model_store import (
     snapshot_paths,
     to_bytes,
 )
-from quill.preprocessing import prepare_all
+from quill.preprocessing import Prepared, prepare_all
 from quill.samples import Sample, per_char
 from quill.signing import Signer, SigningKeyError, learner_key_path
 from quill.snapshot import OldSnapshotError, SnapshotError, is_signed, sign, write_atomic
@@ -129,6 +134,7 @@ class OriginalData:
         self.paths = paths
         self.error: str | None = None
         self._by_char: dict[str, list[Sample]] | None = None
+        self._prepared: dict[str, list[Prepared]] = {}
         self._lock = threading.Lock()
         self._reader: Reader | None = None
         self._reader_done = False
@@ -159,6 +165,18 @@ class OriginalData:
         if not self.ensure():
             raise RuntimeError(f"no original data to train on: {self.error}")
         return list((self._by_char or {}).get(char, []))
+
+    def prepared(self, char: str) -> list[Prepared]:
+        """`samples(char)` prepared (quill.preprocessing), once: every retrain of `char`
+        trains on these same letters, so they are normalized and resampled only the first
+        time."""
+        with self._lock:
+            got = self._prepared.get(char)
+        if got is None:
+            got, _ = prepare_all(self.samples(char))
+            with self._lock:
+                got = self._prepared.setdefault(char, got)
+        return list(got)
 
     def reader(self) -> Reader | None:
         """The legibility guard's recognizer (quill.guard), fitted once on every character of
@@ -214,11 +232,19 @@ class LearnerState:
 
 
 def fit_snapshot(
-    char: str, samples: list[Sample], params: dict, version: int, reader: Reader | None = None
+    char: str,
+    samples: list[Sample],
+    params: dict,
+    version: int,
+    reader: Reader | None = None,
+    prepared: Sequence[Prepared] = (),
 ) -> tuple[bytes, bytes]:
     """Train one character's model (guarded by `reader`, see quill.guard) and encode it as
-    (snapshot bytes, training store bytes) (ValueError if it cannot)."""
-    prepared, _ = prepare_all(s for s in samples if s.char == char)
+    (snapshot bytes, training store bytes) (ValueError if it cannot). `prepared`: letters of
+    `char` prepared already (the learner's original data, `OriginalData.prepared`), which
+    come before `samples` in the training set."""
+    mine, _ = prepare_all(s for s in samples if s.char == char)
+    prepared = [*prepared, *mine]
     if not prepared:
         raise ValueError(f"no usable samples of {char!r}")
     result = train_prepared({char: prepared}, params, version, progress=False, reader=reader)
@@ -636,13 +662,14 @@ class Learner:
             return
         ids = self.store.ids(char)
         try:
-            samples = self.data.samples(char) + self.store.samples(char, ids)
+            demos = self.store.samples(char, ids)
         except OSError as exc:
             raise RetryLater(f"cannot read the demonstrations of {char!r}: {exc}") from None
         try:
             params = dict(current.snapshot.params)
+            original = self.data.prepared(char)
             payload, training = fit_snapshot(
-                char, samples, params, current.snapshot.version + 1, self.data.reader()
+                char, demos, params, current.snapshot.version + 1, self.data.reader(), original
             )
             payload = self._sign(payload)
             loaded = from_bytes(payload)
