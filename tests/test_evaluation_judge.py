@@ -226,3 +226,18 @@ def test_outer_folds_in_processes_give_the_same_scores_as_in_one():
     np.testing.assert_allclose(two[0], one[0])
     np.testing.assert_allclose(two[1], one[1])
     assert one[1].mean() > one[0].mean()  # the shifted class scores as synthetic
+
+
+def test_given_hyper_parameters_replace_the_inner_tuning():
+    rng = np.random.default_rng(4)
+    X_real, X_synth = rng.normal(size=(120, 12)), rng.normal(0.3, 1.0, size=(40, 12))
+    writers = np.repeat(np.arange(6), 20).astype(str)
+    chosen: dict[int, int] = {}
+    tuned_here = judge.cross_fit_scores(X_real, writers, X_synth, "logistic", 3, 0, chosen=chosen)
+    assert sorted(chosen) == [0, 1, 2]
+    assert all(0 <= v < len(judge.LOGISTIC_GRID) for v in chosen.values())
+    given = judge.cross_fit_scores(X_real, writers, X_synth, "logistic", 3, 0, tuned=chosen)
+    np.testing.assert_allclose(given[1], tuned_here[1])
+    other = {k: (v + 1) % len(judge.LOGISTIC_GRID) for k, v in chosen.items()}
+    moved = judge.cross_fit_scores(X_real, writers, X_synth, "logistic", 3, 0, tuned=other)
+    assert not np.allclose(moved[1], tuned_here[1])  # the given candidate is the one used

@@ -45,8 +45,8 @@ mean and variance shrunk towards the character's (K = SHRINK rows): stroke 2 of 
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 from joblib import Parallel, delayed, parallel_config
@@ -351,12 +351,17 @@ def _candidates(kind, X_tr, y_tr, c_tr, X_te, c_te, random_state, char_z) -> np.
     raise ValueError(f"unknown judge {kind!r}; use one of {', '.join(PANEL)}")
 
 
-def _fit_score(kind, X_tr, y_tr, c_tr, g_tr, X_te, c_te, random_state, char_z, n_inner):
-    """Scores of X_te by judge `kind` fitted on the training rows, its hyper-parameter picked
-    by an inner cross-validation over the groups g_tr (real writers / synth groups) by AUC."""
+def _fit_score(
+    kind, X_tr, y_tr, c_tr, g_tr, X_te, c_te, random_state, char_z, n_inner, tuned=None
+) -> tuple[np.ndarray, int]:
+    """(scores of X_te, candidate) by judge `kind` fitted on the training rows, its
+    hyper-parameter candidate picked by an inner cross-validation over the groups g_tr (real
+    writers / synth groups) by AUC, or given (`tuned`: no inner cross-validation)."""
     cand_te = _candidates(kind, X_tr, y_tr, c_tr, X_te, c_te, random_state, char_z)
+    if tuned is not None:
+        return cand_te[min(tuned, len(cand_te) - 1)], tuned
     if len(cand_te) == 1:
-        return cand_te[0]
+        return cand_te[0], 0
     rng = np.random.default_rng(random_state)
     inner = np.empty(len(y_tr), dtype=int)
     for label in (0, 1):
@@ -372,9 +377,10 @@ def _fit_score(kind, X_tr, y_tr, c_tr, g_tr, X_te, c_te, random_state, char_z, n
         )
     ok = np.isfinite(oof[0])
     if len(np.unique(y_tr[ok])) < 2:
-        return cand_te[0]
+        return cand_te[0], 0
     auc = [roc_auc_score(y_tr[ok], o[ok]) for o in oof]
-    return cand_te[int(np.argmax(auc))]
+    best = int(np.argmax(auc))
+    return cand_te[best], best
 
 
 def _group_folds(groups: Sequence[str], n_folds: int, rng: np.random.Generator) -> np.ndarray:
@@ -420,6 +426,8 @@ def cross_fit_scores(
     writers_extra: Sequence[str] | None = None,
     chars_extra: Sequence[str] | None = None,
     n_jobs: int = 1,
+    tuned: Mapping[int, int] | None = None,
+    chosen: dict[int, int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Out-of-fold scores (higher = synthetic) of every real and synthesized row.
 
@@ -432,6 +440,9 @@ def cross_fit_scores(
     rather than which few writers are real (with few writers a held-out writer otherwise
     looks unlike the real class it was removed from, which biases scores of real rows up).
     n_jobs: processes for the outer folds (the scores are the same for any n_jobs).
+    tuned: the hyper-parameter candidate of each outer fold, given (no inner cross-validation;
+    e.g. those the same judge chose on the natural letters); chosen: filled with the
+    candidate each outer fold used.
     """
     writers = np.asarray(writers)
     f_real, f_synth = fold_ids(writers, len(X_synth), n_folds, random_state, synth_groups)
@@ -466,25 +477,26 @@ def cross_fit_scores(
         fold = np.concatenate([fold, f_extra])
     s = np.full(len(X), np.nan)
     # one outer fold per task; one process each when n_jobs > 1 (the folds are independent)
-    folds = [k for k in np.unique(f_real) if len(np.unique(y[fold != k])) >= 2]  # else NaN
+    folds = [int(k) for k in np.unique(f_real) if len(np.unique(y[fold != k])) >= 2]  # else NaN
+    given = tuned or {}
     args = [
         (kind, X[fold != k], y[fold != k], c[fold != k], g[fold != k], X[fold == k], c[fold == k])
+        + (random_state, char_z and not one, n_inner, given.get(k))
         for k in folds
     ]
-    rest = (random_state, char_z and not one, n_inner)
     if n_jobs > 1 and len(folds) > 1:
         with parallel_config(backend="loky", inner_max_num_threads=1):
-            got = Parallel(n_jobs=min(n_jobs, len(folds)))(
-                delayed(_fit_score_1)(*a, *rest) for a in args
-            )
+            got = Parallel(n_jobs=min(n_jobs, len(folds)))(delayed(_fit_score_1)(*a) for a in args)
     else:
-        got = [_fit_score_1(*a, *rest) for a in args]
-    for k, scores in zip(folds, got, strict=True):
+        got = [_fit_score_1(*a) for a in args]
+    for k, (scores, candidate) in zip(folds, got, strict=True):
         s[fold == k] = scores
+        if chosen is not None:
+            chosen[k] = candidate
     return s[: len(X_real)], s[len(X_real) : len(X_real) + len(X_synth)]
 
 
-def _fit_score_1(*args) -> np.ndarray:
+def _fit_score_1(*args) -> tuple[np.ndarray, int]:
     """_fit_score on one BLAS/OpenMP thread (small fits: threads only oversubscribe)."""
     with threadpool_limits(limits=1):
         return _fit_score(*args)
@@ -597,6 +609,7 @@ class JudgeResult:
     trials: Trials
     c2st: tuple[float, float]  # (balanced accuracy, ROC AUC)
     scores: tuple[np.ndarray, np.ndarray]  # out-of-fold (s_real, s_synth)
+    tuned: dict[int, int] = field(default_factory=dict)  # outer fold -> candidate it used
 
 
 def judge_panel(
@@ -612,6 +625,7 @@ def judge_panel(
     extra_real: Sequence[Prepared] | None = None,
     X_extra: np.ndarray | None = None,
     n_jobs: int = 1,
+    tuned: Mapping[str, Mapping[int, int]] | None = None,
 ) -> dict[str, JudgeResult]:
     """Every judge of the panel on real vs synth: cross-fitted scores, 5-choice trials, C2ST.
 
@@ -620,7 +634,8 @@ def judge_panel(
     (real, synth); columns: a boolean mask of the features to use (ablations; the k-NN judge
     always uses the trajectory columns). extra_real (features X_extra): real letters of
     writers in neither set, real in every training fold and never scored (see
-    `cross_fit_scores`); n_jobs: processes for each judge's outer folds.
+    `cross_fit_scores`); n_jobs: processes for each judge's outer folds; tuned: per judge,
+    its hyper-parameters given (`JudgeResult.tuned` of another comparison), not re-tuned.
     """
     Xr, Xs = X if X is not None else (feature_matrix(real), feature_matrix(synth))
     writers = [p.writer for p in real]
@@ -652,11 +667,13 @@ def judge_panel(
             writers_extra=w_extra,
             chars_extra=c_extra,
             n_jobs=n_jobs,
+            tuned=(tuned or {}).get(kind),
+            chosen=(chosen := {}),
         )
         trials = five_choice(
             chars_r, s_r, chars_s, s_s, random_state=random_state, writers_real=distinct
         )
-        out[kind] = JudgeResult(trials, c2st(s_r, s_s), (s_r, s_s))
+        out[kind] = JudgeResult(trials, c2st(s_r, s_s), (s_r, s_s), chosen)
     return out
 
 

@@ -192,9 +192,10 @@ def fold_deform(
     synthesize: SynthesizeFn | None,
     seed: int,
 ) -> None:
-    """Each kind and amount, judged by the natural letters' best judge of this fold against at
-    most deform_judged_per_char held-out letters per character (a spotting rate needs fewer)."""
-    best, _ = judge.best_judge(fd.judged["natural"])
+    """Each kind and amount, judged by the natural letters' best judge of this fold, with the
+    hyper-parameters it chose there (not re-tuned per kind and amount), against at most
+    deform_judged_per_char held-out letters per character (a spotting rate needs fewer)."""
+    best, natural = judge.best_judge(fd.judged["natural"])
     rng = np.random.default_rng(seed)
     test = cap_per_char(test, cfg.deform_judged_per_char, rng)
     for kind in kinds:
@@ -205,5 +206,6 @@ def fold_deform(
             synth = synthesize_prepared(
                 models, cfg.n_deform, seed + int(1000 * amount), {kind: amount}, synthesize
             )
-            trials = panel(test, synth, cfg, seed, judges=(best,))[best].trials
+            trials = panel(test, synth, cfg, seed, judges=(best,), tuned={best: natural.tuned})
+            trials = trials[best].trials
             fd.deform[kind][amount] = (trials, legibility.read(recognizer, synth))
