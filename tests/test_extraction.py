@@ -213,3 +213,24 @@ def test_refit_warm_starts_from_a_neighbour_fit():
     assert fit.ok and fit.n_components == base.n_components and fit.snr_db >= 25
     assert np.allclose(fit.params[:, lgn.D], q[:, lgn.D], rtol=0.1)
     assert not refit(near[:3], base).ok  # too short: fails soft, never raises
+
+
+def test_angles_stay_bounded_when_a_component_is_nearly_empty():
+    # a component of tiny D has a near-zero angle column in the Jacobian (x_scale "jac" then
+    # scales its steps up without limit); its angle must stay where a float32 sine is exact
+    assert np.isfinite(ex._component_bounds()[0]).all()
+    assert np.isfinite(ex._component_bounds()[1]).all()
+    rng = np.random.default_rng(11)
+    for trial in range(8):
+        p = np.array(
+            [
+                [1.0, 0.05, np.log(0.2), 0.25, 0.3, 1.4],
+                [1e-3, 0.3, np.log(0.15), 0.2, 2.0, 2.1],
+                [0.8, 0.4, np.log(0.2), 0.3, -1.0 + trial, -2.5 + trial],
+            ]
+        )
+        xy = lgn.positions(p, np.zeros(2)) + 1e-4 * rng.normal(size=(100, 2))
+        fit = ex.refit(xy, ex.extract(xy))
+        angles = fit.params[:, [lgn.THETA_S, lgn.THETA_E]]
+        assert np.isfinite(angles).all()
+        assert np.abs(angles).max() <= ex.THETA_MID_MAX + ex.TURN_MAX

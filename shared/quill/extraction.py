@@ -47,6 +47,7 @@ __all__ = [
     "SIGMA_DEFAULT",
     "D_MAX",
     "TURN_MAX",
+    "THETA_MID_MAX",
     "T3_RANGE",
     "MU_RANGE",
     "PEAK_FRACTION",
@@ -77,6 +78,11 @@ SIGMA_BOUNDS = (0.02, 1.5)
 SIGMA_DEFAULT = 0.3  # used when only one side of a peak is observed
 D_MAX = 5.0  # longest component, in bounding-box sides
 TURN_MAX = 2 * np.pi  # largest |theta_e - theta_s| of one component
+# largest |theta_mid| of a component: with x_scale="jac" the angle of a component of tiny D
+# has a near-zero Jacobian column and an enormous step scale; unbounded, a solve once sent it
+# to 1.9e81 (a fit at 22 dB whose angle no float32 sine can evaluate). Canonical angles start
+# within [-pi, pi] plus K_MAX turns, far inside this.
+THETA_MID_MAX = 64 * np.pi
 T3_RANGE = (-0.25, 1.25)  # speed-peak times, in durations from the first sample
 MU_RANGE = (np.log(5e-3), np.log(3.0))  # e^mu in durations
 PEAK_FRACTION = 1.0 / 12.0  # initial peaks must reach v_max / 12
@@ -446,8 +452,8 @@ def _residual_components(sig: _Signal, state: _State, n: int) -> list[np.ndarray
 
 def _component_bounds() -> tuple[np.ndarray, np.ndarray]:
     """Bounds of one component in solver variables (D, t3, mu, sigma, theta_mid, turn)."""
-    lo = np.array([1e-6, T3_RANGE[0], MU_RANGE[0], SIGMA_BOUNDS[0], -np.inf, -TURN_MAX])
-    hi = np.array([D_MAX, T3_RANGE[1], MU_RANGE[1], SIGMA_BOUNDS[1], np.inf, TURN_MAX])
+    lo = np.array([1e-6, T3_RANGE[0], MU_RANGE[0], SIGMA_BOUNDS[0], -THETA_MID_MAX, -TURN_MAX])
+    hi = np.array([D_MAX, T3_RANGE[1], MU_RANGE[1], SIGMA_BOUNDS[1], THETA_MID_MAX, TURN_MAX])
     return lo, hi
 
 
