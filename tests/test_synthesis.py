@@ -181,3 +181,15 @@ def test_row_interpolation_matches_np_interp():
     for b in range(5):
         for d in range(2):
             np.testing.assert_allclose(got[b, :, d], np.interp(x_new[b], x[b], y[b, :, d]))
+
+
+def test_covariance_only_when_asked_the_letters_are_the_same(model_A):
+    """covariance=False skips the covariances (the synthesizer's default reply has none):
+    every letter, natural or deformed (also reordered/reversed strokes), is unchanged."""
+    for deform in (None, {"slant": 0.5, "curvature": 0.6}, [f"{k}=1" for k in DISCRETE_KINDS]):
+        with_cov = synthesize(model_A, 4, seed=21, deform=deform, covariance=True)
+        without = synthesize(model_A, 4, seed=21, deform=deform, covariance=False)
+        for a, b in zip(with_cov, without, strict=True):
+            assert all(s.cov is not None for s in a.strokes)
+            assert all(s.cov is None for s in b.strokes)
+            assert [(s.t, s.x, s.y) for s in a.strokes] == [(s.t, s.x, s.y) for s in b.strokes]

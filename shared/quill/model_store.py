@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from quill.blas import one_blas_thread
 from quill.character_model import SERVED_LAYOUT, CharacterModel
 from quill.signing import Verifier
 from quill.snapshot import (
@@ -80,8 +81,11 @@ def to_bytes(
     model: CharacterModel, version: int, params: dict, train_strokes: list[np.ndarray]
 ) -> bytes:
     """Encode a fitted CharacterModel as a snapshot (see quill.snapshot and
-    CharacterModel.get_state: no training letter goes in)."""
-    state, arrays = model.get_state()
+    CharacterModel.get_state: no training letter goes in). BLAS on one thread, as in the
+    fit: the state's many small SVDs (one per leaf) run 10-20x slower threaded on a busy
+    machine."""
+    with one_blas_thread():
+        state, arrays = model.get_state()
     return encode(
         model.char_, version, params, data_fingerprint(train_strokes), model.n_train_, state, arrays
     )

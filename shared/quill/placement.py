@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from quill.messages.trajectory import Trajectory
@@ -33,7 +35,7 @@ def place(
     out, t0 = [], 0.0
     for i, s in enumerate(strokes):
         T = float(durations[i]) / speed
-        t = t0 + T * np.linspace(0.0, 1.0, len(s))
+        t = t0 + T * _unit_grid(len(s))
         mm = (s - lo) * k
         cov = None
         if covs is not None:
@@ -42,3 +44,11 @@ def place(
         out.append((t, mm[:, 0], mm[:, 1], cov))
         t0 = t[-1] + PEN_UP_GAP_S / speed
     return Trajectory.from_points(char, out)
+
+
+@lru_cache(maxsize=64)
+def _unit_grid(n: int) -> np.ndarray:
+    """np.linspace(0, 1, n), made once per n (read-only)."""
+    grid = np.linspace(0.0, 1.0, n)
+    grid.flags.writeable = False
+    return grid

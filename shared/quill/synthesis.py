@@ -85,7 +85,7 @@ class Draw:
 
     strokes: list[np.ndarray]  # (N, 2) each
     durations: np.ndarray  # (S,) seconds of each stroke's grid span
-    covs: list[np.ndarray]  # (N, 2, 2) per stroke
+    covs: list[np.ndarray | None]  # (N, 2, 2) per stroke (None: not asked, see draw)
     params: list[np.ndarray | None]  # (K, 6) phase-domain components per stroke, or None
     scale_mm: float | None = None  # mm per normalized unit (None: the model's median)
 
@@ -95,7 +95,7 @@ class StrokeBatch:
     """Stroke j of B letters while they are drawn: lognormal components (B, K, 6) and start
     (B, 2) (None in position space), the position-space residual (B, 100, 2), the points
     (B, 100, 2) once evaluated, the grid's end in phase units, durations (B,), covs (B, 100, 2,
-    2)."""
+    2) (None when not asked)."""
 
     params: np.ndarray | None
     start: np.ndarray | None
@@ -103,7 +103,7 @@ class StrokeBatch:
     pts: np.ndarray | None
     grid_end: float
     durations: np.ndarray
-    covs: np.ndarray
+    covs: np.ndarray | None
 
 
 def sample_features(
@@ -175,12 +175,14 @@ def draw(
     noise: float | None = None,
     timing_noise: float | None = None,
     style_noise: float | None = None,
+    covariance: bool = True,
 ) -> list[Draw]:
     """n letters in normalized units; deformities apply where the letter has kinematics.
 
     noise scales the feature-space spread (None: NOISE), timing_noise that of (t0, mu,
     sigma) (None: TIMING_NOISE), see sample_features; style_noise the letter's style map
-    (None: STYLE_NOISE, 0: none), see _style."""
+    (None: STYLE_NOISE, 0: none), see _style. covariance=False leaves the points'
+    covariances out (Draw.covs None; the letters are the same: they use no random draw)."""
     rng = np.random.default_rng(random_state)
     noise = NOISE if noise is None else noise
     style_noise = STYLE_NOISE if style_noise is None else style_noise
@@ -189,7 +191,9 @@ def draw(
     out: list[Draw | None] = [None] * n
     for S in sorted(set(counts.tolist())):
         idx = np.flatnonzero(counts == S) if len(counts) > 1 else [0]
-        group = _draw_group(model, S, len(idx), rng, specs, noise, timing_noise, style_noise)
+        group = _draw_group(
+            model, S, len(idx), rng, specs, noise, timing_noise, style_noise, covariance=covariance
+        )
         for i, d in zip(idx, group, strict=True):
             out[i] = d
     return out  # type: ignore[return-value]
@@ -215,12 +219,24 @@ def draw_anchor_centres(model: CharacterModel, S: int) -> np.ndarray:
 
 
 def _draw_group(
-    model, S: int, n: int, rng, specs, noise, timing_noise, style_noise, units=None
+    model,
+    S: int,
+    n: int,
+    rng,
+    specs,
+    noise,
+    timing_noise,
+    style_noise,
+    units=None,
+    covariance: bool = True,
 ) -> list[Draw]:
     """n letters of S strokes: kinematic from anchors where the model has them, else drawn
-    in position space; deformed, styled, one Draw each."""
-    got = _draw_kinematic(model, S, n, rng, specs, noise, timing_noise, units)
-    strokes, scales = got if got is not None else (_draw_positions(model, S, n, rng), None)
+    in position space; deformed, styled, one Draw each (covariances only with `covariance`)."""
+    got = _draw_kinematic(model, S, n, rng, specs, noise, timing_noise, units, covariance)
+    if got is not None:
+        strokes, scales = got
+    else:
+        strokes, scales = _draw_positions(model, S, n, rng, covariance), None
     M = _letter_deform(strokes, specs)
     W = model.writer_map_ if got is not None else None  # position draws: already the writer's
     _style(strokes, rng, style_noise * (WRITER_STYLE_SHARE if W is not None else 1.0), M, W)
@@ -230,7 +246,7 @@ def _draw_group(
         Draw(
             [b.pts[a] for b in strokes],
             durations[a],
-            [b.covs[a] for b in strokes],
+            [None if b.covs is None else b.covs[a] for b in strokes],
             [None if b.params is None else b.params[a] for b in strokes],
             None if scales is None else float(scales[a]),
         )
@@ -267,12 +283,14 @@ def _style(
     if M is not None:
         A = M @ A @ np.linalg.inv(M)
     At = A.transpose(0, 2, 1)
-    AA = (A[:, :, None, :, None] * A[:, None, :, None, :]).reshape(len(A), 4, 4)  # A (x) A
-    AAt = AA.transpose(0, 2, 1)
+    if any(b.covs is not None for b in strokes):
+        AA = (A[:, :, None, :, None] * A[:, None, :, None, :]).reshape(len(A), 4, 4)  # A (x) A
+        AAt = AA.transpose(0, 2, 1)
     for b in strokes:
         b.pts = np.matmul(b.pts, At)
-        C = np.reshape(b.covs, (len(A), -1, 4))  # vec(A C A^T) = (A (x) A) vec(C)
-        b.covs = np.matmul(C, AAt).reshape(len(A), -1, 2, 2)
+        if b.covs is not None:
+            C = np.reshape(b.covs, (len(A), -1, 4))  # vec(A C A^T) = (A (x) A) vec(C)
+            b.covs = np.matmul(C, AAt).reshape(len(A), -1, 2, 2)
 
 
 def _rearrange(strokes: list[StrokeBatch], specs: list[Deformity]) -> list[StrokeBatch]:
@@ -286,9 +304,8 @@ def _rearrange(strokes: list[StrokeBatch], specs: list[Deformity]) -> list[Strok
     for j, flip in zip(*got, strict=True):
         b = strokes[j]
         if flip:
-            b = StrokeBatch(
-                None, None, None, b.pts[:, ::-1], b.grid_end, b.durations, b.covs[:, ::-1]
-            )
+            covs = None if b.covs is None else b.covs[:, ::-1]
+            b = StrokeBatch(None, None, None, b.pts[:, ::-1], b.grid_end, b.durations, covs)
         out.append(b)
     return out
 
@@ -337,16 +354,19 @@ def _interp_rows(x_new: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def _draw_positions(
-    model: CharacterModel, S: int, n: int, rng: np.random.Generator
+    model: CharacterModel, S: int, n: int, rng: np.random.Generator, covariance: bool = True
 ) -> list[StrokeBatch]:
     """Position-space letters: a leaf of the joint model and a draw from its Gaussian."""
     est = model.models_[S]
     X, leaves = est.sample(n, rng)
     pts = stroke_points(X.reshape(n, S, -1))
     T = model.durations(S, leaves, rng)
-    covs = _leaf_covs(est, S, leaves)
+    covs = _leaf_covs(est, S, leaves) if covariance else None
     return [
-        StrokeBatch(None, None, None, pts[:, j], PHASE_END, T[:, j], covs[:, j]) for j in range(S)
+        StrokeBatch(
+            None, None, None, pts[:, j], PHASE_END, T[:, j], None if covs is None else covs[:, j]
+        )
+        for j in range(S)
     ]
 
 
@@ -365,7 +385,15 @@ def _anchor_units(anchors, usable: np.ndarray, n: int, rng) -> np.ndarray:
 
 
 def _draw_kinematic(
-    model: CharacterModel, S: int, n: int, rng, specs, noise, timing_noise, units=None
+    model: CharacterModel,
+    S: int,
+    n: int,
+    rng,
+    specs,
+    noise,
+    timing_noise,
+    units=None,
+    covariance: bool = True,
 ) -> tuple[list[StrokeBatch], np.ndarray] | None:
     """Letters from anchors: one anchor and one eps per letter, shared by all its strokes, and
     the anchors' mm scales (n,); None when the stroke count has no kinematic anchors. `units`
@@ -391,7 +419,7 @@ def _draw_kinematic(
         residual = _residual(kin, units, eps, noise)
         if residual is not None and grid_end != PHASE_END:  # retimed: follow the path
             residual = _follow_progress(residual, natural, params, _grid(grid_end))
-        covs = anchors.point_covariances(j)[units] + lam * np.eye(2)
+        covs = anchors.point_covariances(j)[units] + lam * np.eye(2) if covariance else None
         out.append(
             StrokeBatch(
                 params, start, residual, None, grid_end, T[:, j] * grid_end / PHASE_END, covs
@@ -478,5 +506,5 @@ def synthesize(
             speed,
             d.covs if covariance else None,
         )
-        for d in draw(model, count, seed, specs, noise, timing_noise, style_noise)
+        for d in draw(model, count, seed, specs, noise, timing_noise, style_noise, covariance)
     ]

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from quill.blas import one_blas_thread
 from quill.character_model import LAYOUT, CharacterModel
 from quill.preprocessing import Prepared, group_by_stroke_count
 from quill.snapshot import SnapshotError, data_fingerprint, decode, encode, write_atomic
@@ -58,7 +59,8 @@ def to_bytes(
     snapshot_hash: str,
 ) -> bytes:
     """The full fit of `model`, trained on `items`, with their provenance."""
-    state, arrays = model.get_full_state()
+    with one_blas_thread():  # as the fit and the snapshot (quill.model_store.to_bytes)
+        state, arrays = model.get_full_state()
     groups = group_by_stroke_count(items)
     state["provenance"] = {
         str(S): [[p.writer, p.sample_id] for p in groups[S]] for S in sorted(model.models_)

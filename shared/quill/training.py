@@ -5,8 +5,11 @@ store entry (its whole fit with the training letters, quill.train_store), kept a
 
 Characters are independent, so `fit_parallel` fits them in worker processes (joblib's loky
 backend; BLAS pinned to one thread in each, quill.blas), biggest first so the workers finish
-together. Inside `joblib.parallel_config(backend="dask")` (or "ray") the same call runs on a
-cluster's workers instead; see ARCHITECTURE.md "Training on a cluster".
+together; `then` runs in the worker too: without a guard to run after every fit, each
+worker also encodes its model (the leaves' SVDs, the hashes), which would otherwise be done
+one character after the other in this process. Inside
+`joblib.parallel_config(backend="dask")` (or "ray") the same call runs on a cluster's workers
+instead; see ARCHITECTURE.md "Training on a cluster".
 
 With kinematics and `guard` (the default), the legibility guard (quill.guard) then weighs every
 model's anchors by how a recognizer of the training letters reads them; `reader_items` are
@@ -18,9 +21,10 @@ from __future__ import annotations
 
 import logging
 from collections import defaultdict
-from collections.abc import Hashable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Hashable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
+from functools import partial
 from typing import TypeVar
 
 from joblib import Parallel, delayed
@@ -95,14 +99,32 @@ def fit_one(items: Sequence[Prepared], params: Mapping) -> CharacterModel | str:
         return str(exc)
 
 
-def _fit_job(key, items, params):
-    return key, fit_one(items, params)
+Then = Callable[[Sequence[Prepared], CharacterModel], object]
+
+
+def _fit_then(items: Sequence[Prepared], params: Mapping, then: Then | None) -> object:
+    got = fit_one(items, params)
+    if then is None or isinstance(got, str):
+        return got
+    try:
+        return then(items, got)
+    except ValueError as exc:
+        return str(exc)
+
+
+def _fit_job(key, items, params, then=None):
+    return key, _fit_then(items, params, then)
 
 
 def fit_parallel(
-    jobs: Mapping[K, Sequence[Prepared]], params: Mapping, n_jobs: int | None = None
-) -> Iterator[tuple[K, CharacterModel | str]]:
-    """(key, fitted model or why not) for every job, as each finishes.
+    jobs: Mapping[K, Sequence[Prepared]],
+    params: Mapping,
+    n_jobs: int | None = None,
+    then: Then | None = None,
+) -> Iterator[tuple[K, CharacterModel | str | object]]:
+    """(key, fitted model or why not) for every job, as each finishes; with `then` (a
+    module-level function or a partial of one: it goes to the workers), (key,
+    `then(items, model)` or why not), computed where the model was fitted.
 
     Jobs run in `n_jobs` worker processes (None: every core, or every worker of the backend an
     enclosing `joblib.parallel_config` names), biggest first; with n_jobs=1 or one job, in this
@@ -113,14 +135,21 @@ def fit_parallel(
     if n_jobs != 1 and len(order) > 1:
         run = Parallel(n_jobs=-1 if n_jobs is None else n_jobs, return_as="generator_unordered")
         try:
-            for key, got in run(delayed(_fit_job)(k, jobs[k], params) for k in order):
+            for key, got in run(delayed(_fit_job)(k, jobs[k], params, then) for k in order):
                 done.add(key)
                 yield key, got
         except (TerminatedWorkerError, BrokenProcessPool) as exc:
             log.warning("training workers failed (%s); training the rest in-process", exc)
     for key in order:
         if key not in done:
-            yield key, fit_one(jobs[key], params)
+            yield key, _fit_then(jobs[key], params, then)
+
+
+def _encode_then(
+    items: Sequence[Prepared], model: CharacterModel, version: int, params: Mapping
+) -> tuple[CharacterModel, bytes, bytes]:
+    """A `then` of fit_parallel: the model with its snapshot and training store bytes."""
+    return (model, *_encoded(model, items, version, params))
 
 
 def train_prepared(
@@ -138,25 +167,31 @@ def train_prepared(
     on `reader_items` (default: the letters being trained)."""
     params = {**DEFAULT_PARAMS, **(params or {})}
     result = TrainResult()
+    guarded = bool(params["guard"] and params.get("kinematics"))
+    # No guard to weigh the anchors after every fit: encode where each model was fitted.
+    then = None if guarded else partial(_encode_then, version=version, params=params)
+    encoded: dict[str, tuple[bytes, bytes]] = {}
     with Progress(disable=not progress, transient=True) as bar:
         task = bar.add_task(f"training {len(groups)} characters", total=len(groups) + 1)
         fitted: dict[str, CharacterModel] = {}
-        for char, got in fit_parallel(groups, params, n_jobs):
+        for char, got in fit_parallel(groups, params, n_jobs, then):
             if isinstance(got, str):
                 result.failed[char] = got
+            elif isinstance(got, tuple):
+                fitted[char], *pair = got
+                encoded[char] = (pair[0], pair[1])
             else:
                 fitted[char] = got
             bar.update(task, description=f"training: {char!r} done", advance=1)
         result.models = {c: fitted[c] for c in groups if c in fitted}  # in the groups' order
-        if params["guard"] and params.get("kinematics"):
+        if guarded:
             bar.update(task, description="legibility guard: reading every anchor's letters")
             readers = reader_items if reader_items is not None else _all(groups)
             result.guard = guard_models(result.models, readers, params["random_state"], reader)
         bar.advance(task)
     for char, model in result.models.items():
-        result.snapshots[char], result.training[char] = _encoded(
-            model, groups[char], version, params
-        )
+        got = encoded.get(char) or _encoded(model, groups[char], version, params)
+        result.snapshots[char], result.training[char] = got
     return result
 
 

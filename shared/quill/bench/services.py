@@ -205,18 +205,21 @@ def _throughput(settings, clients: int, seconds: float) -> tuple[float, int, int
 
 
 class EventLog:
-    """Events of the synthesizer and learner with their arrival time (monotonic s)."""
+    """The synthesizer's snapshot_loaded and the learner's retrained events with their arrival
+    time (monotonic s). Only those two keys: a subscriber of `quill/events/**` on the
+    measuring client's session would get every query's event too, and its callback would
+    take the client's GIL while the next query's RTT is being timed."""
+
+    KEYS = ("quill/events/synthesizer/snapshot_loaded", "quill/events/learner/retrained")
 
     def __init__(self, session) -> None:
         import json
 
         self.rows: list[tuple[float, str, dict]] = []
         self._json = json
-        self._sub = session.declare_subscriber("quill/events/**", self._on)
+        self._subs = [session.declare_subscriber(key, self._on) for key in self.KEYS]
 
     def _on(self, sample) -> None:
-        if str(sample.key_expr).endswith("/synth"):
-            return  # the per-query events; not needed here
         body = self._json.loads(sample.payload.to_bytes())
         self.rows.append((time.monotonic(), str(sample.key_expr), body))
 

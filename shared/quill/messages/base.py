@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Self
+from typing import Any, ClassVar, Self, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import PydanticCustomError
@@ -18,6 +18,7 @@ __all__ = [
     "error_code",
     "MessageError",
     "Message",
+    "construct",
 ]
 
 MAX_PAYLOAD_BYTES = 8 * 1024 * 1024  # hard cap for a JSON message we decode (see MAX_BYTES)
@@ -120,3 +121,27 @@ class Message(BaseModel):
     @classmethod
     def json_schema(cls) -> dict[str, Any]:
         return cls.model_json_schema(by_alias=True)
+
+
+B = TypeVar("B", bound=BaseModel)
+
+
+def construct(cls: type[B], **values: Any) -> B:
+    """`cls.model_construct(**values)` (no validation: for values made or checked here) with
+    every field the values leave out filled in from its default first.
+
+    pydantic's own filling-in of a `default_factory` field inspects the factory's signature
+    on every call (`inspect.signature(list)`: ~0.4 ms, more than the synthesis of a letter);
+    the fields set stay those given. A Message gets its SCHEMA and SCHEMA_VERSION."""
+    given = set(values)
+    if issubclass(cls, Message) and "schema" not in values:
+        values.setdefault("schema_", cls.SCHEMA)
+        values.setdefault("schema_version", cls.SCHEMA_VERSION)
+    for name, field in cls.model_fields.items():
+        if name in values or (field.alias is not None and field.alias in values):
+            continue
+        if field.default_factory is not None:
+            values[name] = field.default_factory()  # type: ignore[call-arg]
+        elif not field.is_required():
+            values[name] = field.get_default(call_default_factory=False)
+    return cls.model_construct(given, **values)

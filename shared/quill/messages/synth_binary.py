@@ -23,7 +23,7 @@ import struct
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from quill.messages.base import Message, MessageError
+from quill.messages.base import Message, MessageError, construct
 from quill.messages.synth import MAX_COUNT, MAX_DEFORMITIES, DeformSpec, SynthReply
 from quill.messages.trajectory import (
     MAX_POINTS_PER_LETTER,
@@ -109,9 +109,8 @@ def encode(reply: SynthReply, cov: bool = False) -> tuple[bytes, bytes]:
     (every stroke must carry them then)."""
     if cov and any(s.cov is None for tr in reply.trajectories for s in tr.strokes):
         raise ValueError("cov asked for, but a stroke has no covariance")
-    header = SynthReplyHeader.model_construct(
-        schema_=SynthReplyHeader.SCHEMA,
-        schema_version=SynthReplyHeader.SCHEMA_VERSION,
+    header = construct(
+        SynthReplyHeader,
         char=reply.char,
         model_version=reply.model_version,
         model_hash=reply.model_hash,
@@ -120,7 +119,7 @@ def encode(reply: SynthReply, cov: bool = False) -> tuple[bytes, bytes]:
         compute_ms=reply.compute_ms,
         cov=cov,
         letters=[
-            LetterShape.model_construct(char=tr.char, points=[len(s.x) for s in tr.strokes])
+            construct(LetterShape, char=tr.char, points=[len(s.x) for s in tr.strokes])
             for tr in reply.trajectories
         ],
     )
@@ -177,7 +176,8 @@ def decode(payload: bytes) -> SynthReply:
                 flat = floats[at + 3 * n : at + 6 * n]
                 cov = list(zip(flat[0::3], flat[1::3], flat[2::3], strict=True))
             strokes.append(
-                StrokeMsg.model_construct(
+                construct(
+                    StrokeMsg,
                     t=floats[at : at + n],
                     x=floats[at + n : at + 2 * n],
                     y=floats[at + 2 * n : at + 3 * n],
@@ -195,17 +195,11 @@ def decode(payload: bytes) -> SynthReply:
         except ValueError as exc:  # a limit error (PydanticCustomError): its code
             code = str(getattr(exc, "type", "")).removeprefix(LIMIT_PREFIX) or "invalid"
             raise MessageError(code, f"binary SynthReply: {exc}") from None
-        letters.append(
-            Trajectory.model_construct(
-                schema_=Trajectory.SCHEMA,
-                schema_version=Trajectory.SCHEMA_VERSION,
-                char=letter.char,
-                strokes=strokes,
-            )
-        )
-    return SynthReply.model_construct(
-        schema_=SynthReply.SCHEMA,
-        schema_version=SynthReply.SCHEMA_VERSION,
+        letters.append(construct(Trajectory, char=letter.char, strokes=strokes))
+    # every field through `construct`: pydantic's model_construct fills a missing
+    # default_factory field (`words`) by inspecting `list`'s signature, ~0.4 ms a reply
+    return construct(
+        SynthReply,
         char=header.char,
         model_version=header.model_version,
         model_hash=header.model_hash,

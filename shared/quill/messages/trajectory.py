@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
 
-from quill.messages.base import Message, limit_error
+from quill.messages.base import Message, construct, limit_error
 
 __all__ = [
     "MAX_POINTS_PER_STROKE",
@@ -133,7 +133,8 @@ class Trajectory(Message):
         the synthesis. Anything decoded from the wire goes through `from_json` instead.
         """
         out = [
-            StrokeMsg.model_construct(
+            construct(
+                StrokeMsg,
                 t=t.tolist(),
                 x=x.tolist(),
                 y=y.tolist(),
@@ -142,8 +143,6 @@ class Trajectory(Message):
             )
             for t, x, y, c in strokes
         ]
-        traj = cls.model_construct(
-            schema_=cls.SCHEMA, schema_version=cls.SCHEMA_VERSION, char=char, strokes=out
-        )
+        traj = construct(cls, char=char, strokes=out)
         traj._points = strokes
         return traj
