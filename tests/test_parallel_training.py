@@ -1,8 +1,11 @@
 """Training characters in parallel (quill.training.fit_parallel) gives the serial models."""
 
+import os
+
 import numpy as np
 import pytest
 from quill.preprocessing import prepare_all
+from quill.snapshot import split
 from quill.training import DEFAULT_PARAMS, by_char, fit_parallel, select, train_prepared
 
 CHARS = "aeosz"
@@ -15,8 +18,13 @@ def groups(uji_v1):
 
 
 @pytest.fixture(scope="module")
-def serial(groups):
-    return train_prepared(groups, PARAMS, progress=False, n_jobs=1).models
+def serial_result(groups):
+    return train_prepared(groups, PARAMS, progress=False, n_jobs=1)
+
+
+@pytest.fixture(scope="module")
+def serial(serial_result):
+    return serial_result.models
 
 
 def _same(a, b) -> None:
@@ -33,11 +41,37 @@ def _same(a, b) -> None:
             np.testing.assert_array_equal(sa, sb)
 
 
-def test_parallel_training_gives_the_serial_models(groups, serial):
+def _content(payload: bytes) -> tuple:
+    """A snapshot's (or training store entry's) header but its time and hashes, and arrays."""
+    from quill.snapshot import decode
+
+    snap = decode(payload)
+    volatile = ("created", "hash", "snapshot_hash", "signature")
+    header = {k: v for k, v in split(payload)[0].items() if k not in volatile}
+    model = {k: v for k, v in snap.model.items() if k not in volatile}
+    return header | {"model": model}, {k: np.asarray(v).tobytes() for k, v in snap.arrays.items()}
+
+
+def _stroke_counts(items, model):
+    """A `then` for fit_parallel (module level: it goes to the workers)."""
+    return len(items), model.stroke_counts_.tolist(), os.getpid()
+
+
+def test_parallel_training_gives_the_serial_models(groups, serial, serial_result):
     res = train_prepared(groups, PARAMS, progress=False, n_jobs=2)
     assert list(res.models) == list(serial) == sorted(CHARS)  # the groups' order, all fitted
     for char, model in res.models.items():
         _same(model, serial[char])
+    # without a guard the workers encode their models: the same snapshots as serial encoding
+    assert list(res.snapshots) == list(res.training) == list(serial)
+    for char, payload in res.snapshots.items():
+        assert _content(payload) == _content(serial_result.snapshots[char])
+        assert _content(res.training[char]) == _content(serial_result.training[char])
+    # `then` runs where the model was fitted, on the fitted model
+    got = dict(fit_parallel(groups, {**DEFAULT_PARAMS, **PARAMS}, n_jobs=2, then=_stroke_counts))
+    for char, (n, counts, pid) in got.items():
+        assert n == len(groups[char]) and counts == serial[char].stroke_counts_.tolist()
+        assert pid != os.getpid()
     # a job that cannot be fitted says why, the others are unaffected
     jobs = {"a": groups["a"], "z": groups["z"][:2]}
     got = dict(fit_parallel(jobs, {**DEFAULT_PARAMS, **PARAMS}, n_jobs=2))

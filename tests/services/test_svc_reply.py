@@ -135,6 +135,25 @@ def test_binary_reply_equals_the_json_reply(synth, snapshot_bytes, cov):
             assert (sa.cov is None) == (sb.cov is None) == (not cov)
 
 
+def test_binary_decode_builds_every_field_itself(synth, snapshot_bytes):
+    """decode gives pydantic every field (`construct`): a default_factory field left to
+    model_construct costs an inspect.signature per reply. The defaults are still fresh."""
+    from quill.messages.base import construct
+    from quill_services.synthesizer.service import encode_reply
+
+    synth._offer("quill/model/a", snapshot_bytes["a"])
+    request = SynthRequest(char="a", seed=5, encoding="binary")
+    reply = synth_binary.decode(encode_reply(request, synth.handle(request))[0])
+    assert set(reply.__dict__) == set(SynthReply.model_fields)
+    assert reply.words == [] and reply.word is None and reply.schema_ == SynthReply.SCHEMA
+    a = construct(SynthReply, char="a", model_version=1, model_hash="h", trajectories=[])
+    b = construct(SynthReply, char="a", model_version=1, model_hash="h", trajectories=[])
+    assert a.words == [] and a.words is not b.words and a.deform is not b.deform
+    assert a.model_fields_set == {"char", "model_version", "model_hash", "trajectories"}
+    assert (a.schema_, a.schema_version) == (SynthReply.SCHEMA, SynthReply.SCHEMA_VERSION)
+    assert SynthReply.from_json(a.to_json()) == a
+
+
 def test_binary_decoding_refuses_bad_bytes_with_a_reason(synth, snapshot_bytes):
     from quill_services.synthesizer.service import encode_reply
 
