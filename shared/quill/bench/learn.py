@@ -6,7 +6,9 @@ quadratic cost (SingleGaussian), a maximum-entropy IOC cost (quill.maxent), and 
 (movement-primitives, a dev dependency: skipped when it is not installed). Every fit runs with
 BLAS on one thread (quill.blas), as CharacterModel.fit does. Training all UNIPEN letters is
 timed in one process and through the parallel path (quill.training.fit_parallel) with the
-machine's load average, which other processes share.
+machine's load average, which other processes share; the parallel time includes starting the
+worker processes (`worker_start_s`, ~10 s on a busy 2-core machine: each imports quill.training,
+sklearn and scipy), and `speedup_started_pool` is the speedup once they are up.
 """
 
 from __future__ import annotations
@@ -39,6 +41,23 @@ PROMP_BASIS = 10  # ProMP weights per dimension (movement-primitives' default)
 
 def _load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
+
+
+def _worker_start_s(n_jobs: int) -> float:
+    """Seconds to start joblib's worker processes (loky) and import quill.training in each:
+    a part of the parallel path's time that does not depend on the work. Measured on the
+    pool the timed run then reuses; a pool already up (a learner's second retrain) takes ~0."""
+    from joblib import Parallel, delayed
+
+    t0 = time.perf_counter()
+    Parallel(n_jobs=n_jobs)(delayed(_imported)() for _ in range(n_jobs))
+    return time.perf_counter() - t0
+
+
+def _imported() -> int:
+    import quill.training  # noqa: F401  (what a training job unpickles first)
+
+    return os.getpid()
 
 
 def _promp_data(demos: list[Prepared]) -> tuple[np.ndarray, np.ndarray]:
@@ -184,13 +203,16 @@ def _kinematic_speedup(samples, n_chars: int, per_char: int, args) -> Iterator[d
     one = train_prepared(groups, params, progress=not args.json, n_jobs=1)
     t_serial = time.perf_counter() - t0
     n_jobs = os.cpu_count() or 1
+    t_start = _worker_start_s(n_jobs)
     t0 = time.perf_counter()
     par = train_prepared(groups, params, progress=not args.json, n_jobs=n_jobs)
-    t_par = time.perf_counter() - t0
+    t_par = time.perf_counter() - t0 + t_start
     yield row(
         "train_letters_kinematic_parallel_speedup",
         t_serial / t_par,
         "x",
+        worker_start_s=round(t_start, 2),
+        speedup_started_pool=round(t_serial / max(t_par - t_start, 1e-9), 2),
         chars="".join(groups),
         per_char=per_char,
         serial_s=round(t_serial, 2),
@@ -283,14 +305,17 @@ def run(args: BenchOptions) -> Iterator[dict]:
             load_avg=load_before,
         )
         n_jobs = os.cpu_count() or 1
+        t_start = _worker_start_s(n_jobs)
         t0 = time.perf_counter()
         par = train_prepared(groups, progress=not args.json, n_jobs=n_jobs)
-        t_par = time.perf_counter() - t0
+        t_par = time.perf_counter() - t0 + t_start  # the workers' start counts
         sizes = sorted((len(g) for g in groups.values()), reverse=True)
         yield row(
             "train_unipen_letters_parallel_speedup",
             t_serial / t_par,
             "x",
+            worker_start_s=round(t_start, 2),
+            speedup_started_pool=round(t_serial / max(t_par - t_start, 1e-9), 2),
             serial_s=round(t_serial, 2),
             parallel_s=round(t_par, 2),
             processes=n_jobs,
