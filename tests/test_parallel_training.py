@@ -95,3 +95,31 @@ def test_dask_backend_gives_the_serial_models(groups, serial):
     assert list(models) == list(serial)
     for char, model in models.items():
         _same(model, serial[char])
+
+
+def _pid(_items, _model):
+    return os.getpid()
+
+
+def _children() -> set[int]:
+    """This process's child processes (loky's workers among them)."""
+    out: set[int] = set()
+    for task in os.listdir("/proc/self/task"):
+        with open(f"/proc/self/task/{task}/children") as f:
+            out |= {int(p) for p in f.read().split()}
+    return out
+
+
+def test_workers_started_ahead_are_the_ones_that_train(groups):
+    """start_workers (quill train calls it before reading the data) starts the pool that
+    fit_parallel then uses: no second start inside the training."""
+    from quill.training import start_workers
+
+    thread = start_workers(2)
+    thread.join(120)
+    assert not thread.is_alive() and thread.pids and os.getpid() not in thread.pids
+    before = _children()
+    assert thread.pids <= before
+    jobs = {c: groups[c] for c in "ae"}
+    got = dict(fit_parallel(jobs, {**DEFAULT_PARAMS, **PARAMS}, n_jobs=2, then=_pid))
+    assert set(got.values()) <= before  # workers that were up before the fit began

@@ -20,6 +20,8 @@ knows the characters a letter could be mistaken for).
 from __future__ import annotations
 
 import logging
+import os
+import threading
 from collections import defaultdict
 from collections.abc import Callable, Hashable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures.process import BrokenProcessPool
@@ -47,6 +49,7 @@ __all__ = [
     "fit_parallel",
     "guarded_snapshot",
     "select",
+    "start_workers",
     "train",
     "train_prepared",
 ]
@@ -143,6 +146,32 @@ def fit_parallel(
     for key in order:
         if key not in done:
             yield key, _fit_then(jobs[key], params, then)
+
+
+def _worker_pid() -> int:
+    return os.getpid()
+
+
+def start_workers(n_jobs: int | None = None) -> threading.Thread:
+    """Start, in the background, the worker processes `fit_parallel(..., n_jobs)` will use
+    (joblib keeps its pool for the next call): each takes 5-15 s to start and import
+    quill.training (sklearn, scipy), time a caller can spend reading its data instead. The
+    thread's `pids` are the workers' (empty if they could not start: fit_parallel then
+    starts them, or trains in this process)."""
+
+    def run() -> None:
+        try:
+            n = -1 if n_jobs is None else n_jobs
+            parallel = Parallel(n_jobs=n)
+            jobs = parallel.n_jobs if n > 0 else (os.cpu_count() or 1)
+            thread.pids = set(parallel(delayed(_worker_pid)() for _ in range(jobs)))
+        except Exception as exc:  # the training itself will say what is wrong
+            log.debug("workers not started ahead: %s", exc)
+
+    thread = threading.Thread(target=run, name="start-training-workers", daemon=True)
+    thread.pids = set()  # type: ignore[attr-defined]
+    thread.start()
+    return thread
 
 
 def _encode_then(

@@ -87,10 +87,14 @@ def train_command(
 ) -> None:
     """Learn one model per character (all in the data unless --chars) and save snapshots."""
     from quill.datasets import NoDataError, load_paths
-    from quill.training import select, train
+    from quill.training import select, start_workers, train
 
     if out.exists() and not out.is_dir():
         fail(f"--out {out}: is a file; give a folder for the model snapshots")
+    # position-space fits take milliseconds: shipping them to workers costs more than they do
+    n_jobs = jobs or (None if not no_kinematics else 1)
+    if n_jobs != 1:
+        start_workers(n_jobs)  # they start while the data is read
     try:
         with working(f"train: reading {_where(data)}"):
             res = load_paths(data)
@@ -113,8 +117,6 @@ def train_command(
     }
     t0 = time.perf_counter()
     # every loaded letter of these writers teaches the legibility guard (quill.guard)
-    # position-space fits take milliseconds: shipping them to workers costs more than they do
-    n_jobs = jobs or (None if params["kinematics"] else 1)
     result = train(
         samples, params, reader_samples=select(res.samples, None, writers), n_jobs=n_jobs
     )
