@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from quill.adaptation import AdaptError, WriterStyle, adapt_model, adapt_models
+from quill.bench import style
+from quill.bench.style import order_split
+from quill.benchmark import BenchOptions
 from quill.character_model import CharacterModel
 from quill.messages.controller import Placement
 from quill.preprocessing import prepare_all
-from quill.stroke_order import Way, check_orders, mistake, rearrange
+from quill.stroke_order import MARGINS, Way, check_orders, choose_margin, mistake, rearrange
 from quill.synthesis import synthesize
 from quill.training import by_char
 from quill_services.controller.writing_plan import build_plan
@@ -54,6 +59,69 @@ def test_order_check_names_the_reversed_stroke_and_the_swapped_order(prepared, g
     assert "write stroke 2 first" in swapped.message()
     real = check_orders(general["t"], [k])[0]
     assert real.score > swapped.score
+
+
+def test_a_letter_is_ok_exactly_when_its_gap_is_within_the_margin(prepared, general):
+    held = [p for p in prepared if p.writer == HELD_OUT and p.char == "t"]
+    checks = check_orders(general["t"], held)
+    g = next(x.gap for x in checks if 0 < x.gap < 10)  # one written a bit off the likeliest way
+    p = held[[x.gap for x in checks].index(g)]
+    assert check_orders(general["t"], [p], margin=g)[0].ok
+    assert not check_orders(general["t"], [p], margin=g - 0.01)[0].ok
+
+
+def test_an_unseen_stroke_count_is_called_rarely_used(prepared, general):
+    seen = set(general["a"].stroke_counts_.tolist())
+    p = next(p for p in prepared if p.n_strokes not in seen)
+    x = check_orders(general["a"], [replace(p, char="a")])[0]
+    assert not x.ok and not x.count_ok and x.order_ok is None and x.gap == float("inf")
+    assert "a stroke count people rarely use" in x.message()
+
+
+def test_choose_margin_maximizes_the_worse_of_accuracy_and_detection():
+    real, bad = [0.0, 0.5, 1.0, 2.0], [2.6, 4.0, 5.0, 6.0]
+    assert choose_margin(real, bad, (1.0, 1.5, 2.0, 2.5, 3.0)) == (2.0, 1.0, 1.0)
+    # a real letter far off: accuracy 0.8 at best below 2.6; 3.5 catches it, losing a mistake
+    m, acc, det = choose_margin([*real, 3.5], bad, (1.0, 2.0, 2.5, 3.5))
+    assert (m, acc, det) == (2.0, 0.8, 1.0)
+    with pytest.raises(ValueError):
+        choose_margin([], bad)
+
+
+def test_the_margin_is_chosen_on_validation_donors_before_any_test_letter(uji_v1, monkeypatch):
+    """bench style: the training donors are dealt into folds, each fold's letters judged by
+    models of the other folds to choose the margin; the test donors' letters are scored only
+    after, by models of all training donors, and reported at that margin."""
+    folds, test_d = order_split([f"d{i:03d}" for i in range(100)], 4)
+    assert len(test_d) == 20 and [len(f) for f in folds] == [20] * 4
+    assert not set().union(*folds) & test_d and len(set().union(*folds)) == 80
+    assert order_split([f"d{i:03d}" for i in range(100)], 2)[1] == test_d  # same test donors
+
+    samples = [s for s in uji_v1.samples if s.char in "tx"]
+    monkeypatch.setattr(style, "load_by_source", lambda _paths: {"unipen": samples})
+    folds, test_d = order_split((s.writer for s in samples), 2)  # quick: 2 folds
+    calls: list[tuple[str, set, set]] = []
+    real_gaps, real_margin = style._order_gaps, style.validated_margin
+
+    def gaps_spy(train, test, *rest):
+        writers = lambda d: {p.writer for items in d.values() for p in items}  # noqa: E731
+        calls.append(("gaps", writers(train), writers(test)))
+        return real_gaps(train, test, *rest)
+
+    def margin_spy(validation):
+        calls.append(("margin", set(), set()))
+        return real_margin(validation)
+
+    monkeypatch.setattr(style, "_order_gaps", gaps_spy)
+    monkeypatch.setattr(style, "validated_margin", margin_spy)
+    rows = list(style.order_rows(BenchOptions(json=True, quick=True)))
+    assert [c[0] for c in calls] == ["gaps", "gaps", "margin", "gaps"]
+    for (_, train, val), fold in zip(calls[:2], folds, strict=True):
+        assert val and val <= fold and train and not train & (fold | test_d)
+    _, train, test = calls[3]
+    assert test and test <= test_d and train and not train & test_d
+    acc = next(r for r in rows if r["metric"] == "order_check_accuracy")
+    assert acc["margin"] in MARGINS and "validation" in acc["margin_chosen_on"]
 
 
 @pytest.fixture(scope="module")

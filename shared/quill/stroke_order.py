@@ -19,7 +19,15 @@ neighbours are tried) and scoring each rearrangement with the model:
 - the intended way is the most likely rearrangement: which stroke comes first, which go the
   other way, and where the pen should have started;
 - the stroke count is usual when the model has seen it (P(S) > 0), otherwise no order is
-  judged and the usual counts are reported.
+  judged: the letter is "a stroke count people rarely use" and the usual counts are reported.
+
+MARGIN_NATS is not tuned on the letters the figures report: `choose_margin` picks it from the
+`gap`s (nats per stroke below the most likely way) of real letters and of their seeded
+mistakes, maximizing min(accuracy, detection) (a criterion fixed in advance), on writers no
+figure is reported on: `quill bench style` deals the UNIPEN training donors into 4 folds by
+donor and judges each fold by models of the others (4609 letters; 2.5 nats scored 0.936 /
+0.939 there, 2.0: 0.933 / 0.945, 3.0: 0.939 / 0.934), then reports the test donors at the
+chosen margin.
 """
 
 from __future__ import annotations
@@ -47,12 +55,16 @@ __all__ = [
     "rearrange",
     "check_order",
     "check_orders",
+    "MARGINS",
+    "choose_margin",
     "mistake",
     "start_label",
 ]
 
 MAX_STROKES = 4  # all orders and directions up to 4 strokes (384 ways); beyond, fewer
-MARGIN_NATS = 1.5  # per stroke: the written way is right when within this of the most likely
+MARGIN_NATS = 2.5  # per stroke: the written way is right when within this of the most likely
+# (what choose_margin picks on the UNIPEN validation folds of `quill bench style`: docstring)
+MARGINS = tuple(np.round(np.arange(0.5, 6.01, 0.25), 2))  # the candidates choose_margin tries
 DOT_SIZE = 0.2  # a stroke whose extent is below this share of the letter's is a dot
 
 
@@ -153,6 +165,7 @@ class OrderCheck:
     intended_start_label: str | None
     log_likelihood: float  # of the letter as written (log P(S) + log p_S)
     best_log_likelihood: float  # of the intended way
+    gap: float = math.inf  # nats per stroke the written way lies below the most likely one
 
     @property
     def ok(self) -> bool:
@@ -167,8 +180,8 @@ class OrderCheck:
                 for S, _ in sorted(self.usual_counts.items(), key=lambda kv: -kv[1])
             )
             return (
-                f"'{c}' with {self.n_strokes} stroke{'s' * (self.n_strokes != 1)} is unusual: "
-                f"people write it with {usual}."
+                f"'{c}' with {self.n_strokes} stroke{'s' * (self.n_strokes != 1)} is a stroke "
+                f"count people rarely use: people write it with {usual}."
             )
         if self.ok:
             return f"'{c}' is written the usual way, starting at the {self.start_label}."
@@ -195,14 +208,17 @@ def _as_written(way: Way) -> tuple[list[int], list[bool]]:
     return list(range(len(way.order))), flips
 
 
-def check_order(model: CharacterModel, letter: Prepared) -> OrderCheck:
+def check_order(model: CharacterModel, letter: Prepared, margin: float = MARGIN_NATS) -> OrderCheck:
     """Judge the stroke count, order and direction of one prepared letter against `model`."""
-    return check_orders(model, [letter])[0]
+    return check_orders(model, [letter], margin)[0]
 
 
-def check_orders(model: CharacterModel, letters: Sequence[Prepared]) -> list[OrderCheck]:
+def check_orders(
+    model: CharacterModel, letters: Sequence[Prepared], margin: float = MARGIN_NATS
+) -> list[OrderCheck]:
     """check_order for many letters (the rearrangements of all letters scored in one batch per
-    stroke count)."""
+    stroke count). A letter is ok exactly when its stroke count is usual and its `gap` is at
+    most `margin` nats per stroke."""
     usual = {
         int(S): float(p)
         for S, p in zip(model.stroke_counts_, model.stroke_count_probs_, strict=True)
@@ -235,7 +251,8 @@ def check_orders(model: CharacterModel, letters: Sequence[Prepared]) -> list[Ord
             continue
         L = scores[at : at + len(ws)]
         S = p.n_strokes
-        right = bool(L[0] >= L.max() - MARGIN_NATS * S)
+        gap = float((L.max() - L[0]) / S) if np.isfinite(L[0]) else math.inf
+        right = bool(gap <= margin)
         best = 0 if right else int(np.argmax(L))
         way = ws[best]
         post = float(np.exp(L[0] / S - logsumexp(L / S))) if np.isfinite(L[0]) else 0.0
@@ -247,10 +264,28 @@ def check_orders(model: CharacterModel, letters: Sequence[Prepared]) -> list[Ord
             OrderCheck(
                 p.char, p.n_strokes, True, usual, order_ok, direction_ok, post, box(start),
                 start_label(start, lo, hi), way, box(i_start), start_label(i_start, lo, hi),
-                float(L[0]), float(L[best]),
+                float(L[0]), float(L[best]), gap,
             )
         )  # fmt: skip
     return out
+
+
+def choose_margin(
+    real_gaps: Sequence[float], mistake_gaps: Sequence[float], margins: Sequence[float] = MARGINS
+) -> tuple[float, float, float]:
+    """The margin (of `margins`) maximizing min(accuracy, detection) on validation letters:
+    accuracy is the share of `real_gaps` at most the margin (judged right), detection the
+    share of `mistake_gaps` above it (flagged); ties go to the larger accuracy + detection,
+    then the smaller margin. Returns (margin, accuracy, detection). Give it gaps of letters
+    the reported figures are not measured on."""
+    real, bad = np.asarray(real_gaps, float), np.asarray(mistake_gaps, float)
+    if not len(real) or not len(bad):
+        raise ValueError("choose_margin needs real letters and mistakes to choose on")
+    m = np.asarray(margins, float)
+    acc = (real[None, :] <= m[:, None]).mean(1)
+    det = (bad[None, :] > m[:, None]).mean(1)
+    i = max(range(len(m)), key=lambda k: (min(acc[k], det[k]), acc[k] + det[k], -m[k]))
+    return float(m[i]), float(acc[i]), float(det[i])
 
 
 def mistake(p: Prepared, rng: np.random.Generator) -> Prepared | None:
