@@ -129,6 +129,12 @@ class WordLayout(BaseModel):
     # while `letters`, `classes` and `join` are the objects it was built from (model_copy)
     _memo: tuple | None = PrivateAttr(default=None)
 
+    def __eq__(self, other: object) -> bool:
+        """Equal fields (pydantic would also compare the memo, a cache, not the value)."""
+        if not isinstance(other, WordLayout):
+            return NotImplemented
+        return self.__dict__ == other.__dict__
+
     def placement(self, char: str) -> tuple[float, float, bool]:
         """(top, bottom, joins_after(char)) of a letter, computed once per layout."""
         memo = self._memo
