@@ -1,6 +1,7 @@
 """Where the arm waits between writes (WriterConfig.rest = "hover", the service's): just above
-where its last letter began, within its limits; the next letter is approached from there,
-above the sheet, and its first ink comes a fraction of a second after the plan starts."""
+where the next letter at the same placement most likely begins (the mean start of its recent
+letters there), within its limits; the next letter is approached from there, above the sheet,
+and its first ink comes a fraction of a second after the plan starts."""
 
 from __future__ import annotations
 
@@ -13,14 +14,14 @@ PLACE = Placement(x_mm=60, y_mm=40)
 
 @pytest.fixture(scope="module")
 def hovering(writer, plus_traj, circle_traj):
-    """A hovering Writer after '+' then 'o' (and the outcomes)."""
+    """A hovering Writer after '+' then 'o' (and the outcomes, and where it rested after each)."""
     from quill_services.controller.writer import Writer, WriterConfig
 
     w = Writer(writer.robot, writer.plane, WriterConfig(rest="hover"))
     first = w.write(plus_traj, PLACE, "learned")
     rest_after_first = w.pen_m.copy()
     second = w.write(circle_traj, PLACE, "fixed")
-    return w, first, rest_after_first, second
+    return w, first, rest_after_first, second, w.pen_m.copy()
 
 
 def _within_limits(writer, out) -> None:
@@ -35,7 +36,7 @@ def test_the_arm_rests_a_few_mm_above_where_the_letter_began_within_its_limits(
 ):
     from quill_services.controller.writing_plan import PlanParams, letter_start_m
 
-    w, first, rest, _second = hovering
+    w, first, rest, _second, _rest2 = hovering
     _within_limits(writer, first)
     start = letter_start_m(plus_traj, PLACE)
     assert np.hypot(*(rest[:2] - start[:2])) < 0.5e-3  # above the letter's start
@@ -52,7 +53,7 @@ def test_the_next_letter_is_approached_from_the_hover_above_the_sheet(
 ):
     from quill_services.controller.writing_plan import letter_start_m
 
-    w, first, rest, second = hovering
+    w, first, rest, second, _rest2 = hovering
     _within_limits(writer, second)
     plan, log = second.plan, second.sim.log
     assert np.allclose(plan.pos[0], rest, atol=0.5e-3)  # planned from where the arm was
@@ -75,6 +76,40 @@ def test_the_next_letter_is_approached_from_the_hover_above_the_sheet(
     assert load.max() < 0.85  # the quick approach leaves every joint torque headroom
     # the first ink of the first letter, approached from the ready pose, came much later
     assert first.sim.ink.strokes[0].t[0] > 1.0
+
+
+def test_the_arm_then_rests_above_the_mean_start_of_its_recent_letters(
+    writer, hovering, plus_traj, circle_traj
+):
+    """After '+' (begun at its left) and 'o' (at its right) at one placement, the pen waits
+    halfway between the two starts: where the next letter there begins, on average, nearest."""
+    from quill_services.controller.writing_plan import PlanParams, letter_start_m
+
+    w, _first, _rest, second, rest2 = hovering
+    _within_limits(writer, second)
+    starts = [letter_start_m(t, PLACE)[:2] for t in (plus_traj, circle_traj)]
+    assert np.hypot(*(starts[1] - starts[0])) > 0.025  # 30 mm apart
+    assert np.hypot(*(rest2[:2] - np.mean(starts, axis=0))) < 0.5e-3
+    assert abs(rest2[2] - PlanParams().rest_height_m) < 0.5e-3
+    assert second.sim.log.force[-200:].max() == 0.0  # not touching the sheet
+
+
+def test_the_rest_stays_inside_the_letter_just_written(writer, circle_traj):
+    """A remembered start far away (another placement's large letter) cannot take the rest
+    off the letter's own box: it stays on the sheet wherever the letter is."""
+    from quill_services.controller.writer import Writer, WriterConfig
+    from quill_services.controller.writing_plan import letter_box_m
+
+    w = Writer(writer.robot, writer.plane, WriterConfig(rest="hover", rest_memory=4))
+    w.starts.extend([np.array([0.4, 0.3])] * 3)
+    lo, hi = letter_box_m(circle_traj, PLACE)
+    rest = w.rest_m(circle_traj, PLACE)
+    assert np.allclose(rest[:2], hi)  # the mean is far up and right: the box's corner
+    w.starts.extend([np.array([0.015, 0.015])] * 4)  # memory 4: the old starts are gone
+    rest = w.rest_m(circle_traj, PLACE)
+    centre = np.array([PLACE.x_mm, PLACE.y_mm]) / 1e3 + 0.015
+    here = np.array([0.09, 0.055])  # the circle begins at its right, (30, 15) mm from its origin
+    assert np.allclose(rest[:2], (3 * centre + here) / 4)
 
 
 def test_a_letter_far_from_the_hover_gets_the_full_approach(writer, hovering, line_traj):

@@ -28,7 +28,8 @@ start + t, as wall-clock ns), which the recorder takes as their log time: should
 simulation fall behind the wall clock (a loaded machine), a letter still lasts in the recording
 exactly what it lasted for the robot. Without a recorder, writes run as fast as they simulate
 (tests, benchmarks), with `stamp_ns` 0.
-Rest: between writes the arm hovers 3 mm above where its last letter began (writer.py,
+Rest: between writes the arm hovers 3 mm above where the next letter at the same placement
+most likely begins (the mean start of the recent letters there; writer.py,
 `WriterConfig.rest = "hover"`); the next write is planned from that pose and approaches its
 first stroke at hover height, so its first ink comes ~0.1-0.25 s after the write starts (from the
 ready pose 5 cm up at the sheet's centre it took ~2 s). The first write after start-up
@@ -49,6 +50,7 @@ write that letter again.
 
 from __future__ import annotations
 
+import gc
 import logging
 import threading
 import time
@@ -307,7 +309,7 @@ def run(settings: Settings | None = None, *, realtime: bool = False) -> int:
     """Serve until SIGINT/SIGTERM (module docstring); `realtime` forces real-time pacing."""
     settings = settings or load_settings()
     # loads the model and checks the sheet before going on the network; between writes the
-    # arm rests hovering above where its last letter began (writer.py)
+    # arm rests hovering above where the next letter most likely begins (writer.py)
     writer = Writer(config=WriterConfig(rest="hover"))
     pace = "realtime" if realtime else settings.controller_pace
     with ServiceRunner(SERVICE, settings, ready=False) as runner:
@@ -337,6 +339,10 @@ def run(settings: Settings | None = None, *, realtime: bool = False) -> int:
             work.close(timeout=10.0)
 
         runner.add_closer(close)
+        # A write makes tens of thousands of small lists and tuples (the plan as Python floats,
+        # the trace); a full collection then walked the whole start-up heap (model, URDF,
+        # modules) and held the first motion back by up to ~60 ms: that heap is never garbage.
+        gc.freeze()
         runner.ready()
         print(
             f"controller: writing on {key} (sheet {writer.plane.width_mm:.0f} x "

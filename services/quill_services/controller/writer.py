@@ -6,18 +6,24 @@ the plan, a point at least every `ik_check_every_mm` of pen travel) → simulate
 → figures. Faults end the write with a code, never an exception.
 
 Where the arm rests (`WriterConfig.rest`): "hover" (the controller service's) ends every write
-`PlanParams.rest_height_m` (3 mm) above where that letter began, the arm's joints as the
-simulation left them, and the next write starts from there: it is planned from that pose, and a
-letter begun within `hover_reach_m` of it is approached directly at hover height and landed on
-(writing_plan.approach) instead of from the ready pose 5 cm up at the sheet's centre (~2 s of
-approach). The tablet writes its letters at one place, so the next one begins a few mm to a
-few cm away. "ready" (the default of a Writer made in-process: benches, tests, `quill write`)
-returns to the ready pose after every write, so that every write starts the same way whatever
+`PlanParams.rest_height_m` (3 mm) above where the next letter at the same placement will most
+likely begin: the mean of where the last `rest_memory` letters began relative to their
+placements' origins (this one included; the first letter's own start after start-up), put at
+this letter's origin and kept inside its bounding box (so on the sheet). The arm's joints stay
+as the simulation left them, and the next write starts from there: it is planned from that
+pose, and a letter begun within `hover_reach_m` of it is approached directly at hover height
+and landed on (writing_plan.approach) instead of from the ready pose 5 cm up at the sheet's
+centre (~2 s of approach). The tablet writes its letters at one place, and letters begin all
+over it (an a at the top right of its bowl, a b at the top of its stem, or not): from the mean
+start the pen slides ~15 mm (p50, a and b alternating) instead of ~25 from the last start.
+"ready" (the default of a Writer made in-process: benches, tests, `quill write`) returns to
+the ready pose after every write, so that every write starts the same way whatever
 was written before (paired comparisons stay paired).
 """
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -53,6 +59,7 @@ from quill_services.controller.writing_plan import (
     Sheet,
     WritingPlan,
     build_plan,
+    letter_box_m,
     letter_start_m,
 )
 
@@ -151,6 +158,7 @@ class WriterConfig:
     ink_threshold_n: float = 0.5
     sheet_margin_mm: float = 2.0
     rest: str = "ready"  # or "hover" (the service's): where the arm waits between writes
+    rest_memory: int = 16  # hover: over how many recent letters' starts it rests (module doc)
     ik_check_every_mm: float = 3.0  # pen travel (3-D) between two points the IK check solves
     ik_check_tol: float = 1e-4  # its IK's error norm (m, rad), from a first-order prediction
     ik_min_joint_margin: float = 0.05
@@ -179,6 +187,8 @@ class Writer:
         self._data = self.robot.data()  # the IK check's (writes run one at a time)
         self.q_now = res.q.copy()  # where the arm is now (at rest): it starts at the ready pose
         self.pen_m = self._paper_m(res.q)  # its pen tip, paper frame m
+        # where recent letters began, relative to their placement's origin (paper m)
+        self.starts: deque[np.ndarray] = deque(maxlen=max(self.config.rest_memory, 1))
 
     def _paper_m(self, q: np.ndarray) -> np.ndarray:
         """The pen tip of joints q in the paper frame, m."""
@@ -236,10 +246,20 @@ class Writer:
         return plan
 
     def rest_m(self, trajectory: Trajectory, placement: Placement) -> np.ndarray:
-        """Where the arm rests after writing this letter: `rest_height_m` above its start."""
-        where = letter_start_m(trajectory, placement)
-        where[2] = self.config.plan.rest_height_m
-        return where
+        """Where the arm rests after writing this letter: `rest_height_m` above where the next
+        letter at this placement will most likely begin (module docstring)."""
+        origin = np.array([placement.x_mm, placement.y_mm]) / 1e3
+        here = letter_start_m(trajectory, placement)[:2] - origin
+        recent = list(self.starts)[max(len(self.starts) - self.config.rest_memory + 1, 0) :]
+        mean = np.mean([*recent, here], axis=0)
+        lo, hi = letter_box_m(trajectory, placement)
+        xy = np.clip(origin + mean, lo, hi)
+        return np.array([xy[0], xy[1], self.config.plan.rest_height_m])
+
+    def remember_start(self, trajectory: Trajectory, placement: Placement) -> None:
+        """Note where this letter began relative to its placement (for `rest_m`)."""
+        origin = np.array([placement.x_mm, placement.y_mm]) / 1e3
+        self.starts.append(letter_start_m(trajectory, placement)[:2] - origin)
 
     def write(
         self,
@@ -291,6 +311,8 @@ class Writer:
             disturbance=disturbance,
         )
         out.char = trajectory.char
+        if self.config.rest == "hover":
+            self.remember_start(trajectory, placement or Placement())
         return out
 
     def run(

@@ -8,15 +8,15 @@ the pen's own motion)
 → stroke along the trajectory with its own time stamps → pen up (lift `lift_m`) → travel to
 the next stroke → … → retreat to `rest` (by default the ready pose). Pen-up moves are
 minimum-jerk. From a hover (a pen at most `hover_max_m` above the sheet: the controller's rest
-pose, `rest_height_m` above where its last letter began) the first stroke is approached
-directly (`approach`): the pen slides at its height to above the stroke's start (min-jerk within
-`approach_acc` and `approach_speed`), lands on it at rest (the landing starts when the slide is
-half done and ends after it, `approach_gap_m` above the start: landing at speed on the
-surface itself makes the pen bounce; the height only ever decreases, so the pen stays above the
-sheet and touches it only at the stroke's start), takes the reference to the press depth in
-`approach_touch_s` and holds it there for `approach_press_s` while the force builds on the
-spring (as the slower touch does), so the first ink comes ~0.1-0.25 s after the plan starts
-instead of ~2 s.
+pose, `rest_height_m` above where its next letter most likely begins) the first stroke is
+approached directly (`approach`): the pen slides at its height to above the stroke's start
+(min-jerk within `approach_acc` and `approach_speed`), lands on it at rest (the landing starts
+when the slide is half done and ends after it, `approach_gap_m` above the start: landing at
+speed on the surface itself makes the pen bounce; the height only ever decreases, so the pen
+stays above the sheet and touches it only at the stroke's start), takes the reference to the
+press depth in `approach_touch_s` and holds it there for `approach_press_s` while the force
+builds on the spring (as the slower touch does), so the first ink comes ~0.1-0.25 s after the
+plan starts instead of ~2 s.
 
 A letter whose pen speed or acceleration would exceed `max_speed` / `max_acc` is slowed down
 uniformly (all stroke clocks stretched by the same factor; a warning says so).
@@ -92,11 +92,12 @@ class PlanParams:
     hold_s: float = 0.20
     press_stiffness: float = 1000.0  # N/m of the pen-up normal spring (sets the press depth)
     max_duration_s: float = 120.0  # a longer plan is refused before it is sampled
-    # From a hover (the rest pose after a write, `rest_height_m` above where that letter
-    # began) the first stroke is approached directly (`approach`): the pen slides over the
-    # sheet at hover height, then lands just above the stroke's start at rest; then presses
-    # (module docstring). A pen higher than `hover_max_m`, or further than `hover_reach_m` from
-    # the first stroke (in the plane), takes the full approach instead (up, over, down).
+    # From a hover (the rest pose after a write, `rest_height_m` above where the next letter
+    # most likely begins, writer.py) the first stroke is approached directly (`approach`):
+    # the pen slides over the sheet at hover height, then lands just above the stroke's start
+    # at rest; then presses (module docstring). A pen higher than `hover_max_m`, or further
+    # than `hover_reach_m` from the first stroke (in the plane), takes the full approach
+    # instead (up, over, down).
     rest_height_m: float = 0.003
     hover_max_m: float = 0.01
     hover_reach_m: float = 0.06  # a first stroke further away (in the plane): full approach
@@ -248,6 +249,16 @@ def letter_start_m(traj: Trajectory, placement: Placement) -> np.ndarray:
     return np.array(
         [(placement.x_mm + scale * s.x[0]) / 1e3, (placement.y_mm + scale * s.y[0]) / 1e3, 0.0]
     )
+
+
+def letter_box_m(traj: Trajectory, placement: Placement) -> tuple[np.ndarray, np.ndarray]:
+    """The placed letter's bounding box on the sheet: (lower left, upper right) (x, y) m."""
+    scale = placement_scale(traj, placement)
+    xy = np.column_stack(
+        [np.concatenate([s.x for s in traj.strokes]), np.concatenate([s.y for s in traj.strokes])]
+    )
+    origin = np.array([placement.x_mm, placement.y_mm])
+    return (origin + scale * xy.min(axis=0)) / 1e3, (origin + scale * xy.max(axis=0)) / 1e3
 
 
 def approach(here: np.ndarray, start: np.ndarray, pp: PlanParams) -> tuple:
