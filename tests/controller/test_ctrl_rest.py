@@ -150,3 +150,46 @@ def test_the_first_ink_reaches_the_observer_the_step_the_pen_touches(writer, hov
     off_grid = [t for t, _ in seen if round(t * 1000) % 10]
     assert len(off_grid) <= 2 * len(out.sim.ink.strokes)  # only where a trace began or ended
     assert len(seen) >= out.metrics.duration_s * 100 - 1  # and still every 10 ms
+
+
+def test_a_letter_with_slack_is_moved_toward_the_pen_within_it(writer, circle_traj):
+    """Placement.slack_mm: the letter may sit up to that far from where it was asked, so that
+    it begins nearer to the pen; it is written there whole, and the result says where."""
+    from quill_services.controller.writer import Writer, WriterConfig
+    from quill_services.controller.writing_plan import letter_start_m
+
+    w = Writer(writer.robot, writer.plane, WriterConfig(rest="hover"))
+    exact = Placement(x_mm=60, y_mm=40)
+    asked = Placement(x_mm=60, y_mm=40, slack_mm=5.0)
+    assert w.plan(circle_traj, exact).placement == exact  # no slack: exactly there
+    plan = w.plan(circle_traj, asked)
+    moved = plan.placement
+    shift = np.array([moved.x_mm - asked.x_mm, moved.y_mm - asked.y_mm])
+    towards = w.pen_m[:2] * 1e3 - letter_start_m(circle_traj, asked)[:2] * 1e3
+    assert np.linalg.norm(towards) > 10.0
+    assert abs(np.linalg.norm(shift) - 5.0) < 1e-9  # the whole slack, toward the pen
+    assert np.allclose(shift / 5.0, towards / np.linalg.norm(towards))
+    first = plan.pos[np.flatnonzero(plan.stroke == 0)[0], :2] * 1e3
+    assert np.allclose(first, letter_start_m(circle_traj, asked)[:2] * 1e3 + shift, atol=1e-6)
+    out = w.write(circle_traj, asked, "fixed")
+    assert out.ok, out.fault_detail
+    result = out.to_message()
+    assert result.placement == moved
+    ink = out.sim.ink.strokes[0]
+    assert np.hypot(ink.x[0] - first[0], ink.y[0] - first[1]) < 0.5  # the ink begins there
+    assert out.metrics.ink_rms_mm < 0.5  # and follows the moved letter
+
+
+def test_slack_never_takes_a_letter_off_the_sheet(writer, circle_traj):
+    """Against the sheet's edge the letter moves only along it (or not at all)."""
+    from quill_services.controller.writing_plan import Sheet, letter_box_m, moved_toward
+
+    sheet = Sheet(writer.plane.width_mm, writer.plane.height_mm, 2.0)
+    edge = Placement(x_mm=2.0, y_mm=40, slack_mm=8.0)  # the circle's left side on the margin
+    pen = np.array([0.0, 0.08])  # left of the sheet and up: the letter would go off it
+    moved = moved_toward(circle_traj, edge, pen, sheet)
+    lo, _hi = letter_box_m(circle_traj, moved)
+    assert moved.x_mm == 2.0 and lo[0] * 1e3 >= 2.0 - 1e-9
+    assert 40.0 < moved.y_mm <= 48.0 + 1e-9  # up, along the edge, within the slack
+    off = Placement(x_mm=0.0, y_mm=40, slack_mm=8.0)  # already over the margin: left alone
+    assert moved_toward(circle_traj, off, pen, sheet) == off

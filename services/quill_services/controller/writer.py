@@ -27,7 +27,6 @@ from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-import pinocchio as pin
 from quill.messages.controller import (
     MAX_SERIES,
     Placement,
@@ -40,7 +39,7 @@ from quill.messages.trajectory import MAX_POINTS_PER_STROKE, StrokeMsg, Trajecto
 from quill_services.controller.contact import ContactParams
 from quill_services.controller.disturbance import Disturbance, DisturbanceParams, realize
 from quill_services.controller.faults import Fault, FaultLimits
-from quill_services.controller.ik import solve_ik
+from quill_services.controller.ik import solve_ik, solve_ik_path
 from quill_services.controller.impedance import ImpedanceController, ImpedanceGains
 from quill_services.controller.ink import InkRecorder
 from quill_services.controller.metrics import (
@@ -61,6 +60,7 @@ from quill_services.controller.writing_plan import (
     build_plan,
     letter_box_m,
     letter_start_m,
+    moved_toward,
 )
 
 
@@ -137,6 +137,7 @@ class WriteOutcome:
             step_us=m.step_us,
             warnings=self.warnings,
             time_scale=self.plan.time_scale if self.plan is not None else 1.0,
+            placement=self.plan.placement if self.plan is not None else None,
         )
 
 
@@ -184,6 +185,7 @@ class Writer:
         if not res.success:  # cannot happen after check_plane passed at 0.03 m; be explicit
             raise RuntimeError(f"no IK for the ready pose (error {res.error:.3g})")
         self.q_ready = res.q
+        self.ready_m = self._paper_m(res.q)  # the ready pose's pen tip, paper frame m
         self._data = self.robot.data()  # the IK check's (writes run one at a time)
         self.q_now = res.q.copy()  # where the arm is now (at rest): it starts at the ready pose
         self.pen_m = self._paper_m(res.q)  # its pen tip, paper frame m
@@ -223,12 +225,15 @@ class Writer:
         fixed_k: float | None = None,
     ) -> WritingPlan:
         """The 1 kHz reference for a letter from where the arm is now, ending where it will
-        rest (raises PlanError); fixed_k overrides the fixed K."""
+        rest (raises PlanError); fixed_k overrides the fixed K. A placement with `slack_mm`
+        is moved within it toward the pen (`plan.placement` is where the letter goes)."""
         cfg = self.config
         sp = cfg.stiffness if fixed_k is None else replace(cfg.stiffness, fixed=fixed_k)
-        placement = placement or Placement()
+        asked = placement or Placement()
         pp = replace(cfg.plan, press_stiffness=cfg.gains.k_normal)
         hover = cfg.rest == "hover"
+        sheet = Sheet(self.plane.width_mm, self.plane.height_mm, cfg.sheet_margin_mm)
+        placement = moved_toward(trajectory, asked, self.pen_m if hover else self.ready_m, sheet)
         plan = build_plan(
             trajectory,
             placement,
@@ -238,28 +243,37 @@ class Writer:
             time_scale=time_scale,
             params=pp,
             stiffness_params=sp,
-            sheet=Sheet(self.plane.width_mm, self.plane.height_mm, cfg.sheet_margin_mm),
+            sheet=sheet,
             start=self.pen_m if hover else None,
-            rest=self.rest_m(trajectory, placement) if hover else None,
+            rest=self.rest_m(trajectory, asked, placement) if hover else None,
         )
         plan.q_start = self.q_now.copy() if hover else self.q_ready.copy()
         return plan
 
-    def rest_m(self, trajectory: Trajectory, placement: Placement) -> np.ndarray:
+    def rest_m(
+        self, trajectory: Trajectory, placement: Placement, written: Placement | None = None
+    ) -> np.ndarray:
         """Where the arm rests after writing this letter: `rest_height_m` above where the next
-        letter at this placement will most likely begin (module docstring)."""
+        letter at this placement will most likely begin (module docstring), inside the box of
+        the letter as `written` (moved within its slack; default: at `placement`)."""
         origin = np.array([placement.x_mm, placement.y_mm]) / 1e3
-        here = letter_start_m(trajectory, placement)[:2] - origin
         recent = list(self.starts)[max(len(self.starts) - self.config.rest_memory + 1, 0) :]
-        mean = np.mean([*recent, here], axis=0)
-        lo, hi = letter_box_m(trajectory, placement)
+        mean = np.mean([*recent, self._start_offset(trajectory, placement)], axis=0)
+        lo, hi = letter_box_m(trajectory, written or placement)
         xy = np.clip(origin + mean, lo, hi)
         return np.array([xy[0], xy[1], self.config.plan.rest_height_m])
 
     def remember_start(self, trajectory: Trajectory, placement: Placement) -> None:
         """Note where this letter began relative to its placement (for `rest_m`)."""
-        origin = np.array([placement.x_mm, placement.y_mm]) / 1e3
-        self.starts.append(letter_start_m(trajectory, placement)[:2] - origin)
+        self.starts.append(self._start_offset(trajectory, placement))
+
+    @staticmethod
+    def _start_offset(trajectory: Trajectory, placement: Placement) -> np.ndarray:
+        """Where the letter begins relative to its placement's origin, (x, y) m."""
+        return letter_start_m(trajectory, placement)[:2] - [
+            placement.x_mm / 1e3,
+            placement.y_mm / 1e3,
+        ]
 
     def write(
         self,
@@ -379,32 +393,17 @@ class Writer:
         R = self.plane.world_T_paper.rotation @ self.check.paper_R_pen
         idx = check_points(plan.pos, cfg.ik_check_every_mm / 1e3)
         world = self.plane.paper_to_world(plan.pos[idx])
-        qs, Js, failed = [], [], None
-        dq = np.zeros_like(q)  # first-order prediction of the next solution: J⁺ Δp
-        for k, p in enumerate(world):
-            res = solve_ik(
-                self.robot,
-                pin.SE3(R, p),
-                q + dq,
-                data=self._data,
-                max_iter=50,
-                tol=cfg.ik_check_tol,
-            )
-            if not res.success:
-                failed = k
-                break
-            q, J6 = res.q, res.jacobian
-            qs.append(q)
-            Js.append(J6[:3])
-            if k + 1 < len(world):  # the pen's orientation stays: [Δp; 0]
-                step = np.concatenate([world[k + 1] - p, np.zeros(3)])
-                dq = J6.T @ np.linalg.solve(J6 @ J6.T, step)
+        # each point from the last solution plus its first-order prediction J⁺ Δp
+        path = solve_ik_path(
+            self.robot, R, world, q, data=self._data, max_iter=50, tol=cfg.ik_check_tol
+        )
+        failed = path.failed
         # joint margins and conditioning of every solved point at once; the first fault wins
         lim = self.robot.limits
-        if qs:
-            Q = np.array(qs)
+        if len(path.q):
+            Q = path.q
             margin = np.minimum(Q - lim.q_min, lim.q_max - Q).min(axis=1)
-            sv = np.linalg.svd(np.array(Js), compute_uv=False)
+            sv = np.linalg.svd(path.jacobian, compute_uv=False)
             bad_margin = np.flatnonzero(margin < cfg.ik_min_joint_margin)
             bad_cond = np.flatnonzero(sv[:, 0] > cfg.ik_max_position_cond * sv[:, -1])
             first = min([*bad_margin[:1].tolist(), *bad_cond[:1].tolist()], default=None)

@@ -106,7 +106,8 @@ class PlanParams:
     approach_speed: float = 0.3  # m/s, likewise
     approach_min_s: float = 0.04  # shortest in-plane move and shortest landing
     approach_gap_m: float = 5e-5  # the landing stops this far above the stroke's start
-    approach_touch_s: float = 0.03  # that gap -> press depth (the pen touches on the way)
+    approach_touch_s: float = 0.01  # that gap -> press depth (the pen touches on the way;
+    # first ink 10 ms sooner than with 0.03 s, same force peak, no bounce: UJI a, b letters)
     approach_press_s: float = 0.20  # then held there while the force builds on the spring
 
 
@@ -137,6 +138,7 @@ class WritingPlan:
     writing: np.ndarray | None = None  # (n,) bool: tracing a stroke (force_on minus the dwell)
     var_across_mm2: np.ndarray | None = None  # (n,) σ⊥² = n̂ᵀΣn̂ while writing, NaN elsewhere
     q_start: np.ndarray | None = None  # joints the arm starts from (None: the ready pose)
+    placement: Placement | None = None  # where the letter is written on the sheet
 
     def __len__(self) -> int:
         return len(self.t)
@@ -259,6 +261,30 @@ def letter_box_m(traj: Trajectory, placement: Placement) -> tuple[np.ndarray, np
     )
     origin = np.array([placement.x_mm, placement.y_mm])
     return (origin + scale * xy.min(axis=0)) / 1e3, (origin + scale * xy.max(axis=0)) / 1e3
+
+
+def moved_toward(
+    traj: Trajectory, placement: Placement, here_m: np.ndarray, sheet: Sheet
+) -> Placement:
+    """`placement` moved by at most its `slack_mm` so that the letter begins nearer to the pen
+    at `here_m` ((x, y) m), the whole letter still in the sheet's writable area (and the
+    origin at x, y >= 0); unmoved without slack or if it is not in that area to begin with."""
+    slack = placement.slack_mm
+    if slack <= 0.0:
+        return placement
+    shift = np.asarray(here_m[:2], dtype=float) * 1e3 - letter_start_m(traj, placement)[:2] * 1e3
+    far = float(np.hypot(*shift))
+    if far > slack:
+        shift *= slack / far
+    lo, hi = (b * 1e3 for b in letter_box_m(traj, placement))
+    m = sheet.margin_mm
+    origin = np.array([placement.x_mm, placement.y_mm])
+    least = np.maximum(m - lo, -origin)  # the shifts that keep the letter where it may go
+    most = np.array([sheet.width_mm - m, sheet.height_mm - m]) - hi
+    if not (np.all(least <= 0.0) and np.all(most >= 0.0)):
+        return placement
+    x, y = origin + np.clip(shift, least, most)
+    return placement.model_copy(update={"x_mm": float(x), "y_mm": float(y)})
 
 
 def approach(here: np.ndarray, start: np.ndarray, pp: PlanParams) -> tuple:
@@ -513,6 +539,7 @@ def build_plan(
         warnings=warnings,
         writing=writing.astype(bool),
         var_across_mm2=var,
+        placement=placement,
     )
 
 

@@ -47,6 +47,9 @@ from quill.transport import declare_alive, declare_ready, request
 log = logging.getLogger("quill.tablet")
 SERVICE = "tablet"
 ORIGIN_MM = (30.0, 30.0)  # where letters go on the sheet (lower left)
+# how far from there the arm may put a letter so that it begins nearer to the pen (the
+# page frames the letter with ~10 mm around it): the first ink comes ~20 ms sooner
+SLACK_MM = 5.0
 WRITE_TIMEOUT_S = 120.0
 INK_DRAIN_S = 2.0  # after a write's reply, wait this long at most for its last ink chunks
 QUEUE_MAX = 100_000  # messages waiting for one slow client; beyond, it is disconnected
@@ -295,7 +298,7 @@ class Bridge:
         req = WriteRequest(
             request_id=write_id,
             trajectory=traj,
-            placement=Placement(x_mm=ORIGIN_MM[0], y_mm=ORIGIN_MM[1]),
+            placement=Placement(x_mm=ORIGIN_MM[0], y_mm=ORIGIN_MM[1], slack_mm=SLACK_MM),
         )
         try:
             result = request(

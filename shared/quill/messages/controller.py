@@ -43,7 +43,10 @@ class Placement(BaseModel):
     """Where the letter goes: its origin (lower left) at (x_mm, y_mm) on the sheet.
 
     Scale: `height_mm` (the letter's bounding-box height on paper) when given, else
-    `scale` (paper mm per trajectory mm).
+    `scale` (paper mm per trajectory mm). `slack_mm`: how far (in any direction) the
+    controller may move the letter from there so that it begins nearer to where the pen is,
+    and the pen reaches it sooner (0: exactly there); it stays on the sheet. The result's
+    `placement` says where the letter went.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -51,6 +54,7 @@ class Placement(BaseModel):
     y_mm: float = Field(default=20.0, ge=0.0, le=1000.0)
     scale: float = Field(default=1.0, gt=0.0, le=50.0)
     height_mm: float | None = Field(default=None, gt=0.0, le=300.0)
+    slack_mm: float = Field(default=0.0, ge=0.0, le=50.0)
 
 
 class WriteRequest(Message):
@@ -93,6 +97,7 @@ class WriteResult(Message):
     rtf: float = 0.0  # simulated / wall time
     step_us: float = 0.0  # wall time per 1 ms step
     warnings: list[str] = Field(default_factory=list)
+    placement: Placement | None = None  # where the letter went (the asked one, within slack)
 
 
 class CancelRequest(Message):
