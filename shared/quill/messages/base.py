@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from functools import cache
 from typing import Any, ClassVar, Self, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -126,17 +128,94 @@ class Message(BaseModel):
 B = TypeVar("B", bound=BaseModel)
 
 
+_IMMUTABLE = (type(None), bool, int, float, str, bytes)
+
+
+@dataclass(frozen=True)
+class _Build:
+    """How `construct` builds one class without pydantic's `model_construct`: per field its
+    name, alias, default factory and default (`_ASK`: ask the field, a mutable default is
+    copied), and the private attributes' defaults (None: the class has none)."""
+
+    fields: tuple[tuple[str, str | None, Any, Any], ...]
+    private: dict[str, Any] | None
+
+
+_ASK = object()
+_REQUIRED = object()
+
+
+@cache
+def _build_of(cls: type[BaseModel]) -> _Build | None:
+    """The plan of `construct` for `cls`, or None when only `model_construct` can build it
+    (validation aliases, extra fields allowed, its own `model_post_init`, private defaults
+    that are not plain values)."""
+    if cls.model_config.get("extra") == "allow" or getattr(cls, "__pydantic_root_model__", False):
+        return None
+    fields = []
+    for name, field in cls.model_fields.items():
+        if field.validation_alias is not None and field.validation_alias != field.alias:
+            return None
+        if field.default_factory is not None:
+            fields.append((name, field.alias, field.default_factory, None))
+        elif field.is_required():
+            fields.append((name, field.alias, None, _REQUIRED))
+        else:
+            plain = isinstance(field.default, _IMMUTABLE)
+            fields.append((name, field.alias, None, field.default if plain else _ASK))
+    private: dict[str, Any] | None = None
+    if cls.__pydantic_post_init__ is not None:
+        if getattr(cls.model_post_init, "__name__", "") != "init_private_attributes":
+            return None
+        private = {}
+        for name, attr in cls.__private_attributes__.items():
+            if attr.default_factory is not None or not isinstance(attr.default, _IMMUTABLE):
+                return None
+            private[name] = attr.default
+    return _Build(tuple(fields), private)
+
+
 def construct(cls: type[B], **values: Any) -> B:
     """`cls.model_construct(**values)` (no validation: for values made or checked here) with
     every field the values leave out filled in from its default first.
 
     pydantic's own filling-in of a `default_factory` field inspects the factory's signature
-    on every call (`inspect.signature(list)`: ~0.4 ms, more than the synthesis of a letter);
-    the fields set stay those given. A Message gets its SCHEMA and SCHEMA_VERSION."""
+    on every call (`inspect.signature(list)`: ~0.4 ms, more than the synthesis of a letter),
+    and `model_construct` itself walks every field's aliases: here a plan made once per class
+    (`_build_of`) sets the same `__dict__`, fields set, extra (None) and private attributes
+    (their defaults) directly, ~3x faster; the fields set stay those given. A Message gets
+    its SCHEMA and SCHEMA_VERSION."""
     given = set(values)
     if issubclass(cls, Message) and "schema" not in values:
         values.setdefault("schema_", cls.SCHEMA)
         values.setdefault("schema_version", cls.SCHEMA_VERSION)
+    build = _build_of(cls)
+    if build is None:
+        return _model_construct(cls, given, values)
+    data: dict[str, Any] = {}
+    for name, alias, factory, default in build.fields:
+        if name in values:
+            data[name] = values[name]
+        elif alias is not None and alias in values:
+            data[name] = values[alias]
+        elif factory is not None:
+            data[name] = factory()
+        elif default is _ASK:
+            data[name] = cls.model_fields[name].get_default(call_default_factory=False)
+        elif default is not _REQUIRED:
+            data[name] = default
+    m = cls.__new__(cls)
+    object.__setattr__(m, "__dict__", data)
+    object.__setattr__(m, "__pydantic_fields_set__", given)
+    object.__setattr__(m, "__pydantic_extra__", None)
+    object.__setattr__(
+        m, "__pydantic_private__", None if build.private is None else {**build.private}
+    )
+    return m
+
+
+def _model_construct(cls: type[B], given: set[str], values: dict[str, Any]) -> B:
+    """`construct` through pydantic's `model_construct` (defaults filled in first)."""
     for name, field in cls.model_fields.items():
         if name in values or (field.alias is not None and field.alias in values):
             continue
