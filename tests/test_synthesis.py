@@ -193,3 +193,34 @@ def test_covariance_only_when_asked_the_letters_are_the_same(model_A):
             assert all(s.cov is not None for s in a.strokes)
             assert all(s.cov is None for s in b.strokes)
             assert [(s.t, s.x, s.y) for s in a.strokes] == [(s.t, s.x, s.y) for s in b.strokes]
+
+
+def test_a_draw_plan_follows_the_parts_the_model_is_given(model_A):
+    """What every draw reads is made once per model (quill.synthesis._Plan), and made again
+    when a part is replaced (the guard's weights, an adapted model): the letters are those a
+    model never drawn from gives, bit for bit."""
+    import copy
+
+    def letters(model):
+        return [(s.t, s.x, s.y, s.cov) for t in synthesize(model, 6, seed=4) for s in t.strokes]
+
+    model = copy.deepcopy(model_A)
+    before = letters(model)
+    assert before == letters(model)  # the plan made by the first draw gives the same letters
+    for S, anchors in model.anchors_.items():
+        weight = np.zeros(len(anchors))
+        weight[model.usable_anchors(S)[:1]] = 1.0  # one anchor only
+        model.anchors_[S] = dataclasses.replace(anchors, weight=weight)
+    fresh = copy.deepcopy(model)
+    fresh.__dict__.pop("_synthesis_plans", None)
+    after = letters(model)
+    assert after == letters(fresh) and after != before
+
+
+def test_the_duration_draw_is_numpys_normal_draw_for_draw():
+    """synthesis draws durations as mean + sd z: rng.normal(mean, sd) exactly (same values,
+    same stream), without its per-call checks."""
+    mean, sd = np.array([0.8, 1.2, 0.5]), np.array([0.01, 0.0, 0.3])
+    a, b = np.random.default_rng(9), np.random.default_rng(9)
+    assert np.array_equal(a.normal(mean, sd), mean + sd * b.standard_normal(mean.shape))
+    assert np.array_equal(a.random(4), b.random(4))

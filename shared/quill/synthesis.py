@@ -22,7 +22,7 @@ evaluation's judges and memorization measure (`quill eval`; the table is in the 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -316,10 +316,14 @@ def _residual(kin: StrokeKinematics, leaves: np.ndarray, eps: np.ndarray, noise:
         return None
     L, N, _, q = kin.residual.shape
     res = kin.residual.reshape(L, 2 * N, q)
-    flat = np.empty((len(leaves), 2 * N))
-    for k in np.unique(leaves).tolist():  # per drawn unit: no (B, 200, q) gather
-        sel = leaves == k
-        flat[sel] = (eps[sel] @ kin.residual_map[k].T) @ res[k].T
+    if len(leaves) == 1:  # one letter: its unit's product, no grouping
+        k = int(leaves[0])
+        flat = (eps @ kin.residual_map[k].T) @ res[k].T
+    else:
+        flat = np.empty((len(leaves), 2 * N))
+        for k in np.unique(leaves).tolist():  # per drawn unit: no (B, 200, q) gather
+            sel = leaves == k
+            flat[sel] = (eps[sel] @ kin.residual_map[k].T) @ res[k].T
     out = flat.reshape(len(leaves), N, 2)
     out *= np.sqrt(noise)
     out += kin.offset[leaves]
@@ -378,10 +382,81 @@ def usable_anchors(model: CharacterModel, S: int) -> np.ndarray:
 def _anchor_units(anchors, usable: np.ndarray, n: int, rng) -> np.ndarray:
     """n anchors among the usable ones, in proportion to their guard weights (uniform when
     the guard set none, or ruled all of them out)."""
+    return _units(usable, _weights_cdf(anchors, usable), n, rng)
+
+
+def _weights_cdf(anchors, usable: np.ndarray) -> np.ndarray | None:
+    """The cumulative guard weights of the usable anchors (None: draw them uniformly)."""
     w = None if anchors.weight is None else anchors.weight[usable]
-    if w is None or not w.sum() > 0:
+    return None if w is None or not w.sum() > 0 else np.cumsum(w)
+
+
+def _units(usable: np.ndarray, cdf: np.ndarray | None, n: int, rng) -> np.ndarray:
+    if cdf is None:
         return usable[rng.integers(len(usable), size=n)]
-    return usable[_choose(np.cumsum(w), n, rng)]
+    return usable[_choose(cdf, n, rng)]
+
+
+@dataclass(eq=False)
+class _Plan:
+    """What every draw of S strokes from one model reads, made once per model (the first
+    draw, the synthesizer's warm-up at load) instead of once per letter: the anchors, the
+    strokes' kinematics and the joint estimator it was made from (a plan whose objects are
+    no longer the model's is made again: the guard and adaptation replace them, never edit
+    them in place), the usable anchors and their cumulative weights, 0.1 x the duration SD
+    (and whether none is negative), and per stroke the points' covariances + lam I (made
+    when first asked)."""
+
+    anchors: object
+    kins: tuple
+    est: object
+    usable: np.ndarray
+    cdf: np.ndarray | None
+    duration_spread: np.ndarray | None
+    sd_ok: bool = False  # no duration SD is negative (rng.normal would refuse it)
+    covs: dict[int, np.ndarray] = field(default_factory=dict)
+
+    def holds(self, model: CharacterModel, S: int) -> bool:
+        return (
+            self.anchors is model.anchors_.get(S)
+            and self.est is model.models_.get(S)
+            and all(k is model.kinematics_.get((S, j)) for j, k in enumerate(self.kins))
+        )
+
+    def point_covs(self, j: int) -> np.ndarray:
+        """(A, 100, 2, 2) stroke j's point covariances of every anchor, + lam I."""
+        covs = self.covs.get(j)
+        if covs is None:
+            lam = self.est.reg_covar  # type: ignore[attr-defined]
+            covs = self.covs[j] = self.anchors.point_covariances(j) + lam * np.eye(2)  # type: ignore[attr-defined]
+        return covs
+
+
+_PLANS = "_synthesis_plans"  # the model's attribute holding its plans by stroke count
+
+
+def _plan(model: CharacterModel, S: int) -> _Plan:
+    """The model's draw plan for S strokes (made on first use, see _Plan)."""
+    plans = model.__dict__.get(_PLANS)
+    if plans is None:
+        plans = model.__dict__.setdefault(_PLANS, {})
+    plan = plans.get(S)
+    if plan is not None and plan.holds(model, S):
+        return plan
+    anchors = model.anchors_.get(S)
+    kins = tuple(model.kinematics_.get((S, j)) for j in range(S))
+    usable = usable_anchors(model, S)
+    spread = None if anchors is None else 0.1 * anchors.duration_sd
+    plan = plans[S] = _Plan(
+        anchors,
+        kins,
+        model.models_.get(S),
+        usable,
+        None if anchors is None or not len(usable) else _weights_cdf(anchors, usable),
+        spread,
+        spread is not None and not bool(np.less(spread, 0).any()),
+    )
+    return plan
 
 
 def _draw_kinematic(
@@ -398,16 +473,18 @@ def _draw_kinematic(
     """Letters from anchors: one anchor and one eps per letter, shared by all its strokes, and
     the anchors' mm scales (n,); None when the stroke count has no kinematic anchors. `units`
     forces the anchors (the guard draws from each one in turn)."""
-    anchors = model.anchors_.get(S)
-    kins = [model.kinematics_.get((S, j)) for j in range(S)]
+    plan = _plan(model, S)
+    anchors, kins = plan.anchors, plan.kins
     if units is None:
-        usable = usable_anchors(model, S)
-        if not len(usable):
+        if not len(plan.usable):
             return None
-        units = _anchor_units(anchors, usable, n, rng)
+        units = _units(plan.usable, plan.cdf, n, rng)
     eps = rng.standard_normal((n, kins[0].factor.shape[2]))
-    T = np.maximum(0.05, rng.normal(anchors.duration_mean[units], 0.1 * anchors.duration_sd[units]))
-    lam = model.models_[S].reg_covar
+    mean, sd = anchors.duration_mean[units], plan.duration_spread[units]
+    if plan.sd_ok:  # rng.normal(mean, sd) draw for draw (mean + sd z), without its checks
+        T = np.maximum(0.05, mean + sd * rng.standard_normal(mean.shape))
+    else:
+        T = np.maximum(0.05, rng.normal(mean, sd))  # raises on a negative SD
     out = []
     for j, kin in enumerate(kins):
         params, start = sample_features(kin, units, rng, noise, timing_noise, eps)
@@ -419,7 +496,7 @@ def _draw_kinematic(
         residual = _residual(kin, units, eps, noise)
         if residual is not None and grid_end != PHASE_END:  # retimed: follow the path
             residual = _follow_progress(residual, natural, params, _grid(grid_end))
-        covs = anchors.point_covariances(j)[units] + lam * np.eye(2) if covariance else None
+        covs = plan.point_covs(j)[units] if covariance else None
         out.append(
             StrokeBatch(
                 params, start, residual, None, grid_end, T[:, j] * grid_end / PHASE_END, covs
