@@ -263,3 +263,77 @@ def test_the_event_holds_the_summary_of_the_request_when_asked(session):
     endpoint.on_query(FakeQuery(Ping(text="secret").to_json()))
     (event,) = session.events()
     assert event.request == Pong(text="6 chars").to_dict() and "secret" not in str(event.request)
+
+
+def test_cheap_requests_are_answered_inline_others_queued_decoded_once(session):
+    """With `inline`, a small call is decoded on the zenoh thread: answered there when it is
+    cheap or does not decode, even while every worker is busy; anything else goes to the
+    queue already decoded (one decode per call), and a full queue still answers `busy`."""
+    gate, started = threading.Event(), threading.Event()
+    decodes: list[str] = []
+
+    def handler(request: Ping, _key: str) -> Pong:
+        if request.text.startswith("slow"):
+            started.set()
+            gate.wait(10)
+        return Pong(text=request.text.upper())
+
+    def decode(call) -> Ping:
+        decodes.append(call.payload.decode())
+        return Ping.from_json(call.payload)
+
+    def cheap(request: Ping) -> bool:
+        if request.text == "odd":
+            raise RuntimeError("a bug in the check")
+        return not request.text.startswith("slow")
+
+    work = WorkQueue("test-rpc-inline", maxsize=1, workers=1)
+    endpoint = Endpoint(session, "svc", "ping", handler, decode=decode, work=work, inline=cheap)
+    try:
+        slow, queued, refused = (
+            FakeQuery(Ping(text=t).to_json()) for t in ("slow1", "slow2", "slow3")
+        )
+        endpoint.on_query(slow)
+        assert started.wait(5)  # the only worker is held
+        endpoint.on_query(queued)  # waits in the queue, already decoded
+        fast, bad, odd = (
+            FakeQuery(Ping(text="hi").to_json()),
+            FakeQuery(b"{bad"),
+            FakeQuery(Ping(text="odd").to_json()),
+        )
+        endpoint.on_query(fast)
+        endpoint.on_query(bad)
+        assert Pong.from_json(fast.ok).text == "HI" and fast.dropped.is_set()  # inline
+        assert bad.error().code == "bad_json"
+        endpoint.on_query(refused)  # not cheap, the queue is full: busy at once
+        assert refused.error().code == "busy"
+        endpoint.on_query(odd)  # the check fails: not inline, so queued (here: busy)
+        assert odd.error().code == "busy"
+        assert not queued.dropped.is_set()
+    finally:
+        gate.set()
+        work.close()
+    assert Pong.from_json(slow.ok).text == "SLOW1" and Pong.from_json(queued.ok).text == "SLOW2"
+    assert len(decodes) == len(set(decodes)) == 6  # each call decoded once, none twice
+
+
+def test_large_calls_are_decoded_off_the_zenoh_thread(session):
+    from quill.transport.rpc import INLINE_MAX_BYTES
+
+    threads: list[str] = []
+
+    def decode(call) -> Ping:
+        threads.append(threading.current_thread().name)
+        return Ping(text="x")
+
+    work = WorkQueue("test-rpc-large", maxsize=4, workers=1)
+    endpoint = Endpoint(session, "svc", "ping", _handler, decode=decode, work=work, inline=bool)
+    try:
+        small, large = FakeQuery(b"{}"), FakeQuery(b" " * (INLINE_MAX_BYTES + 1))
+        endpoint.on_query(small)
+        endpoint.on_query(large)
+    finally:
+        work.close()
+    assert threads[0] == threading.current_thread().name
+    assert threads[1].startswith("test-rpc-large")
+    assert Pong.from_json(small.ok).text == "X" and Pong.from_json(large.ok).text == "X"

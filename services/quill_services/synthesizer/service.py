@@ -12,8 +12,10 @@ the trusted public key (`Settings.snapshot_trusted_key`, default
 Queries on `quill/synth` (JSON `SynthRequest`) and `quill/synth/<char>?count=..&deform=..`
 (requests.py) get a `SynthReply` or an `ErrorReply` (`bad_json`, `invalid`, `too_large`,
 `out_of_range`, `too_long`, `unknown_char`, `no_model`, `busy`, `internal`; limits in
-quill.messages.synth), run on a small bounded WorkQueue through the request/reply helper of
-quill.transport.rpc, and each publishes an `Event` on `quill/events/<name>/synth`.
+quill.messages.synth), through the request/reply helper of quill.transport.rpc: one plain
+letter (`answered_inline`) on the zenoh thread that brought the query, anything more (a
+batch, deformities, a word) on a small bounded WorkQueue; each publishes an `Event` on
+`quill/events/<name>/synth`.
 A `SynthRequest` with `word` is drawn by quill.word_synthesis from the held models of its
 letters and the word layout read at start from `<model_dir>/words-layout.json`
 (quill.word_layout): `unknown_char` names the letters it has no model of, `no_layout` says how
@@ -113,6 +115,7 @@ class Synthesizer:
             decode=lambda call: requests.parse(call.key, call.parameters, call.payload),
             work=self.work,
             encode=encode_reply,
+            inline=answered_inline,
         )
         self._entities: list = []
 
@@ -431,6 +434,13 @@ def _word_note(writer: str | None, mine: dict) -> str:
     if writer is None or not general:
         return ""
     return f"writer {writer!r} has no adapted model of {''.join(general)}: general models drew them"
+
+
+def answered_inline(request: SynthRequest) -> bool:
+    """Whether `request` is answered on the zenoh thread that brought it: one letter, not
+    deformed, not a word (a fraction of a millisecond, bounded by the model's stroke count);
+    batches, deformed letters and words go to the bounded work queue."""
+    return request.word is None and request.count == 1 and not request.deform
 
 
 def encode_reply(request: SynthRequest, reply: SynthReply) -> tuple[bytes, bytes]:

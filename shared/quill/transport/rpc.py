@@ -17,7 +17,11 @@ each query (or put) on its keys it
 `encode(request, reply) -> (payload, event JSON)` chooses the reply's wire form (default: its
 JSON, which the event splices in); a binary reply gives the event its JSON header instead.
 With `work=WorkQueue(...)` steps 1-4 run off the zenoh thread, and a full queue answers
-`busy` at once. Puts (`Endpoint.on_put`) go the same way with no reply. With `remember=N`,
+`busy` at once. With `inline=cheap` too, a call of at most INLINE_MAX_BYTES is decoded on the
+zenoh thread, and answered there when it does not decode or `cheap(request)` says its work is
+small and bounded (one thread hand-off fewer: the reply leaves ~0.1-1 ms sooner on a busy
+machine); any other request goes to the queue already decoded (never decoded twice).
+Puts (`Endpoint.on_put`) go the same way with no reply. With `remember=N`,
 a request carrying a non-empty `request_id` that was seen among the last N is not handled
 again: it gets the first outcome (`Outcome.repeat`, `Event.repeat`; quill.transport.recent).
 
@@ -66,6 +70,7 @@ M = TypeVar("M", bound=Message)
 Handler = Callable[[Any, str], Message]
 Encoder = Callable[[Any, Message], tuple[bytes, bytes]]
 RETRY_UNMATCHED_S = 0.05  # pause between queries that found no queryable at all
+INLINE_MAX_BYTES = 4096  # calls up to this size (payload + parameters) may be decoded inline
 
 
 class RequestError(MessageError):
@@ -159,6 +164,7 @@ class Endpoint:
         remember: int | None = None,
         summarize: Callable[[Message], Message] | None = None,
         encode: Encoder | None = None,
+        inline: Callable[[Any], bool] | None = None,
     ) -> None:
         if decode is None:
             if request_type is None:
@@ -173,6 +179,7 @@ class Endpoint:
         )
         self.summarize = summarize
         self.encode = encode or json_encoder
+        self.inline = inline  # (with `work`) which decoded requests are answered inline
 
     # -- the steps --
 
@@ -200,12 +207,22 @@ class Endpoint:
     def handle(self, call: Call) -> Outcome:
         """Decode and handle one call (no reply sent); errors become the outcome's error."""
         started = time.perf_counter()
+        return self.respond(self.decoded(call), started)
+
+    def decoded(self, call: Call) -> Outcome:
+        """The outcome of decoding `call`: its request, or the error saying why not."""
         outcome = Outcome(call)
 
         def decode() -> None:
             outcome.request = self.decode(call)
 
         self._guard(call, outcome, decode)
+        return outcome
+
+    def respond(self, outcome: Outcome, started: float) -> Outcome:
+        """Handle the request of a decoded call (`decoded`; an error stays as it is), timed
+        from `started` (perf_counter)."""
+        call = outcome.call
         if outcome.request is not None and outcome.error is None:
             request = outcome.request
             rid = getattr(request, "request_id", "") if self.recent is not None else ""
@@ -255,17 +272,38 @@ class Endpoint:
     # -- zenoh callbacks --
 
     def _run(self, call: Call, answer: Callable[[Outcome], None]) -> None:
+        started = time.perf_counter()
+        decoded: Outcome | None = None
+        if (
+            self.work is not None
+            and self.inline is not None
+            and len(call.payload) + len(call.parameters) <= INLINE_MAX_BYTES
+        ):
+            decoded = self.decoded(call)  # small: bounded work on this thread
+            if decoded.error is not None or self._cheap(decoded.request):
+                self._reply(self.respond(decoded, started), answer)
+                return
+
         def job() -> None:
-            outcome = self.handle(call)
-            answer(outcome)
-            self.finish(outcome)
+            outcome = self.handle(call) if decoded is None else self.respond(decoded, started)
+            self._reply(outcome, answer)
 
         if self.work is None:
             job()
         elif not self.work.submit(job):
-            outcome = self.busy(call)
-            answer(outcome)
-            self.finish(outcome)
+            self._reply(self.busy(call), answer)
+
+    def _cheap(self, request: Message | None) -> bool:
+        """Whether `inline` lets `request` be answered on the zenoh thread (never if it fails)."""
+        try:
+            return request is not None and self.inline is not None and bool(self.inline(request))
+        except Exception:
+            log.exception("%s: %s: the inline check failed", self.service, self.what)
+            return False
+
+    def _reply(self, outcome: Outcome, answer: Callable[[Outcome], None]) -> None:
+        answer(outcome)
+        self.finish(outcome)
 
     def on_query(self, query: zenoh.Query) -> None:
         """Queryable callback: answer the query with the reply or an error reply."""
