@@ -54,7 +54,7 @@ import zenoh.ext as zext
 from quill import keys
 from quill.config import Settings, load_settings
 from quill.messages import synth_binary
-from quill.messages.base import Message, MessageError
+from quill.messages.base import Message, MessageError, construct
 from quill.messages.check import OrderCheckReply, OrderCheckRequest
 from quill.messages.model import SYNTH_MODELS_KEY, ModelsQuery, ModelsReply, SnapshotStatus
 from quill.messages.readiness import LoadPlan, ModelLoading
@@ -298,7 +298,10 @@ class Synthesizer:
                     f"most {MAX_LETTER_S:g} s: ask a higher speed",
                 )
         snap = loaded.snapshot
-        return SynthReply(
+        # built from checked values (the request's, the model's, letters from_points made):
+        # no second validation of every stroke on the way out
+        return construct(
+            SynthReply,
             char=request.char,
             model_version=snap.version,
             model_hash=snap.hash,

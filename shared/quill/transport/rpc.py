@@ -19,8 +19,8 @@ JSON, which the event splices in); a binary reply gives the event its JSON heade
 With `work=WorkQueue(...)` steps 1-4 run off the zenoh thread, and a full queue answers
 `busy` at once. With `inline=cheap` too, a call of at most INLINE_MAX_BYTES is decoded on the
 zenoh thread, and answered there when it does not decode or `cheap(request)` says its work is
-small and bounded (one thread hand-off fewer: the reply leaves ~0.1-1 ms sooner on a busy
-machine); any other request goes to the queue already decoded (never decoded twice).
+small and bounded (one thread hand-off fewer per reply); any other request goes to the
+queue already decoded (never decoded twice).
 Puts (`Endpoint.on_put`) go the same way with no reply. With `remember=N`,
 a request carrying a non-empty `request_id` that was seen among the last N is not handled
 again: it gets the first outcome (`Outcome.repeat`, `Event.repeat`; quill.transport.recent).
