@@ -283,9 +283,13 @@ class Endpoint:
             if decoded.error is not None or self._cheap(decoded.request):
                 self._reply(self.respond(decoded, started), answer)
                 return
+        decode_s = time.perf_counter() - started  # the duration counts it, not the queue wait
 
         def job() -> None:
-            outcome = self.handle(call) if decoded is None else self.respond(decoded, started)
+            if decoded is None:
+                outcome = self.handle(call)
+            else:
+                outcome = self.respond(decoded, time.perf_counter() - decode_s)
             self._reply(outcome, answer)
 
         if self.work is None:
