@@ -266,13 +266,16 @@ def test_the_event_holds_the_summary_of_the_request_when_asked(session):
 
 
 def test_cheap_requests_are_answered_inline_others_queued_decoded_once(session):
-    """With `inline`, a small call is decoded on the zenoh thread: answered there when it is
-    cheap or does not decode, even while every worker is busy; anything else goes to the
-    queue already decoded (one decode per call), and a full queue still answers `busy`."""
+    """With `inline`, a small call is decoded on the zenoh thread: answered there when it does
+    not decode, or when it is cheap and nothing else is being answered; anything else (not
+    cheap, the workers busy, the check failing) goes to the queue already decoded (one decode
+    per call), and a full queue still answers `busy`."""
     gate, started = threading.Event(), threading.Event()
     decodes: list[str] = []
+    answered_on: dict[str, str] = {}
 
     def handler(request: Ping, _key: str) -> Pong:
+        answered_on[request.text] = threading.current_thread().name
         if request.text.startswith("slow"):
             started.set()
             gate.wait(10)
@@ -289,32 +292,30 @@ def test_cheap_requests_are_answered_inline_others_queued_decoded_once(session):
 
     work = WorkQueue("test-rpc-inline", maxsize=1, workers=1)
     endpoint = Endpoint(session, "svc", "ping", handler, decode=decode, work=work, inline=cheap)
+    here = threading.current_thread().name
     try:
-        slow, queued, refused = (
-            FakeQuery(Ping(text=t).to_json()) for t in ("slow1", "slow2", "slow3")
-        )
+        alone = FakeQuery(Ping(text="alone").to_json())
+        endpoint.on_query(alone)  # the queue is idle: answered inline, at once
+        assert Pong.from_json(alone.ok).text == "ALONE" and answered_on["alone"] == here
+        slow, queued = (FakeQuery(Ping(text=t).to_json()) for t in ("slow1", "slow2"))
         endpoint.on_query(slow)
         assert started.wait(5)  # the only worker is held
         endpoint.on_query(queued)  # waits in the queue, already decoded
-        fast, bad, odd = (
-            FakeQuery(Ping(text="hi").to_json()),
-            FakeQuery(b"{bad"),
-            FakeQuery(Ping(text="odd").to_json()),
-        )
-        endpoint.on_query(fast)
-        endpoint.on_query(bad)
-        assert Pong.from_json(fast.ok).text == "HI" and fast.dropped.is_set()  # inline
+        bad = FakeQuery(b"{bad")
+        endpoint.on_query(bad)  # does not decode: answered inline even now
         assert bad.error().code == "bad_json"
-        endpoint.on_query(refused)  # not cheap, the queue is full: busy at once
-        assert refused.error().code == "busy"
-        endpoint.on_query(odd)  # the check fails: not inline, so queued (here: busy)
-        assert odd.error().code == "busy"
+        cheap_busy, odd = (FakeQuery(Ping(text=t).to_json()) for t in ("hi", "odd"))
+        endpoint.on_query(cheap_busy)  # cheap, but the workers are busy: queued (full: busy)
+        endpoint.on_query(odd)  # the check fails: never inline
+        assert cheap_busy.error().code == "busy" and odd.error().code == "busy"
         assert not queued.dropped.is_set()
     finally:
         gate.set()
         work.close()
     assert Pong.from_json(slow.ok).text == "SLOW1" and Pong.from_json(queued.ok).text == "SLOW2"
+    assert answered_on["slow2"].startswith("test-rpc-inline")
     assert len(decodes) == len(set(decodes)) == 6  # each call decoded once, none twice
+    assert work.idle
 
 
 def test_large_calls_are_decoded_off_the_zenoh_thread(session):

@@ -13,9 +13,9 @@ Queries on `quill/synth` (JSON `SynthRequest`) and `quill/synth/<char>?count=..&
 (requests.py) get a `SynthReply` or an `ErrorReply` (`bad_json`, `invalid`, `too_large`,
 `out_of_range`, `too_long`, `unknown_char`, `no_model`, `busy`, `internal`; limits in
 quill.messages.synth), through the request/reply helper of quill.transport.rpc: one plain
-letter (`answered_inline`) on the zenoh thread that brought the query, anything more (a
-batch, deformities, a word) on a small bounded WorkQueue; each publishes an `Event` on
-`quill/events/<name>/synth`.
+letter (`answered_inline`) on the zenoh thread that brought the query when nothing else is
+being answered, anything more (a batch, deformities, a word, or while others are served) on
+a small bounded WorkQueue; each publishes an `Event` on `quill/events/<name>/synth`.
 A `SynthRequest` with `word` is drawn by quill.word_synthesis from the held models of its
 letters and the word layout read at start from `<model_dir>/words-layout.json`
 (quill.word_layout): `unknown_char` names the letters it has no model of, `no_layout` says how

@@ -18,9 +18,11 @@ each query (or put) on its keys it
 JSON, which the event splices in); a binary reply gives the event its JSON header instead.
 With `work=WorkQueue(...)` steps 1-4 run off the zenoh thread, and a full queue answers
 `busy` at once. With `inline=cheap` too, a call of at most INLINE_MAX_BYTES is decoded on the
-zenoh thread, and answered there when it does not decode or `cheap(request)` says its work is
-small and bounded (one thread hand-off fewer per reply); any other request goes to the
-queue already decoded (never decoded twice).
+zenoh thread, and answered there when it does not decode, or when `cheap(request)` says its
+work is small and bounded and nothing else is being answered (the queue idle, no other call
+inline): one thread hand-off fewer per reply for a lone caller, while concurrent callers still
+share the workers and keep the zenoh threads free. Any other request goes to the queue
+already decoded (never decoded twice).
 Puts (`Endpoint.on_put`) go the same way with no reply. With `remember=N`,
 a request carrying a non-empty `request_id` that was seen among the last N is not handled
 again: it gets the first outcome (`Outcome.repeat`, `Event.repeat`; quill.transport.recent).
@@ -38,6 +40,7 @@ is never sent again (the server may have acted on it: a write, a demonstration);
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -180,6 +183,7 @@ class Endpoint:
         self.summarize = summarize
         self.encode = encode or json_encoder
         self.inline = inline  # (with `work`) which decoded requests are answered inline
+        self._inline_lock = threading.Lock()  # held while a call is answered inline
 
     # -- the steps --
 
@@ -280,8 +284,18 @@ class Endpoint:
             and len(call.payload) + len(call.parameters) <= INLINE_MAX_BYTES
         ):
             decoded = self.decoded(call)  # small: bounded work on this thread
-            if decoded.error is not None or self._cheap(decoded.request):
+            if decoded.error is not None:
                 self._reply(self.respond(decoded, started), answer)
+                return
+            if (
+                self.work.idle
+                and self._cheap(decoded.request)
+                and self._inline_lock.acquire(blocking=False)  # else another is inline
+            ):
+                try:
+                    self._reply(self.respond(decoded, started), answer)
+                finally:
+                    self._inline_lock.release()
                 return
         decode_s = time.perf_counter() - started  # the duration counts it, not the queue wait
 

@@ -19,6 +19,8 @@ class WorkQueue:
     def __init__(self, name: str, maxsize: int = 64, workers: int = 1) -> None:
         self.name = name
         self.rejected = 0
+        self._active = 0  # jobs queued or running
+        self._lock = threading.Lock()
         self._jobs: queue.Queue[Callable[[], None] | None] = queue.Queue(maxsize)
         self._threads = [
             threading.Thread(target=self._work, name=f"{name}-{i}", daemon=True)
@@ -29,12 +31,21 @@ class WorkQueue:
 
     def submit(self, job: Callable[[], None]) -> bool:
         """Queue `job`; False (and `rejected` counted) when the queue is full."""
+        with self._lock:
+            self._active += 1
         try:
             self._jobs.put_nowait(job)
             return True
         except queue.Full:
+            with self._lock:
+                self._active -= 1
             self.rejected += 1
             return False
+
+    @property
+    def idle(self) -> bool:
+        """No job is queued or running."""
+        return self._active == 0
 
     def _work(self) -> None:
         while (job := self._jobs.get()) is not None:
@@ -42,6 +53,9 @@ class WorkQueue:
                 job()
             except Exception:
                 log.exception("job in work queue %s failed", self.name)
+            finally:
+                with self._lock:
+                    self._active -= 1
 
     def close(self, timeout: float = 5.0) -> None:
         """Let queued jobs finish, then stop the workers (waits at most `timeout`)."""
