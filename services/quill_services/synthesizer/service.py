@@ -12,8 +12,10 @@ the trusted public key (`Settings.snapshot_trusted_key`, default
 Queries on `quill/synth` (JSON `SynthRequest`) and `quill/synth/<char>?count=..&deform=..`
 (requests.py) get a `SynthReply` or an `ErrorReply` (`bad_json`, `invalid`, `too_large`,
 `out_of_range`, `too_long`, `unknown_char`, `no_model`, `busy`, `internal`; limits in
-quill.messages.synth), run on a small bounded WorkQueue through the request/reply helper of
-quill.transport.rpc, and each publishes an `Event` on `quill/events/<name>/synth`.
+quill.messages.synth), through the request/reply helper of quill.transport.rpc: one plain
+letter (`answered_inline`) on the zenoh thread that brought the query when nothing else is
+being answered, anything more (a batch, deformities, a word, or while others are served) on
+a small bounded WorkQueue; each publishes an `Event` on `quill/events/<name>/synth`.
 A `SynthRequest` with `word` is drawn by quill.word_synthesis from the held models of its
 letters and the word layout read at start from `<model_dir>/words-layout.json`
 (quill.word_layout): `unknown_char` names the letters it has no model of, `no_layout` says how
@@ -52,7 +54,7 @@ import zenoh.ext as zext
 from quill import keys
 from quill.config import Settings, load_settings
 from quill.messages import synth_binary
-from quill.messages.base import Message, MessageError
+from quill.messages.base import Message, MessageError, construct
 from quill.messages.check import OrderCheckReply, OrderCheckRequest
 from quill.messages.model import SYNTH_MODELS_KEY, ModelsQuery, ModelsReply, SnapshotStatus
 from quill.messages.readiness import LoadPlan, ModelLoading
@@ -113,6 +115,7 @@ class Synthesizer:
             decode=lambda call: requests.parse(call.key, call.parameters, call.payload),
             work=self.work,
             encode=encode_reply,
+            inline=answered_inline,
         )
         self._entities: list = []
 
@@ -295,7 +298,10 @@ class Synthesizer:
                     f"most {MAX_LETTER_S:g} s: ask a higher speed",
                 )
         snap = loaded.snapshot
-        return SynthReply(
+        # built from checked values (the request's, the model's, letters from_points made):
+        # no second validation of every stroke on the way out
+        return construct(
+            SynthReply,
             char=request.char,
             model_version=snap.version,
             model_hash=snap.hash,
@@ -431,6 +437,13 @@ def _word_note(writer: str | None, mine: dict) -> str:
     if writer is None or not general:
         return ""
     return f"writer {writer!r} has no adapted model of {''.join(general)}: general models drew them"
+
+
+def answered_inline(request: SynthRequest) -> bool:
+    """Whether `request` is answered on the zenoh thread that brought it: one letter, not
+    deformed, not a word (a fraction of a millisecond, bounded by the model's stroke count);
+    batches, deformed letters and words go to the bounded work queue."""
+    return request.word is None and request.count == 1 and not request.deform
 
 
 def encode_reply(request: SynthRequest, reply: SynthReply) -> tuple[bytes, bytes]:
