@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 from quill.preprocessing import prepare_all
 from quill.snapshot import split
-from quill.training import DEFAULT_PARAMS, by_char, fit_parallel, select, train_prepared
+from quill.training import (
+    DEFAULT_PARAMS,
+    by_char,
+    fit_parallel,
+    job_cost,
+    select,
+    train_prepared,
+)
 
 CHARS = "aeosz"
 PARAMS = {"n_estimators": 6, "random_state": 3, "kinematics": False}
@@ -77,6 +84,56 @@ def test_parallel_training_gives_the_serial_models(groups, serial, serial_result
     got = dict(fit_parallel(jobs, {**DEFAULT_PARAMS, **PARAMS}, n_jobs=2))
     assert isinstance(got["z"], str) and "no stroke count" in got["z"]
     _same(got["a"], serial["a"])
+
+
+KIN_CHARS = "aes"
+KIN_PARAMS = {"n_estimators": 4, "random_state": 1, "kinematics": True, "guard": True}
+
+
+def test_guarded_training_vets_in_the_workers_as_guard_models_would(uji_v1):
+    """With kinematics and the guard, each worker vets its model with the reader fitted first
+    and encodes it: the models, snapshots and guard reports equal a serial fit followed by
+    guard.guard_models over all the models (the path before the workers vetted)."""
+    from dataclasses import replace
+
+    from quill.guard import fit_reader, guard_models
+    from quill.training import _encoded
+
+    readers = prepare_all(select(uji_v1.samples, "aeosuxzkt"))[0]
+    groups = by_char(p for p in readers if p.char in KIN_CHARS)
+    params = {**DEFAULT_PARAMS, **KIN_PARAMS}
+    # the reader train_prepared fits itself: too weak on these few writers to guard (0.69)
+    models = dict(fit_parallel(groups, params, n_jobs=1))
+    weak = guard_models(models, readers, params["random_state"])
+    kw = {"progress": False, "n_jobs": 2}
+    assert weak.reader_accuracy is not None and not weak.reports
+    assert train_prepared(groups, KIN_PARAMS, reader_items=readers, **kw).guard == weak
+    # a reader taken as good enough: every worker vets its model with it
+    reader = replace(fit_reader(readers, random_state=params["random_state"]), accuracy=1.0)
+    guarding = guard_models(models, (), params["random_state"], reader)
+    assert len(guarding.reports) == len(KIN_CHARS)
+    assert any(r.ruled_out for r in guarding.reports.values())  # the weights do change
+    for n_jobs in (1, 2):
+        res = train_prepared(groups, KIN_PARAMS, reader=reader, **{**kw, "n_jobs": n_jobs})
+        assert list(res.models) == sorted(KIN_CHARS) and not res.failed
+        assert res.guard == guarding
+        for char, model in res.models.items():
+            _same(model, models[char])
+            for S, anchors in model.anchors_.items():
+                np.testing.assert_array_equal(anchors.weight, models[char].anchors_[S].weight)
+            snap, train = _encoded(models[char], groups[char], 1, params)
+            assert _content(res.snapshots[char]) == _content(snap)
+            assert _content(res.training[char]) == _content(train)
+
+
+def test_jobs_go_costliest_first(groups):
+    """The scheduling estimate grows with the letters and with the square of their strokes."""
+    items = [p for g in groups.values() for p in g]
+    one = [p for p in items if p.n_strokes == 1][:4]
+    two = [p for p in items if p.n_strokes == 2][:1]
+    assert len(one) == 4 and len(two) == 1
+    assert job_cost(one) == 4 and job_cost(two) == 4 and job_cost([*one, *two]) == 8
+    assert job_cost([]) == 0
 
 
 def test_dask_backend_gives_the_serial_models(groups, serial):

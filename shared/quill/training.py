@@ -4,21 +4,27 @@ Each model becomes a snapshot (what synthesis draws from, quill.model_store) and
 store entry (its whole fit with the training letters, quill.train_store), kept apart.
 
 Characters are independent, so `fit_parallel` fits them in worker processes (joblib's loky
-backend; BLAS pinned to one thread in each, quill.blas), biggest first so the workers finish
-together; `then` runs in the worker too: without a guard to run after every fit, each
-worker also encodes its model (the leaves' SVDs, the hashes), which would otherwise be done
-one character after the other in this process. Inside
+backend; BLAS pinned to one thread in each, quill.blas), costliest first (`job_cost`) so the
+workers finish together; `then` runs in the worker too: each worker also vets its model with
+the legibility guard's reader and encodes it (the leaves' SVDs, the hashes), work that would
+otherwise be done one character after the other in this process. Inside
 `joblib.parallel_config(backend="dask")` (or "ray") the same call runs on a cluster's workers
 instead; see ARCHITECTURE.md "Training on a cluster".
 
 With kinematics and `guard` (the default), the legibility guard (quill.guard) then weighs every
 model's anchors by how a recognizer of the training letters reads them; `reader_items` are
 the letters it learns from (default: all those being trained; pass every loaded letter so it
-knows the characters a letter could be mistaken for).
+knows the characters a letter could be mistaken for). The recognizer is fitted here first and
+goes to the workers with the jobs; each model is vetted on its own (`guard.vet`, seeded), so
+the models, snapshots and reports equal those of `guard.guard_models` after a serial fit.
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import functools
+import gc
 import logging
 import os
 import threading
@@ -34,8 +40,18 @@ from joblib.externals.loky.process_executor import TerminatedWorkerError
 from rich.progress import Progress
 
 from quill import train_store
+from quill.blas import one_blas_thread
 from quill.character_model import CharacterModel
-from quill.guard import READER_PER_CHAR, Guarding, Reader, guard_models
+from quill.guard import (
+    MIN_ACCURACY,
+    READER_PER_CHAR,
+    Guarding,
+    GuardReport,
+    Reader,
+    fit_reader,
+    guard_models,
+    vet,
+)
 from quill.model_store import to_bytes
 from quill.preprocessing import Prepared, prepare_all
 from quill.samples import Sample, per_char
@@ -48,6 +64,7 @@ __all__ = [
     "fit_one",
     "fit_parallel",
     "guarded_snapshot",
+    "job_cost",
     "select",
     "start_workers",
     "train",
@@ -116,7 +133,40 @@ def _fit_then(items: Sequence[Prepared], params: Mapping, then: Then | None) -> 
 
 
 def _fit_job(key, items, params, then=None):
-    return key, _fit_then(items, params, then)
+    try:
+        return key, _fit_then(items, params, then)
+    finally:
+        _release_memory()
+
+
+@functools.cache
+def _malloc_trim() -> Callable[[int], int] | None:
+    """glibc's malloc_trim (None elsewhere)."""
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return None
+
+
+def _release_memory() -> None:
+    """In a worker, after a job: collect and give the freed heap back to the OS. loky restarts
+    a worker whose resident memory stays 300 MB over what it was after its first job (its
+    leak guard), and a job's freed temporaries (the leaves' SVDs, the snapshot's buffers) stay
+    resident in glibc's heap: measured on the 52 UNIPEN letters, 'E' left a worker at 617 MB
+    (287 MB before), loky printed "A worker stopped" and started another (5-15 s of imports)."""
+    gc.collect()
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
+
+
+def job_cost(items: Sequence[Prepared]) -> int:
+    """The scheduling estimate of a job's time: the sum of its letters' squared stroke counts
+    (a letter of S strokes has 200 S coordinates, and the leaves' SVDs, most of a fit and its
+    encoding, grow with their square). Measured on the 52 UNIPEN letters (one process), it
+    ranks the characters' times with a Spearman correlation of 0.74, where the letter count
+    ranks them at -0.18 ('e', 5540 letters of 1 stroke: 6.7 s; 'E', 901 of 1-5: 14.4 s)."""
+    return sum(p.n_strokes * p.n_strokes for p in items)
 
 
 def fit_parallel(
@@ -130,10 +180,11 @@ def fit_parallel(
     `then(items, model)` or why not), computed where the model was fitted.
 
     Jobs run in `n_jobs` worker processes (None: every core, or every worker of the backend an
-    enclosing `joblib.parallel_config` names), biggest first; with n_jobs=1 or one job, in this
-    process. Each job uses `params` and so its random_state: the models equal serial ones.
-    If the worker pool breaks (a worker killed), the jobs not yet done run in this process."""
-    order = sorted(jobs, key=lambda k: -len(jobs[k]))
+    enclosing `joblib.parallel_config` names), costliest first (`job_cost`; ties in the jobs'
+    order); with n_jobs=1 or one job, in this process. Each job uses `params` and so its
+    random_state: the models equal serial ones. If the worker pool breaks (a worker killed),
+    the jobs not yet done run in this process."""
+    order = sorted(jobs, key=lambda k: -job_cost(jobs[k]))
     done: set = set()
     if n_jobs != 1 and len(order) > 1:
         run = Parallel(n_jobs=-1 if n_jobs is None else n_jobs, return_as="generator_unordered")
@@ -175,10 +226,34 @@ def start_workers(n_jobs: int | None = None) -> threading.Thread:
 
 
 def _encode_then(
-    items: Sequence[Prepared], model: CharacterModel, version: int, params: Mapping
-) -> tuple[CharacterModel, bytes, bytes]:
-    """A `then` of fit_parallel: the model with its snapshot and training store bytes."""
-    return (model, *_encoded(model, items, version, params))
+    items: Sequence[Prepared],
+    model: CharacterModel,
+    version: int,
+    params: Mapping,
+    reader: Reader | None = None,
+) -> tuple[CharacterModel, GuardReport | None, bytes, bytes]:
+    """A `then` of fit_parallel: the model, vetted by `reader` first when given (quill.guard,
+    BLAS on one thread wherever it runs), with its guard report (None: not vetted, or the
+    reader cannot judge it), snapshot and training store bytes."""
+    report = None
+    if reader is not None:
+        with one_blas_thread():
+            report = vet(model, reader.recognizer, random_state=params["random_state"])
+    return (model, report, *_encoded(model, items, version, params))
+
+
+def _guarding(
+    models: Mapping[str, CharacterModel],
+    reader: Reader | None,
+    reports: Mapping[str, GuardReport | None],
+) -> Guarding:
+    """What `guard.guard_models(models, ..., reader)` reports, from the models' own vets."""
+    if not any(m.anchors_ for m in models.values()):
+        return Guarding(None, {})
+    if reader is None or reader.accuracy < MIN_ACCURACY:
+        return Guarding(None if reader is None else reader.accuracy, {})
+    vetted = {c: reports.get(c) for c in models}
+    return Guarding(reader.accuracy, {c: r for c, r in vetted.items() if r is not None})
 
 
 def train_prepared(
@@ -191,36 +266,38 @@ def train_prepared(
     n_jobs: int | None = 1,
 ) -> TrainResult:
     """Fit (in `n_jobs` processes, see fit_parallel; None: every core), guard and encode a
-    model per character; a character that cannot be fitted is reported. The guard uses
-    `reader` when given (a learner fits one and keeps it for its retrains), else one fitted
-    on `reader_items` (default: the letters being trained)."""
+    model per character; a character that cannot be fitted or encoded is reported. The guard
+    uses `reader` when given (a learner fits one and keeps it for its retrains), else one
+    fitted on `reader_items` (default: the letters being trained)."""
     params = {**DEFAULT_PARAMS, **(params or {})}
     result = TrainResult()
     guarded = bool(params["guard"] and params.get("kinematics"))
-    # No guard to weigh the anchors after every fit: encode where each model was fitted.
-    then = None if guarded else partial(_encode_then, version=version, params=params)
+    reports: dict[str, GuardReport | None] = {}
     encoded: dict[str, tuple[bytes, bytes]] = {}
     with Progress(disable=not progress, transient=True) as bar:
         task = bar.add_task(f"training {len(groups)} characters", total=len(groups) + 1)
+        if guarded and reader is None:
+            bar.update(task, description="legibility guard: learning to read the letters")
+            readers = reader_items if reader_items is not None else _all(groups)
+            reader = fit_reader(readers, random_state=params["random_state"])
+        bar.advance(task)
+        # where each model is fitted: vetted by a reader good enough to guard, then encoded
+        good = guarded and reader is not None and reader.accuracy >= MIN_ACCURACY
+        vetting = reader if good else None
+        then = partial(_encode_then, version=version, params=params, reader=vetting)
         fitted: dict[str, CharacterModel] = {}
         for char, got in fit_parallel(groups, params, n_jobs, then):
             if isinstance(got, str):
                 result.failed[char] = got
-            elif isinstance(got, tuple):
-                fitted[char], *pair = got
-                encoded[char] = (pair[0], pair[1])
             else:
-                fitted[char] = got
+                fitted[char], reports[char], *pair = got
+                encoded[char] = (pair[0], pair[1])
             bar.update(task, description=f"training: {char!r} done", advance=1)
-        result.models = {c: fitted[c] for c in groups if c in fitted}  # in the groups' order
-        if guarded:
-            bar.update(task, description="legibility guard: reading every anchor's letters")
-            readers = reader_items if reader_items is not None else _all(groups)
-            result.guard = guard_models(result.models, readers, params["random_state"], reader)
-        bar.advance(task)
-    for char, model in result.models.items():
-        got = encoded.get(char) or _encoded(model, groups[char], version, params)
-        result.snapshots[char], result.training[char] = got
+    result.models = {c: fitted[c] for c in groups if c in fitted}  # in the groups' order
+    if guarded:
+        result.guard = _guarding(result.models, reader, reports)
+    for char in result.models:
+        result.snapshots[char], result.training[char] = encoded[char]
     return result
 
 
