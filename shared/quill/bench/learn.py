@@ -9,6 +9,16 @@ timed in one process and through the parallel path (quill.training.fit_parallel)
 machine's load average, which other processes share; the parallel time includes starting the
 worker processes (`worker_start_s`, ~10 s on a busy 2-core machine: each imports quill.training,
 sklearn and scipy), and `speedup_started_pool` is the speedup once they are up.
+
+On a shared machine the wall-clock speedup says as much about the other jobs as about quill
+(Linux shares the CPU between sessions first: while another session keeps both cores busy,
+two processes of ours get about the one core that one got). So each speedup row also gives
+the CPU seconds of both runs (`serial_cpu_s`; `parallel_cpu_s`, this process and its workers),
+the cores each run had (`cores_serial`, `cores_parallel`: CPU over wall time), the busiest
+worker's CPU seconds and `cpu_bound_speedup` (serial CPU over it: the speedup with a core per
+process, the workers' start left out), the workers loky had to start anew during the run
+(`worker_restarts`), and `machine_ceiling`: the wall-clock speedup of the same number of
+processes on a fixed pure-CPU task (SVDs) timed just before, what this machine gave at the time.
 """
 
 from __future__ import annotations
@@ -20,7 +30,8 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -58,6 +69,141 @@ def _imported() -> int:
     import quill.training  # noqa: F401  (what a training job unpickles first)
 
     return os.getpid()
+
+
+CEILING_TASKS = 4  # tasks per process of the machine-ceiling control
+CEILING_SVDS = 40  # SVDs of a (400, 200) matrix per task (~0.3 s on one idle core)
+
+
+def _busy() -> float:
+    """A fixed pure-CPU task (SVDs, BLAS on one thread): the machine-ceiling control."""
+    A = np.random.default_rng(0).standard_normal((400, 200))
+    t0 = time.process_time()
+    with one_blas_thread():
+        for _ in range(CEILING_SVDS):
+            np.linalg.svd(A, full_matrices=False)
+    return time.process_time() - t0
+
+
+def _machine_ceiling(n_jobs: int) -> float:
+    """Wall-clock speedup of `n_jobs` worker processes over this one on the same pure-CPU
+    tasks, now (the pool is the one the timed run uses)."""
+    from joblib import Parallel, delayed
+
+    n = CEILING_TASKS * n_jobs
+    t0 = time.perf_counter()
+    for _ in range(n):
+        _busy()
+    t_one = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    Parallel(n_jobs=n_jobs)(delayed(_busy)() for _ in range(n))
+    return t_one / (time.perf_counter() - t0)
+
+
+def _children_cpu() -> dict[int, float]:
+    """CPU seconds (user + system) of every live child process (loky's workers), read from
+    /proc; {} where there is none."""
+    pids: set[int] = set()
+    try:
+        for task in os.listdir("/proc/self/task"):
+            with open(f"/proc/self/task/{task}/children") as f:
+                pids |= {int(p) for p in f.read().split()}
+    except OSError:
+        return {}
+    tick = os.sysconf("SC_CLK_TCK")
+    out: dict[int, float] = {}
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            out[pid] = (int(fields[11]) + int(fields[12])) / tick
+        except (OSError, IndexError, ValueError):
+            continue  # gone meanwhile
+    return out
+
+
+def _own_cpu() -> float:
+    """CPU seconds of this process and of its children that have ended."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+@dataclass(frozen=True)
+class SerialParallel:
+    """One training timed in this process and through the parallel path (see the module doc)."""
+
+    serial_s: float
+    parallel_s: float  # the workers' start included
+    worker_start_s: float
+    serial_cpu_s: float
+    parallel_cpu_s: float
+    worker_cpu_s: list[float]
+    worker_restarts: int
+    machine_ceiling: float
+    processes: int
+    same_characters: bool
+    n_models: int
+    n_failed: int  # characters not fitted or not encoded (a snapshot over 64 MB among them)
+    load_avg_before: list[float]
+    load_avg_after: list[float]
+
+    def figures(self) -> dict:
+        serial, par, start = self.serial_s, self.parallel_s, self.worker_start_s
+        busiest = max(self.worker_cpu_s, default=0.0)
+        return {
+            "worker_start_s": round(start, 2),
+            "speedup_started_pool": round(serial / max(par - start, 1e-9), 2),
+            "serial_s": round(serial, 2),
+            "parallel_s": round(par, 2),
+            "processes": self.processes,
+            "serial_cpu_s": round(self.serial_cpu_s, 1),
+            "parallel_cpu_s": round(self.parallel_cpu_s, 1),
+            "cores_serial": round(self.serial_cpu_s / max(serial, 1e-9), 2),
+            "cores_parallel": round(self.parallel_cpu_s / max(par - start, 1e-9), 2),
+            "worker_cpu_s": [round(c, 1) for c in self.worker_cpu_s],
+            "cpu_bound_speedup": round(self.serial_cpu_s / busiest, 2) if busiest else None,
+            "worker_restarts": self.worker_restarts,
+            "machine_ceiling": round(self.machine_ceiling, 2),
+            "same_characters": self.same_characters,
+            "load_avg_before": self.load_avg_before,
+            "load_avg_after": self.load_avg_after,
+        }
+
+
+def serial_and_parallel(
+    groups: Mapping[str, list[Prepared]], params: dict | None, progress: bool
+) -> SerialParallel:
+    """Train `groups` in this process, then on every core (train_prepared both times)."""
+    load_before = _load()
+    c0, t0 = _own_cpu(), time.perf_counter()
+    one = train_prepared(dict(groups), params, progress=progress, n_jobs=1)
+    t_serial, c_serial = time.perf_counter() - t0, _own_cpu() - c0
+    n_jobs = os.cpu_count() or 1
+    t_start = _worker_start_s(n_jobs)
+    ceiling = _machine_ceiling(n_jobs)
+    before = _children_cpu()
+    c0, t0 = _own_cpu(), time.perf_counter()
+    par = train_prepared(dict(groups), params, progress=progress, n_jobs=n_jobs)
+    t_par = time.perf_counter() - t0
+    after = _children_cpu()
+    worker_cpu = [c - before.get(pid, 0.0) for pid, c in after.items()]
+    worker_cpu = sorted((c for c in worker_cpu if c > 0.05), reverse=True)  # not the tracker
+    return SerialParallel(
+        serial_s=t_serial,
+        parallel_s=t_par + t_start,  # the workers' start counts
+        worker_start_s=t_start,
+        serial_cpu_s=c_serial,
+        parallel_cpu_s=_own_cpu() - c0 + sum(worker_cpu),
+        worker_cpu_s=worker_cpu,
+        worker_restarts=len(set(after) - set(before)),
+        machine_ceiling=ceiling,
+        processes=n_jobs,
+        same_characters=sorted(par.models) == sorted(one.models),
+        n_models=len(one.models),
+        n_failed=len(one.failed),
+        load_avg_before=load_before,
+        load_avg_after=_load(),
+    )
 
 
 def _promp_data(demos: list[Prepared]) -> tuple[np.ndarray, np.ndarray]:
@@ -197,30 +343,14 @@ def _kinematic_speedup(samples, n_chars: int, per_char: int, args) -> Iterator[d
         c: g[:per_char]
         for c, g in by_char(prepare_all([s for s in samples if s.char in chars])[0]).items()
     }
-    params = {"kinematics": True, "guard": False}
-    load_before = _load()
-    t0 = time.perf_counter()
-    one = train_prepared(groups, params, progress=not args.json, n_jobs=1)
-    t_serial = time.perf_counter() - t0
-    n_jobs = os.cpu_count() or 1
-    t_start = _worker_start_s(n_jobs)
-    t0 = time.perf_counter()
-    par = train_prepared(groups, params, progress=not args.json, n_jobs=n_jobs)
-    t_par = time.perf_counter() - t0 + t_start
+    timed = serial_and_parallel(groups, {"kinematics": True, "guard": False}, not args.json)
     yield row(
         "train_letters_kinematic_parallel_speedup",
-        t_serial / t_par,
+        timed.serial_s / timed.parallel_s,
         "x",
-        worker_start_s=round(t_start, 2),
-        speedup_started_pool=round(t_serial / max(t_par - t_start, 1e-9), 2),
         chars="".join(groups),
         per_char=per_char,
-        serial_s=round(t_serial, 2),
-        parallel_s=round(t_par, 2),
-        processes=n_jobs,
-        same_characters=sorted(par.models) == sorted(one.models),
-        load_avg_before=load_before,
-        load_avg_after=_load(),
+        **timed.figures(),
     )
 
 
@@ -291,38 +421,24 @@ def run(args: BenchOptions) -> Iterator[dict]:
         if quick:
             letters = letters[:5000]
         groups = by_char(prepare_all(letters)[0])
-        load_before = _load()
-        t0 = time.perf_counter()
-        res = train_prepared(groups, progress=not args.json, n_jobs=1)
-        t_serial = time.perf_counter() - t0
+        timed = serial_and_parallel(groups, None, not args.json)
         yield row(
             "train_unipen_letters_s",
-            t_serial,
+            timed.serial_s,
             "s",
-            n=len(res.models),
+            n=timed.n_models,
+            n_failed=timed.n_failed,
             n_samples=len(letters),
             processes=1,
-            load_avg=load_before,
+            load_avg=timed.load_avg_before,
         )
-        n_jobs = os.cpu_count() or 1
-        t_start = _worker_start_s(n_jobs)
-        t0 = time.perf_counter()
-        par = train_prepared(groups, progress=not args.json, n_jobs=n_jobs)
-        t_par = time.perf_counter() - t0 + t_start  # the workers' start counts
         sizes = sorted((len(g) for g in groups.values()), reverse=True)
         yield row(
             "train_unipen_letters_parallel_speedup",
-            t_serial / t_par,
+            timed.serial_s / timed.parallel_s,
             "x",
-            worker_start_s=round(t_start, 2),
-            speedup_started_pool=round(t_serial / max(t_par - t_start, 1e-9), 2),
-            serial_s=round(t_serial, 2),
-            parallel_s=round(t_par, 2),
-            processes=n_jobs,
-            same_characters=sorted(par.models) == sorted(res.models),
+            **timed.figures(),
             largest_share=round(sizes[0] / sum(sizes), 3),
-            load_avg_before=load_before,
-            load_avg_after=_load(),
             target=">= 1.7 on 2 cores",
         )
         yield from _kinematic_speedup(unipen, 2 if quick else 6, 30 if quick else 200, args)
