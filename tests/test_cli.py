@@ -288,6 +288,7 @@ def test_bench_json_is_one_object_per_line_with_the_bench_name_first(monkeypatch
         seen.append(options)
         yield row("fit_ms", 1.23456789, "ms", n=3)
         yield row("share", 0.5)
+        yield row("rank", float("nan"))  # a constant measure's Spearman: null, valid JSON
 
     monkeypatch.setitem(sys.modules, "fake_bench", types.SimpleNamespace(run=run))
     monkeypatch.setitem(bench_cmd.BENCHES, "fake", "fake_bench")
@@ -295,6 +296,7 @@ def test_bench_json_is_one_object_per_line_with_the_bench_name_first(monkeypatch
     assert capsys.readouterr().out.splitlines() == [
         '{"bench": "fake", "metric": "fit_ms", "value": 1.234568, "unit": "ms", "n": 3}',
         '{"bench": "fake", "metric": "share", "value": 0.5, "unit": ""}',
+        '{"bench": "fake", "metric": "rank", "value": null, "unit": ""}',
     ]
     (options,) = seen
     assert (options.name, options.data, options.json, options.quick) == (

@@ -30,8 +30,12 @@ class BenchOptions:
     quick: bool = False
 
 
-def row(metric: str, value: float, unit: str = "", **extra: Any) -> dict[str, Any]:
-    """One figure: `{"metric", "value" (rounded to 6 decimals), "unit", **extra}`."""
+def row(metric: str, value: float | None, unit: str = "", **extra: Any) -> dict[str, Any]:
+    """One figure: `{"metric", "value" (rounded to 6 decimals), "unit", **extra}`; a missing
+    value (None or NaN, e.g. a rank correlation of a constant measure) is null, so every row
+    is valid JSON."""
+    if value is None or value != value:
+        return {"metric": metric, "value": None, "unit": unit, **extra}
     return {"metric": metric, "value": round(float(value), 6), "unit": unit, **extra}
 
 

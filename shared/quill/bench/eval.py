@@ -10,8 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
-from quill.benchmark import BenchOptions, load_by_source
-from quill.benchmark import row as _row
+from quill.benchmark import BenchOptions, load_by_source, row
 from quill.evaluation import legibility
 from quill.evaluation.folds import recognizer_training, reserve_writers
 from quill.evaluation.generation import synthesize_prepared
@@ -19,13 +18,6 @@ from quill.evaluation.results import Report
 from quill.evaluation.runner import EvalConfig, evaluate
 from quill.preprocessing import prepare_all
 from quill.training import by_char, train_prepared
-
-
-def row(metric: str, value, unit: str = "", **extra) -> dict:
-    """A benchmark row; a missing value (None or NaN in report.json) stays null."""
-    if value is None or value != value:
-        return {"metric": metric, "value": None, "unit": unit, **extra}
-    return _row(metric, value, unit, **extra)
 
 
 def _r(x, digits: int = 4):
