@@ -9,11 +9,12 @@ the pen's own motion)
 the next stroke → … → retreat to `rest` (by default the ready pose). Pen-up moves are
 minimum-jerk. From a hover (a pen at most `hover_max_m` above the sheet: the controller's rest
 pose, `rest_height_m` above where its next letter most likely begins) the first stroke is
-approached directly (`approach`): the pen slides at its height to above the stroke's start
-(min-jerk within `approach_acc` and `approach_speed`), lands on it at rest (the landing starts
-when the slide is half done and ends after it, `approach_gap_m` above the start: landing at
-speed on the surface itself makes the pen bounce; the height only ever decreases, so the pen
-stays above the sheet and touches it only at the stroke's start), takes the reference to the
+approached directly (`approach`): one min-jerk clock u(t) carries the pen over the sheet to
+the stroke's start while its height drops as 1 − u^`approach_drop_power` (late: at 90% of the
+way the pen is still at a fifth of its height), the whole move within `approach_acc` and
+`approach_speed`; it comes to rest `approach_gap_m` above the start (landing at speed on the
+surface itself makes the pen bounce; the height only ever decreases, so the pen stays above
+the sheet and touches it only at the stroke's start), takes the reference to the
 press depth in `approach_touch_s` and holds it there for `approach_press_s` while the force
 builds on the spring (as the slower touch does), so the first ink comes ~0.1-0.25 s after the
 plan starts instead of ~2 s.
@@ -101,10 +102,14 @@ class PlanParams:
     rest_height_m: float = 0.003
     hover_max_m: float = 0.01
     hover_reach_m: float = 0.06  # a first stroke further away (in the plane): full approach
-    approach_acc: float = 7.0  # m/s², peak of the hover approach (min-jerk): the shoulder
-    # (S1) then peaks at ~0.8 of its effort limit on the default sheet (0.95 at 10 m/s²)
+    approach_acc: float = 6.5  # m/s², peak of the hover approach (in-plane and height
+    # together): the shoulder (S1) then peaks at 0.81-0.85 of its effort limit writing UJI a, b
+    # letters 30 mm high on the default sheet (0.84-0.89 at 7 m/s²)
     approach_speed: float = 0.3  # m/s, likewise
-    approach_min_s: float = 0.04  # shortest in-plane move and shortest landing
+    approach_min_s: float = 0.04  # shortest approach
+    approach_drop_power: float = 2.0  # height ∝ 1 − u^p along the approach (module doc); on
+    # those letters (5 mm slack) first ink p50 120 ms after the plan starts, against 135 ms
+    # sliding at height, then landing (each at 7 m/s², shoulder at 0.78)
     approach_gap_m: float = 5e-5  # the landing stops this far above the stroke's start
     approach_touch_s: float = 0.01  # that gap -> press depth (the pen touches on the way;
     # first ink 10 ms sooner than with 0.03 s, same force peak, no bounce: UJI a, b letters)
@@ -214,28 +219,30 @@ def check_on_sheet(traj: Trajectory, placement: Placement, sheet: Sheet) -> None
     )
 
 
-def _jerk_time(distance: float, acc: float, speed: float, shortest: float) -> float:
-    """Seconds of a rest-to-rest min-jerk move over `distance` m within peak `acc` and
-    `speed` (peaks 5.7735 d / T² and 1.875 d / T), at least `shortest`."""
-    return max(shortest, float(np.sqrt(5.7735 * distance / acc)), 1.875 * distance / speed)
+# the min-jerk clock u(s), s = t / T ∈ [0, 1], and its derivatives times T and T²
+_S = np.linspace(0.0, 1.0, 257)
+_U = 10 * _S**3 - 15 * _S**4 + 6 * _S**5
+_DU = 30 * _S**2 - 60 * _S**3 + 30 * _S**4
+_DDU = 60 * _S - 180 * _S**2 + 120 * _S**3
 
 
-def approach_times(
-    here: np.ndarray, start: np.ndarray, pp: PlanParams
-) -> tuple[float, float, float]:
-    """(slide, landing start, landing) seconds of the hover approach from `here` to `start`:
-    the landing starts once the slide is half done and ends at least half a landing after
-    the slide, so the pen is at rest in the plane before it gets near the sheet."""
-    slide = _jerk_time(
-        float(np.linalg.norm(start[:2] - here[:2])),
-        pp.approach_acc,
-        pp.approach_speed,
-        pp.approach_min_s,
-    )
-    land = _jerk_time(
-        max(float(here[2] - start[2]), 0.0), pp.approach_acc, pp.approach_speed, pp.approach_min_s
-    )
-    return slide, max(0.5 * slide, slide - 0.5 * land), land
+def _drop(u: np.ndarray, du: np.ndarray, ddu: np.ndarray, p: float) -> tuple:
+    """The height's share g = 1 − u^p of the hover approach and dg/dt, d²g/dt² (chain rule)."""
+    up = np.power(u, p - 2.0, out=np.zeros_like(u), where=u > 0)  # u^(p−2), 0 at u = 0
+    g1 = -p * up * u
+    return 1.0 - up * u * u, g1 * du, -p * (p - 1.0) * up * du**2 + g1 * ddu
+
+
+def approach_time(here: np.ndarray, start: np.ndarray, pp: PlanParams) -> float:
+    """Seconds of the hover approach from `here` to `start` (module doc): the shortest whose
+    peak speed and acceleration (in-plane and height together) stay within `approach_speed`
+    and `approach_acc`, at least `approach_min_s`."""
+    d = float(np.linalg.norm(start[:2] - here[:2]))
+    h = max(float(here[2] - start[2]), 0.0)
+    _g, dg, ddg = _drop(_U, _DU, _DDU, pp.approach_drop_power)
+    acc = float(np.max(np.hypot(d * _DDU, h * ddg)))  # × 1/T² m/s²
+    speed = float(np.max(np.hypot(d * _DU, h * dg)))  # × 1/T m/s
+    return max(pp.approach_min_s, np.sqrt(acc / pp.approach_acc), speed / pp.approach_speed)
 
 
 def hovers(here: np.ndarray, first: _StrokeCurve, pp: PlanParams) -> bool:
@@ -288,20 +295,21 @@ def moved_toward(
 
 
 def approach(here: np.ndarray, start: np.ndarray, pp: PlanParams) -> tuple:
-    """(pos, vel, acc) of the hover approach: in-plane min-jerk over `slide` s, the height
-    min-jerk over the last `land` s, starting when the slide is half done (module doc)."""
+    """(pos, vel, acc) of the hover approach from `here` to `start`, rest to rest: the
+    in-plane move along the min-jerk clock u, the height dropping as 1 − u^p (module doc)."""
     dt = pp.dt
-    slide, t_land, land = approach_times(here, start, pp)
-    n = max(int(round((t_land + land) / dt)), 1)
-    pos, vel, acc = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
-    n_xy = min(max(int(round(slide / dt)), 1), n)
-    p, v, a = _min_jerk(here[:2], start[:2], n_xy * dt, dt)
-    pos[:n_xy, :2], vel[:n_xy, :2], acc[:n_xy, :2] = p, v, a
-    pos[n_xy:, :2] = start[:2]
-    k0 = min(int(round(t_land / dt)), n - 1)
-    p, v, a = _min_jerk(here[2:], start[2:], (n - k0) * dt, dt)
-    pos[:k0, 2] = here[2]
-    pos[k0:, 2], vel[k0:, 2], acc[k0:, 2] = p[:, 0], v[:, 0], a[:, 0]
+    n = max(int(round(approach_time(here, start, pp) / dt)), 1)
+    T = n * dt
+    s = np.arange(n) * dt / T
+    u = 10 * s**3 - 15 * s**4 + 6 * s**5
+    du = (30 * s**2 - 60 * s**3 + 30 * s**4) / T
+    ddu = (60 * s - 180 * s**2 + 120 * s**3) / T**2
+    g, dg, ddg = _drop(u, du, ddu, pp.approach_drop_power)
+    d_xy, h = start[:2] - here[:2], max(float(here[2] - start[2]), 0.0)
+    pos, vel, acc = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+    pos[:, :2] = here[:2] + d_xy * u[:, None]
+    vel[:, :2], acc[:, :2] = d_xy * du[:, None], d_xy * ddu[:, None]
+    pos[:, 2], vel[:, 2], acc[:, 2] = start[2] + h * g, h * dg, h * ddg
     return pos, vel, acc
 
 
@@ -579,8 +587,8 @@ def plan_duration_s(
         first = np.array([c.xy[0, 0] * 1e-3, c.xy[0, 1] * 1e-3, 0.0])
         stroke = c.duration * ts + min(pp.ramp_s, c.duration * ts)
         if i == 0 and hover:
-            _slide, t_land, land = approach_times(here, first + [0.0, 0.0, pp.approach_gap_m], pp)
-            total += t_land + land + pp.approach_touch_s + pp.approach_press_s
+            landed = first + [0.0, 0.0, pp.approach_gap_m]
+            total += approach_time(here, landed, pp) + pp.approach_touch_s + pp.approach_press_s
         else:
             above = first + np.array([0.0, 0.0, pp.lift_m])
             total += move(here, above) + pp.descend_s + pp.touch_s

@@ -47,9 +47,11 @@ from quill.transport import declare_alive, declare_ready, request
 log = logging.getLogger("quill.tablet")
 SERVICE = "tablet"
 ORIGIN_MM = (30.0, 30.0)  # where letters go on the sheet (lower left)
-# how far from there the arm may put a letter so that it begins nearer to the pen (the
-# page frames the letter with ~10 mm around it): the first ink comes ~20 ms sooner
-SLACK_MM = 5.0
+# how far from there the arm may put a letter so that it begins nearer to the pen, as a share
+# of the letter's height: the page frames a letter with 0.35 of its size around it, so the
+# ink stays in the frame. On UJI a, b letters 30 mm high (7.5 mm) the arm's first ink comes
+# 11 ms sooner than at 5 mm and ~30 ms sooner than at none (quill bench tablet)
+SLACK_SHARE = 0.25
 WRITE_TIMEOUT_S = 120.0
 INK_DRAIN_S = 2.0  # after a write's reply, wait this long at most for its last ink chunks
 QUEUE_MAX = 100_000  # messages waiting for one slow client; beyond, it is disconnected
@@ -289,16 +291,16 @@ class Bridge:
             )
         )
         if ask.write:
-            self.write(conn, rid, traj)
+            self.write(conn, rid, traj, SLACK_SHARE * ask.height_mm)
 
-    def write(self, conn: Connection, rid: str, traj) -> None:
+    def write(self, conn: Connection, rid: str, traj, slack_mm: float = 0.0) -> None:
         write_id = new_request_id()
         route = Route(conn, rid)
         self.routes[write_id] = route
         req = WriteRequest(
             request_id=write_id,
             trajectory=traj,
-            placement=Placement(x_mm=ORIGIN_MM[0], y_mm=ORIGIN_MM[1], slack_mm=SLACK_MM),
+            placement=Placement(x_mm=ORIGIN_MM[0], y_mm=ORIGIN_MM[1], slack_mm=slack_mm),
         )
         try:
             result = request(
