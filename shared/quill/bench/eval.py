@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
+import numpy as np
+
 from quill.benchmark import BenchOptions, load_by_source, row
 from quill.evaluation import legibility
 from quill.evaluation.folds import recognizer_training, reserve_writers
@@ -26,6 +28,7 @@ def _r(x, digits: int = 4):
 
 WALKTHROUGH_CHARS = "agkREtx"
 WALKTHROUGH_COUNT = 8
+WALKTHROUGH_MORE = 200  # per character: the reading of more synthesized and of people's letters
 UNIPEN_MAX_PER_CHAR = 200
 
 
@@ -63,7 +66,10 @@ def run(args: BenchOptions) -> Iterator[dict]:
 def walkthrough_row(samples: list) -> dict:
     """`readme_walkthrough_legible_share`: the recognizer's reading of 8 natural letters each
     of a, g, k, R, E, t, x from models trained as `quill train` does (default parameters, all
-    data) but for a reserved share of the writers, who alone train the recognizer."""
+    data) but for a reserved share of the writers, who alone train the recognizer; beside it
+    (`share_of_more`, `people_share`) the same recognizer's reading of WALKTHROUGH_MORE more
+    letters a character and of as many of people's (the models' writers, never the
+    recognizer's), the ceiling the 8-letter figure is measured against."""
     cfg = EvalConfig()
     reserved = reserve_writers(samples, cfg.seed)
     train_writers = [s for s in samples if s.writer not in reserved]
@@ -74,14 +80,28 @@ def walkthrough_row(samples: list) -> dict:
     groups = {c: g for c, g in by_char(prepared).items() if c in WALKTHROUGH_CHARS}
     trained = train_prepared(groups, {"kinematics": True}, progress=False, reader_items=prepared)
     models = trained.models
+    recognizer = legibility.fit_recognizer(rec_items, 0)
     synth = synthesize_prepared(models, WALKTHROUGH_COUNT, 0)
-    reading = legibility.read(legibility.fit_recognizer(rec_items, 0), synth)
+    reading = legibility.read(recognizer, synth)
+    # 8 letters a character is a small sample (SE ~0.04 on 56): the same reading of more
+    # letters, and of people's letters (the models' writers; the recognizer never saw them)
+    more = legibility.read(recognizer, synthesize_prepared(models, WALKTHROUGH_MORE, 1))
+    rng = np.random.default_rng(0)
+    people = []
+    for c in WALKTHROUGH_CHARS:
+        pool = groups.get(c, [])
+        people += [pool[i] for i in rng.permutation(len(pool))[:WALKTHROUGH_MORE]]
+    people_reading = legibility.read(recognizer, people)
     return row(
         "readme_walkthrough_legible_share",
         reading.accuracy(True),
         "",
         n=len(synth),
         per_char={c: round(v, 3) for c, v in reading.per_char(True).items()},
+        share_of_more=round(more.accuracy(True), 3),
+        n_more=WALKTHROUGH_MORE * len(WALKTHROUGH_CHARS),
+        people_share=round(people_reading.accuracy(True), 3),
+        people_per_char={c: round(v, 3) for c, v in people_reading.per_char(True).items()},
         recognizer=note,
         guard=trained.guard.summary() if trained.guard else "not asked",
     )
