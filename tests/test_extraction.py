@@ -234,3 +234,47 @@ def test_angles_stay_bounded_when_a_component_is_nearly_empty():
         angles = fit.params[:, [lgn.THETA_S, lgn.THETA_E]]
         assert np.isfinite(angles).all()
         assert np.abs(angles).max() <= ex.THETA_MID_MAX + ex.TURN_MAX
+
+
+def test_peaks_equal_scipy_find_peaks_without_importing_it():
+    """`_peaks` is find_peaks(height, prominence) exactly, plateaus included; training no
+    longer imports scipy.signal (0.3-1 s)."""
+    import subprocess
+    import sys
+
+    from scipy.signal import find_peaks
+
+    rng = np.random.default_rng(0)
+    for trial in range(3000):
+        s = rng.normal(size=rng.integers(1, 60))
+        if trial % 3 == 0:
+            s = np.round(s * 2) / 2  # plateaus and ties
+        if trial % 5 == 0:
+            s = np.abs(s)
+        floor = 0.0 if trial % 2 else float(rng.normal())
+        ref, _ = find_peaks(s, height=floor, prominence=ex.PEAK_PROMINENCE * float(s.max()))
+        assert np.array_equal(ex._peaks(s, floor), ref), (s, floor)
+    code = "import sys, quill.extraction; print('scipy.signal' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_solver_jacobian_matches_central_differences_of_the_residuals():
+    """The fused Jacobian (partials, chain rule, whitening in complex form) is the derivative
+    of `_residuals` in the solver's variables, length row included."""
+    sig = ex._signal(lgn.positions(SEPARATED, START), None)
+    params = lgn.to_phase(SEPARATED, sig.t_scale)
+    params[:, lgn.D] *= 3.0 / sig.length  # long enough to switch the length row on
+    x = np.concatenate([[0.01, -0.02], ex._to_solver(params).ravel()])
+    assert ex._length_excess(x, sig) > 0
+    jac = ex._jacobian(x, sig)
+    h = 1e-6
+    num = np.stack(
+        [
+            (ex._residuals(x + h * e, sig) - ex._residuals(x - h * e, sig)) / (2 * h)
+            for e in np.eye(len(x))
+        ],
+        axis=1,
+    )
+    assert jac.shape == num.shape
+    assert np.abs(jac - num).max() < 1e-6 * np.abs(jac).max()

@@ -26,13 +26,13 @@ SNR is on velocity: 10 log10(sum |v|^2 / sum |v - v_hat|^2), in dB, over the N -
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.interpolate import make_interp_spline
 from scipy.linalg import cholesky_banded
 from scipy.ndimage import gaussian_filter1d
 from scipy.optimize import least_squares
-from scipy.signal import find_peaks
 from scipy.special import ndtr
 
 from quill import lognormal as lgn
@@ -225,6 +225,11 @@ class _Signal:
     def dtau(self) -> float:
         return float(self.tau[1] - self.tau[0])
 
+    @cached_property
+    def whiten_ones(self) -> np.ndarray:
+        """U 1 (n,): the whitened derivative of the residual by the start point's x or y."""
+        return _apply_whitener(self, np.ones((len(self.tau), 1)))[:, 0]
+
 
 def _signal(xy: np.ndarray, t: np.ndarray | None) -> _Signal | str:
     """Validate a stroke and move it into the internal frame; a reason string on failure."""
@@ -298,9 +303,34 @@ def _smooth_speed(vel: np.ndarray) -> np.ndarray:
 
 
 def _peaks(s: np.ndarray, floor: float) -> np.ndarray:
-    """Interior local maxima of s above `floor` with prominence >= PEAK_PROMINENCE max(s)."""
-    idx, _ = find_peaks(s, height=floor, prominence=PEAK_PROMINENCE * float(s.max()))
-    return idx
+    """Interior local maxima of s above `floor` with prominence >= PEAK_PROMINENCE max(s).
+
+    `scipy.signal.find_peaks(s, height=floor, prominence=PEAK_PROMINENCE * max(s))`, exactly
+    (a plateau's peak at its middle, rounded down; the prominence over the whole signal),
+    without importing scipy.signal (0.3-1 s at a learner's first extraction).
+    """
+    s = np.asarray(s, dtype=float)
+    n = len(s)
+    if n < 3:
+        return np.zeros(0, dtype=int)
+    start = np.flatnonzero(np.concatenate([[True], s[1:] != s[:-1]]))  # runs of equal values
+    end = np.append(start[1:], n) - 1
+    v = s[start]
+    top = np.flatnonzero((v[1:-1] > v[:-2]) & (v[1:-1] > v[2:])) + 1
+    peaks = (start[top] + end[top]) // 2
+    peaks = peaks[s[peaks] >= floor]
+    if len(peaks) == 0:
+        return peaks
+    idx = np.arange(n)
+    h = s[peaks, None]
+    higher = s > h  # (P, n)
+    before, after = idx < peaks[:, None], idx > peaks[:, None]
+    lo = np.where(higher & before, idx, -1).max(axis=1, keepdims=True)
+    hi = np.where(higher & after, idx, n).min(axis=1, keepdims=True)
+    left = np.where((idx > lo) & ~after, s, np.inf).min(axis=1)
+    right = np.where((idx < hi) & ~before, s, np.inf).min(axis=1)
+    prominence = s[peaks] - np.maximum(left, right)
+    return peaks[prominence >= PEAK_PROMINENCE * float(s.max())]
 
 
 def _zero_crossing(dd: np.ndarray, lo: int, hi: int, backwards: bool) -> float | None:
@@ -479,18 +509,6 @@ def _from_solver(q: np.ndarray) -> np.ndarray:
     return p
 
 
-def _chain(jac: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """d r/d [x0, y0, q_1..q_K] from d r/d [x0, y0, p_1..p_K], in place."""
-    e = np.exp(q[:, lgn.MU] - q[:, lgn.SIGMA] ** 2)  # dt0/dmu = -e, dt0/dsigma = 2 sigma e
-    col = 2 + 6 * np.arange(len(q))
-    jt0 = jac[:, col + lgn.T0]
-    jac[:, col + lgn.MU] -= jt0 * e
-    jac[:, col + lgn.SIGMA] += jt0 * (2 * q[:, lgn.SIGMA] * e)
-    js, je = jac[:, col + lgn.THETA_S], jac[:, col + lgn.THETA_E]
-    jac[:, col + 4], jac[:, col + 5] = js + je, 0.5 * (je - js)
-    return jac
-
-
 def _model_velocity(sig: _Signal, params: np.ndarray, start: np.ndarray) -> np.ndarray:
     """Interval-average model velocity (zeta(tau_{i+1}) - zeta(tau_i)) / dtau, like the data's."""
     return np.diff(lgn.positions(params, start, sig.tau), axis=0) / sig.dtau
@@ -515,14 +533,29 @@ def _length_excess(x: np.ndarray, sig: _Signal) -> float:
 
 
 def _jacobian(x: np.ndarray, sig: _Signal) -> np.ndarray:
-    """Analytic Jacobian of `_residuals` w.r.t. [x0, y0, q_1..q_K] (chain rule through t3)."""
+    """Analytic Jacobian of `_residuals` w.r.t. [x0, y0, q_1..q_K]: the components' complex
+    partials (quill.lognormal.position_partials) taken to the solver variables (chain rule
+    through t3 and the two angles) and whitened along time before they are split into the
+    x- and y-blocks (both steps are real and linear, so they commute with the split)."""
     q = x[2:].reshape(-1, 6)
-    n = len(sig.tau)
-    jac = _apply_whitener(sig, lgn.position_jacobian(_from_solver(q), sig.tau).reshape(2, n, -1))
-    length = np.zeros((1, len(x)))
+    n, k = len(sig.tau), len(q)
+    dz = lgn.position_partials(_from_solver(q), sig.tau)  # (K, 6, n) d arc / d params
+    e = np.exp(q[:, lgn.MU] - q[:, lgn.SIGMA] ** 2)[:, None]  # dt0/dmu = -e, dt0/dsigma = 2 s e
+    dz[:, lgn.MU] -= e * dz[:, lgn.T0]
+    dz[:, lgn.SIGMA] += (2 * q[:, lgn.SIGMA, None] * e) * dz[:, lgn.T0]
+    ths, the = dz[:, lgn.THETA_S].copy(), dz[:, lgn.THETA_E]
+    dz[:, 4] += the  # theta_mid
+    dz[:, 5] = 0.5 * (the - ths)  # turn
+    white = _apply_whitener(sig, dz.reshape(6 * k, n).T)  # (n, 6K) complex
+    jac = np.zeros((2 * n + 1, len(x)))
+    jac[:n, 0] = jac[n : 2 * n, 1] = sig.whiten_ones
+    jac[:n, 2:] = white.real
+    jac[n : 2 * n, 2:] = white.imag
+    part = jac[: 2 * n, 2:]
+    part[np.abs(part) < lgn.FLUSH] = 0.0  # no subnormals (see quill.lognormal._stack_xy)
     if _length_excess(x, sig) > 0:
-        length[0, 2::6] = LENGTH_WEIGHT * np.sqrt(sig.energy) / sig.path
-    return np.vstack([_chain(jac.reshape(2 * n, -1), q), length])
+        jac[-1, 2::6] = LENGTH_WEIGHT * np.sqrt(sig.energy) / sig.path
+    return jac
 
 
 @dataclass(frozen=True)

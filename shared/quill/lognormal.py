@@ -28,6 +28,7 @@ __all__ = [
     "PHASE_GRID",
     "STRAIGHT_EPS",
     "SIGMA_MIN",
+    "FLUSH",
     "progress",
     "speed",
     "direction",
@@ -39,6 +40,7 @@ __all__ = [
     "to_real_time",
     "to_phase",
     "curvature",
+    "position_partials",
     "position_jacobian",
     "velocity_jacobian",
 ]
@@ -50,7 +52,7 @@ STRAIGHT_EPS = 1e-4  # |theta_e - theta_s| below this: series around the straigh
 SIGMA_MIN = 1e-6
 _U_MIN = 1e-300  # u <= _U_MIN counts as "not started" (keeps 1/u finite)
 _SQRT_2PI = np.sqrt(2.0 * np.pi)
-_FLUSH = 1e-200  # Jacobian entries below this are set to 0 (no subnormals)
+FLUSH = 1e-200  # Jacobian entries below this are set to 0 (no subnormals)
 _CHUNK = 64  # strokes per block in batched `positions`
 
 
@@ -209,16 +211,23 @@ def curvature(params: np.ndarray) -> np.ndarray:
 
 
 def _arc_integrals(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """e^{ix}, h(x) = int_0^1 e^{ixl} dl and g(x) = int_0^1 l e^{ixl} dl (Taylor for |x| < 1e-2)."""
-    e = np.exp(1j * x)
+    """e^{ix}, h(x) = int_0^1 e^{ixl} dl and g(x) = int_0^1 l e^{ixl} dl (Taylor for |x| < 1e-2).
+
+    In real arithmetic: h = (sin x + i (1 - cos x)) / x, g = (cos x + x sin x - 1 +
+    i (sin x - x cos x)) / x^2, and their Taylor series to x^5 near 0.
+    """
+    c, s = np.cos(x), np.sin(x)
     small = np.abs(x) < 1e-2
     xs = np.where(small, 1.0, x)
-    h = (e - 1.0) / (1j * xs)
-    g = (e * (1.0 - 1j * xs) - 1.0) / (xs * xs)
-    if small.any():
-        y = 1j * x[small]
-        h[small] = 1 + y * (1 / 2 + y * (1 / 6 + y * (1 / 24 + y * (1 / 120 + y / 720))))
-        g[small] = 1 / 2 + y * (1 / 3 + y * (1 / 8 + y * (1 / 30 + y * (1 / 144 + y / 840))))
+    inv = 1.0 / xs
+    x2 = x * x
+    e, h, g = (np.empty(x.shape, dtype=complex) for _ in range(3))
+    e.real, e.imag = c, s
+    h.real = np.where(small, 1 + x2 * (-1 / 6 + x2 / 120), s * inv)
+    h.imag = np.where(small, x * (1 / 2 + x2 * (-1 / 24 + x2 / 720)), (1.0 - c) * inv)
+    inv2 = inv * inv
+    g.real = np.where(small, 1 / 2 + x2 * (-1 / 8 + x2 / 144), (c + x * s - 1.0) * inv2)
+    g.imag = np.where(small, x * (1 / 3 + x2 * (-1 / 30 + x2 / 840)), (s - x * c) * inv2)
     return e, h, g
 
 
@@ -239,40 +248,53 @@ def _stack_xy(dz: np.ndarray) -> np.ndarray:
     k, _, n = dz.shape
     flat = dz.transpose(2, 0, 1).reshape(n, 6 * k)
     out = np.concatenate([flat.real, flat.imag], axis=0)
-    out[np.abs(out) < _FLUSH] = 0.0
+    out[np.abs(out) < FLUSH] = 0.0
+    return out
+
+
+def position_partials(params: np.ndarray, t: np.ndarray = PHASE_GRID) -> np.ndarray:
+    """(K, 6, N) complex d(arc_j)/d p_j, arc_j = x_j + i y_j: each component's partials.
+
+    With P_j = D Lambda e^{i ths} h(dth Lambda): dP/dLambda = D e^{i phi}, dP/dthe =
+    i D Lambda^2 e^{i ths} g(dth Lambda), dP/dths = i P - dP/dthe, dP/dt0 = -v_j.
+    Not flushed (see `position_jacobian`).
+    """
+    p = np.asarray(params, dtype=float).reshape(-1, N_PARAMS)
+    d, t0, mu, sigma, ths, the = _columns(p)
+    u = np.subtract(t, t0)
+    mask = u > _U_MIN
+    u = np.where(mask, u, 1.0)
+    w = np.log(u)
+    w -= mu
+    w /= sigma
+    lam = ndtr(w)
+    lam *= mask
+    q = np.exp(-0.5 * w * w)  # q = -pdf / sigma
+    q *= mask * (-1.0 / _SQRT_2PI) / sigma
+    ex, h, g = _arc_integrals((the - ths) * lam)
+    rot0 = np.exp(1j * ths)
+    drot = d * rot0
+    out = np.empty((len(p), N_PARAMS, lam.shape[-1]), dtype=complex)
+    np.multiply(lam * rot0, h, out=out[:, D])
+    dp_dlam = np.multiply(drot, ex, out=out[:, MU])
+    np.multiply(dp_dlam, q / u, out=out[:, T0])
+    np.multiply(dp_dlam, q * w, out=out[:, SIGMA])
+    dp_dlam *= q
+    dp_dthe = np.multiply(1j * drot * (lam * lam), g, out=out[:, THETA_E])
+    np.multiply(1j * d, out[:, D], out=out[:, THETA_S])
+    out[:, THETA_S] -= dp_dthe
     return out
 
 
 def position_jacobian(params: np.ndarray, t: np.ndarray = PHASE_GRID) -> np.ndarray:
-    """d[x(t_1..t_N), y(t_1..t_N)] / d[x0, y0, p_1..p_K]; shape (2N, 6K + 2).
-
-    With P_j = D Lambda e^{i ths} h(dth Lambda): dP/dLambda = D e^{i phi}, dP/dthe =
-    i D Lambda^2 e^{i ths} g(dth Lambda), dP/dths = i P - dP/dthe, dP/dt0 = -v_j.
-    """
+    """d[x(t_1..t_N), y(t_1..t_N)] / d[x0, y0, p_1..p_K]; shape (2N, 6K + 2) (see
+    `position_partials`)."""
     p = np.asarray(params, dtype=float).reshape(-1, N_PARAMS)
     n = np.asarray(t).shape[-1]
-    mask, u, w, pdf, lam = _pdf_terms(p, t)
-    d, _, _, sigma, ths, the = _columns(p)
-    ex, h, g = _arc_integrals((the - ths) * lam)
-    rot0 = np.exp(1j * ths)
-    arc_per_d = lam * rot0 * h
-    dp_dlam = d * rot0 * ex
-    dp_dthe = 1j * d * lam * lam * rot0 * g
-    dz = np.stack(
-        [
-            arc_per_d,
-            dp_dlam * (-pdf / (sigma * u)),
-            dp_dlam * (-pdf / sigma),
-            dp_dlam * (-w * pdf / sigma),
-            1j * d * arc_per_d - dp_dthe,
-            dp_dthe,
-        ],
-        axis=1,
-    )
     jac = np.zeros((2 * n, 6 * len(p) + 2))
     jac[:n, 0] = 1.0
     jac[n:, 1] = 1.0
-    jac[:, 2:] = _stack_xy(dz)
+    jac[:, 2:] = _stack_xy(position_partials(p, t))
     return jac
 
 
