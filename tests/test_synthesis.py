@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from quill.character_model import CharacterModel
 from quill.deformities import DISCRETE_AT, DISCRETE_KINDS, KINDS, Deformity, normalize, parse
-from quill.deformity_measures import SWEEP_SIGN, measure, rotation_deg
+from quill.deformity_measures import SWEEP_SIGN, measure, monotonicity, rotation_deg
 from quill.ensemble import EnsembleIOC
 from quill.lognormal import PHASE_GRID, positions
 from quill.preprocessing import prepare_all
@@ -93,10 +93,56 @@ def test_each_deformity_rises_with_its_amount(model_A, kind):
         ]
         if kind in DISCRETE_KINDS:  # a step: nothing below DISCRETE_AT, every stroke from it
             assert vals == [0.0 if a < DISCRETE_AT else 1.0 for a in AMOUNTS], vals
-            rhos.append(1.0)
-            continue
-        rhos.append(stats.spearmanr(AMOUNTS, vals)[0])
+        rhos.append(monotonicity(kind, AMOUNTS, vals))  # what `quill bench synth` reports
     assert rhos and np.median(rhos) >= 0.9
+
+
+BENCH_AMOUNTS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)  # quill.bench.synth.AMOUNTS
+
+
+def test_monotonicity_fails_a_deformity_that_is_not_monotone():
+    """The bench statistic: an exact switch scores 1 (against the bare amount its ceiling is
+    0.878), and a measure that falls back, switches at the wrong amount or never moves fails
+    the 0.9 of tracker 11; graded kinds are judged against the amount itself."""
+    step = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]
+    assert monotonicity("direction", BENCH_AMOUNTS, step) == pytest.approx(1.0)
+    assert stats.spearmanr(BENCH_AMOUNTS, step)[0] == pytest.approx(np.sqrt(13.5 / 17.5))
+    for bad in (
+        [0.0, 0.0, 0.0, 1.0, 0.0, 1.0],  # falls back at 0.8
+        [0.0, 0.0, 0.0, 0.0, 1.0, 1.0],  # switches late
+        [0.0, 1.0, 1.0, 1.0, 1.0, 1.0],  # switches early
+        [1.0, 1.0, 1.0, 0.0, 0.0, 0.0],  # the wrong way
+    ):
+        for kind in ("order", "direction"):
+            assert not monotonicity(kind, BENCH_AMOUNTS, bad) >= 0.9, (kind, bad)
+    assert np.isnan(monotonicity("order", BENCH_AMOUNTS, [0.0] * 6))  # never applied
+    rising = [0.0, 1.0, 2.0, 2.5, 3.0, 4.0]
+    assert monotonicity("slant", BENCH_AMOUNTS, rising) == pytest.approx(1.0)
+    assert monotonicity("slant", BENCH_AMOUNTS, [0.0, 2.0, 1.0, 3.0, 0.5, 4.0]) < 0.9
+    assert monotonicity("slant", BENCH_AMOUNTS, step) == pytest.approx(np.sqrt(13.5 / 17.5))
+
+
+def test_a_switch_that_undoes_itself_fails_on_real_letters(model_A, monkeypatch):
+    """Direction on real letters passes as built and fails once the deformity stops being
+    monotone (strokes reversed at 0.5..0.7 only, natural again above)."""
+    import quill.synthesis as synthesis
+
+    def rho(seed: int) -> float:
+        nat = synthesize(model_A, 1, seed)[0]
+        vals = [
+            measure("direction", nat, synthesize(model_A, 1, seed, [Deformity("direction", a)])[0])
+            for a in BENCH_AMOUNTS
+        ]
+        return monotonicity("direction", BENCH_AMOUNTS, vals)
+
+    assert all(rho(s) == pytest.approx(1.0) for s in range(3))
+    real = synthesis.rearrangement
+    monkeypatch.setattr(
+        synthesis,
+        "rearrangement",
+        lambda specs, S: real([d for d in specs if d.amount < 0.7], S),
+    )
+    assert all(not rho(s) >= 0.9 for s in range(3))
 
 
 # (deformity, measure) pairs that must not move: |change| <= 0.25 x the measure's own effect.

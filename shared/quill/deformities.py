@@ -59,6 +59,7 @@ __all__ = [
     "apply_letter",
     "apply_placement",
     "rearrangement",
+    "applied",
     "COMPONENT_KINDS",
     "DISCRETE_KINDS",
     "DISCRETE_AT",
@@ -221,6 +222,14 @@ def rearrangement(specs: list[Deformity], S: int) -> tuple[list[int], list[bool]
     if order == list(range(S)) and not any(flips):
         return None
     return order, [flips[j] for j in order]
+
+
+def applied(kind: str, amount: float) -> float:
+    """How much of `kind` a letter gets at `amount`: the amount itself, except for the
+    DISCRETE_KINDS, which are a switch (1 from DISCRETE_AT on, else 0; see `rearrangement`)."""
+    if kind in DISCRETE_KINDS:
+        return float(amount >= DISCRETE_AT)
+    return float(amount)
 
 
 COMPONENT_KINDS = {"proportion", "alignment", "curvature", "continuity"}

@@ -11,12 +11,21 @@ Each measure reads only the output trajectory (points and time stamps), never th
   size        bounding-box height ratio
   order       share of strokes written at another place in the sequence than naturally
   direction   share of strokes traced the other way (each matched to its natural stroke)
+
+`monotonicity` says how faithfully a measure follows a sweep of amounts: the Spearman rho of
+the measured values against what the letter was given (quill.deformities.applied), so a switch
+(order, direction) is judged against its switch; against the amount itself an exact step at
+DISCRETE_AT can reach at most sqrt(13.5 / 17.5) = 0.878 over six amounts 0, 0.2, .., 1 (the
+tied values below and above the step), however right it is.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
+from quill.deformities import applied
 from quill.evaluation.features import dimensionless_jerk
 from quill.messages.trajectory import Trajectory
 
@@ -34,6 +43,7 @@ __all__ = [
     "height",
     "stroke_matches",
     "measure",
+    "monotonicity",
 ]
 
 # Direction in which benchmarks and tests sweep each kind. Curvature is swept toward "too
@@ -147,3 +157,14 @@ def measure(kind: str, natural: Trajectory, deformed: Trajectory) -> float:
             return float(np.mean([j != k for k, (j, _) in enumerate(m)]))
         return float(np.mean([back for _, back in m]))
     raise ValueError(f"no measure for deformity {kind!r}")
+
+
+def monotonicity(kind: str, amounts: Sequence[float], values: Sequence[float]) -> float:
+    """Spearman rho of measured `values` against what the letter got at each amount
+    (`applied`: the amount, or the switch of a discrete kind); NaN when either is constant."""
+    from scipy import stats  # seconds to import; only sweeps need it
+
+    given = [applied(kind, a) for a in amounts]
+    if len(set(given)) < 2 or len(set(values)) < 2:
+        return float("nan")
+    return float(stats.spearmanr(given, values)[0])

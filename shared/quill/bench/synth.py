@@ -14,13 +14,14 @@ from scipy import stats
 from quill.benchmark import BenchOptions, best_time, load_by_source, row
 from quill.character_model import CharacterModel
 from quill.deformities import KINDS, Deformity
-from quill.deformity_measures import SWEEP_SIGN, measure
+from quill.deformity_measures import SWEEP_SIGN, measure, monotonicity
 from quill.ensemble import EnsembleIOC
 from quill.guard import guard_models
 from quill.preprocessing import prepare_all
 from quill.synthesis import draw, synthesize
 
 AMOUNTS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
+MULTI_STROKE_KINDS = ("placement", "order")  # constant on a one-stroke letter
 
 
 def _pool(data: dict) -> list:
@@ -44,9 +45,11 @@ def _reader_letters(data: dict, per_char: int):
     return prepare_all([s for group in by_char.values() for s in group])[0]
 
 
-def _spearman(model: CharacterModel, kind: str, seeds) -> tuple[float, float]:
-    """Median Spearman rho of measured deformity against amount, and the measure at amount 1."""
-    rhos, top = [], []
+def _spearman(model: CharacterModel, kind: str, seeds) -> tuple[float, float, float]:
+    """Median over seeds of `monotonicity` (Spearman rho of the measure against what each
+    letter was given: the amount, or the switch of order and direction), the same against
+    the bare amount (a step's ceiling there is 0.878), and the median measure at amount 1."""
+    rhos, bare, top = [], [], []
     for seed in seeds:
         nat = synthesize(model, 1, seed)[0]
         sign = SWEEP_SIGN.get(kind, 1.0)
@@ -54,9 +57,10 @@ def _spearman(model: CharacterModel, kind: str, seeds) -> tuple[float, float]:
             measure(kind, nat, synthesize(model, 1, seed, [Deformity(kind, sign * a)])[0])
             for a in AMOUNTS
         ]
-        rhos.append(stats.spearmanr(AMOUNTS, vals)[0])
+        rhos.append(monotonicity(kind, AMOUNTS, vals))
+        bare.append(stats.spearmanr(AMOUNTS, vals)[0] if len(set(vals)) > 1 else np.nan)
         top.append(vals[-1])
-    return float(np.nanmedian(rhos)), float(np.median(top))
+    return float(np.nanmedian(rhos)), float(np.nanmedian(bare)), float(np.median(top))
 
 
 def run(args: BenchOptions) -> Iterator[dict]:
@@ -120,10 +124,19 @@ def run(args: BenchOptions) -> Iterator[dict]:
     )
     yield row("synth_with_message_us_per_sample", t_msg * 1e6, "us", n=200)
 
-    # Each deformity: measured against requested amount (multi-stroke letter for placement).
+    # Each deformity: measured against what the letter was given (deformity_measures.
+    # monotonicity); on the two-stroke 't' where a one-stroke letter cannot show it.
     multi = CharacterModel(EnsembleIOC(n_estimators=10), kinematics=True).fit(_demos(data, "t", 40))
     seeds = range(5 if quick else 12)
     for kind in KINDS:
-        m = multi if kind == "placement" else model
-        rho, at_one = _spearman(m, kind, seeds)
-        yield row(f"deform_spearman_{kind}", rho, "", n=len(seeds), measure_at_1=round(at_one, 3))
+        m = multi if kind in MULTI_STROKE_KINDS else model
+        rho, bare, at_one = _spearman(m, kind, seeds)
+        yield row(
+            f"deform_spearman_{kind}",
+            rho,
+            "",
+            n=len(seeds),
+            letter=m.char_,
+            measure_at_1=round(at_one, 3),
+            rho_vs_amount=round(bare, 3),
+        )
