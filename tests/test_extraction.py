@@ -278,3 +278,49 @@ def test_solver_jacobian_matches_central_differences_of_the_residuals():
     )
     assert jac.shape == num.shape
     assert np.abs(jac - num).max() < 1e-6 * np.abs(jac).max()
+
+
+def test_trust_region_runs_scipys_trf_bit_for_bit(uji_v1):
+    """quill.trust_region.trf gives least_squares(method="trf", x_scale="jac")'s end point and
+    nfev exactly, on warm refits of real strokes (a neighbour's fit moved onto a stroke: the
+    solves of a kinematic fit) and on a fresh extraction's first solve."""
+    from quill.preprocessing import prepare_all
+    from quill.trust_region import HAVE_STEPS, trf
+    from scipy.optimize import least_squares
+
+    assert HAVE_STEPS
+    items, _ = prepare_all([s for s in uji_v1.samples if s.char == "a"][:12])
+    strokes = [p.strokes[0].reshape(2, -1).T for p in items]
+    lo1, hi1 = ex._component_bounds()
+    checked = 0
+    for a, b in zip(strokes[:-1], strokes[1:], strict=True):
+        init = ex.extract(a)
+        sig = ex._signal(b, None)
+        if not init.ok or isinstance(sig, str):
+            continue
+        p = init.params.copy()
+        p[:, lgn.T0] -= sig.t_offset
+        p[:, lgn.D] /= sig.length
+        p = lgn.to_phase(p, sig.t_scale)
+        lo = np.concatenate([[-np.inf, -np.inf], np.tile(lo1, len(p))])
+        hi = np.concatenate([[np.inf, np.inf], np.tile(hi1, len(p))])
+        span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+        x0 = np.concatenate([(init.start - sig.origin) / sig.length, ex._to_solver(p).ravel()])
+        x0 = np.clip(x0, lo + 1e-9 * span, hi - 1e-9 * span)
+        for max_nfev in (5, ex.MAX_NFEV):
+            ref = least_squares(
+                ex._residuals, x0, jac=ex._jacobian, bounds=(lo, hi), method="trf",
+                x_scale="jac", max_nfev=max_nfev, ftol=ex.TOL, xtol=ex.TOL, gtol=ex.TOL,
+                args=(sig,),
+            )  # fmt: skip
+            got = trf(
+                lambda x, s=sig: ex._residuals(x, s),
+                lambda x, s=sig: ex._jacobian(x, s),
+                x0, lo, hi, ex.TOL, ex.TOL, ex.TOL, max_nfev,
+            )  # fmt: skip
+            assert np.array_equal(got.x, ref.x) and got.nfev == ref.nfev
+        checked += 1
+    assert checked >= 8
+    with pytest.raises(ValueError, match="outside"):
+        trf(lambda x: x, lambda x: np.eye(len(x)), np.array([2.0]), np.zeros(1), np.ones(1),
+            1e-4, 1e-4, 1e-4, 10)  # fmt: skip

@@ -13,9 +13,10 @@
   smoothed speed, characteristic points t1..t5 with sub-sample precision, the nine
   (sigma formula, point pair) candidates for (D, t0, mu, sigma) with guards for beta >= 1 and
   ln beta = 0, angles from unwrapped directions; XZERO-style removal of the other components.
-- Refinement: `least_squares(method="trf")` with an analytic Jacobian on the velocity residual
-  plus POSITION_WEIGHT times the position residual. The solver varies the peak time
-  t3 = t0 + e^{mu - sigma^2} instead of t0 (far better conditioned); bounds: 0 < D <= D_MAX,
+- Refinement: `least_squares(method="trf")` (as quill.trust_region runs it) with an analytic
+  Jacobian on the velocity residual plus POSITION_WEIGHT times the position residual. The
+  solver varies the peak time t3 = t0 + e^{mu - sigma^2} instead of t0 (far better
+  conditioned); bounds: 0 < D <= D_MAX,
   t3 in T3_RANGE, e^mu in [0.005, 3] durations, sigma in SIGMA_BOUNDS, angles and start free.
 - Greedy: a component is added at the largest residual speed peak while SNR < target, K < k_max
   and the addition gains at least MIN_GAIN_DB.
@@ -32,11 +33,11 @@ import numpy as np
 from scipy.interpolate import make_interp_spline
 from scipy.linalg import cholesky_banded
 from scipy.ndimage import gaussian_filter1d
-from scipy.optimize import least_squares
 from scipy.special import ndtr
 
 from quill import lognormal as lgn
 from quill.blas import one_blas_thread
+from quill.trust_region import trf
 
 __all__ = [
     "SNR_TARGET_DB",
@@ -576,18 +577,16 @@ def _refine(sig: _Signal, params: np.ndarray, start: np.ndarray) -> _State:
     x0 = np.concatenate([start, _to_solver(params).ravel()])
     span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
     x0 = np.clip(x0, lo + 1e-9 * span, hi - 1e-9 * span)
-    res = least_squares(
-        _residuals,
+    res = trf(
+        lambda x: _residuals(x, sig),
+        lambda x: _jacobian(x, sig),
         x0,
-        jac=_jacobian,
-        bounds=(lo, hi),
-        method="trf",
-        x_scale="jac",
-        max_nfev=MAX_NFEV,
+        lo,
+        hi,
         ftol=TOL,
         xtol=TOL,
         gtol=TOL,
-        args=(sig,),
+        max_nfev=MAX_NFEV,
     )
     p = _from_solver(res.x[2:].reshape(-1, 6))
     snr = snr_db(sig.vel, _model_velocity(sig, p, res.x[:2]))
