@@ -19,9 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.linalg import norm
-from scipy.linalg import svd
 
 try:  # SciPy's own steps of trf_bounds (scipy/optimize/_lsq): private, so guarded
+    from scipy.linalg.lapack import _compute_lwork, get_lapack_funcs
     from scipy.optimize._lsq.common import (
         CL_scaling_vector,
         check_termination,
@@ -38,6 +38,28 @@ except ImportError:  # pragma: no cover - another SciPy layout
     HAVE_STEPS = False
 
 __all__ = ["HAVE_STEPS", "Solution", "trf"]
+
+_GESDD: dict[tuple[int, int], tuple] = {}  # (m, n) -> (LAPACK gesdd, its workspace size)
+
+
+def _svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`scipy.linalg.svd(a, full_matrices=False)`, the same LAPACK call with the same
+    workspace (so the same numbers), without re-validating `a` and re-querying the workspace
+    at every call (a sixth of its time at 233 x 32)."""
+    if not np.isfinite(a).all():
+        raise ValueError("array must not contain infs or NaNs")
+    got = _GESDD.get(a.shape)
+    if got is None:
+        gesdd, gesdd_lwork = get_lapack_funcs(("gesdd", "gesdd_lwork"), (a,))
+        lwork = _compute_lwork(gesdd_lwork, *a.shape, compute_uv=True, full_matrices=False)
+        got = _GESDD[a.shape] = (gesdd, lwork)
+    gesdd, lwork = got
+    u, s, vt, info = gesdd(a, compute_uv=True, lwork=lwork, full_matrices=False)
+    if info > 0:
+        raise np.linalg.LinAlgError("SVD did not converge")
+    if info < 0:
+        raise ValueError(f"illegal value in argument {-info} of internal gesdd")
+    return u, s, vt
 
 
 @dataclass(frozen=True)
@@ -108,7 +130,7 @@ def trf(
         J_aug[:m] = J * d
         J_h = J_aug[:m]
         J_aug[m:] = np.diag(diag_h**0.5)
-        U, s, Vt = svd(J_aug, full_matrices=False)
+        U, s, Vt = _svd(J_aug)
         V = Vt.T
         uf = U.T.dot(f_aug)
         theta = max(0.995, 1 - g_norm)
