@@ -70,9 +70,9 @@ def run(args: BenchOptions) -> Iterator[dict]:
     demos = _demos(data, "a", n_demo)
 
     # Training with the lognormal stage, against the position-space stage alone.
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     model = CharacterModel(kinematics=True).fit(demos)
-    t_full = time.perf_counter() - t0
+    t_full, c_full = time.perf_counter() - t0, time.process_time() - c0
     t_pos = best_time(lambda: CharacterModel().fit(demos), repeat=1)
     leaves = sum(len(k.ok) for k in model.kinematics_.values())
     comps = np.concatenate([k.n_components[k.ok] for k in model.kinematics_.values()])
@@ -81,6 +81,7 @@ def run(args: BenchOptions) -> Iterator[dict]:
         t_full,
         "s",
         n=len(demos),
+        cpu_s=round(c_full, 3),  # this process's CPU: what a loaded machine disturbs least
         position_stage_s=round(t_pos, 3),
         unique_leaves=leaves,
         components_median=float(np.median(comps)),
