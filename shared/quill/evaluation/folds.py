@@ -20,7 +20,6 @@ from quill.evaluation.features import shape_matrix
 from quill.evaluation.generation import render_all
 from quill.preprocessing import Prepared, prepare_all
 from quill.samples import Sample
-from quill.training import by_char
 
 __all__ = [
     "RESERVE_MIN_WRITERS",
@@ -30,6 +29,7 @@ __all__ = [
     "FoldSets",
     "cap",
     "cap_per_char",
+    "cap_per_char_index",
     "fold_sets",
     "nearest_writers",
     "other_corpus",
@@ -84,6 +84,7 @@ class FoldData:
     )
     test: list[Prepared] = field(default_factory=list)
     synth: list[Prepared] = field(default_factory=list)
+    test_features: np.ndarray | None = None  # feature_matrix(test), once `measure` made it
 
 
 def writer_folds(
@@ -112,10 +113,20 @@ def cap_per_char(
     items: Sequence[Prepared], limit: int | None, rng: np.random.Generator
 ) -> list[Prepared]:
     """At most `limit` items of each character (seeded), grouped by character."""
-    return [p for g in by_char(items).values() for p in cap(g, limit, rng)]
+    return [items[i] for i in cap_per_char_index(items, limit, rng)]
 
 
-def cap(items: list[Prepared], limit: int | None, rng: np.random.Generator) -> list[Prepared]:
+def cap_per_char_index(
+    items: Sequence[Prepared], limit: int | None, rng: np.random.Generator
+) -> list[int]:
+    """The positions in `items` of `cap_per_char(items, limit, rng)`, in its order."""
+    groups: dict[str, list[int]] = {}
+    for i, p in enumerate(items):
+        groups.setdefault(p.char, []).append(i)
+    return [i for c in sorted(groups) for i in cap(groups[c], limit, rng)]
+
+
+def cap(items: list, limit: int | None, rng: np.random.Generator) -> list:
     """At most `limit` of `items` (a seeded subset in their order); all when limit is None."""
     if limit is None or len(items) <= limit:
         return items

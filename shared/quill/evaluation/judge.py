@@ -85,7 +85,13 @@ __all__ = [
     "participants",
     "concat",
     "JudgeResult",
+    "CrossFit",
+    "cross_fit_plan",
+    "run_cross_fits",
+    "JUDGE_COST",
+    "Comparison",
     "judge_panel",
+    "judge_panels",
     "best_judge",
 ]
 
@@ -410,6 +416,148 @@ def fold_ids(
     return real, synth
 
 
+@dataclass(frozen=True)
+class CrossFit:
+    """One judge's cross-fitting of one comparison, planned: all rows (real, synthesized,
+    extra), their outer fold, and the outer folds to fit (`task` gives each one's arguments of
+    `_fit_score`). Run the tasks anywhere, in any order; `scores` puts them together."""
+
+    kind: str
+    X: np.ndarray
+    y: np.ndarray
+    c: np.ndarray
+    g: np.ndarray
+    fold: np.ndarray
+    folds: tuple[int, ...]  # outer folds with both classes in training (the others: NaN)
+    n_real: int
+    n_synth: int
+    random_state: int | None
+    char_z: bool
+    n_inner: int
+    tuned: Mapping[int, int]
+
+    def task(self, k: int) -> tuple:
+        """The arguments of `_fit_score` for outer fold k."""
+        tr, te = self.fold != k, self.fold == k
+        return (self.kind, self.X[tr], self.y[tr], self.c[tr], self.g[tr], self.X[te]) + (
+            self.c[te],
+            self.random_state,
+            self.char_z,
+            self.n_inner,
+            self.tuned.get(k),
+        )
+
+    def cost(self, k: int) -> float:
+        """A scheduling estimate of task k's time (the biggest first balances the workers)."""
+        n_tr = int((self.fold != k).sum())
+        inner = 1 if self.tuned.get(k) is not None else 1 + self.n_inner
+        return JUDGE_COST.get(self.kind, 1.0) * inner * n_tr * self.X.shape[1]
+
+    def scores(
+        self, got: Sequence[tuple[np.ndarray, int]], chosen: dict[int, int] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(s_real, s_synth) from the (scores, candidate) of every task, in `folds` order."""
+        s = np.full(len(self.X), np.nan)
+        for k, (scores, candidate) in zip(self.folds, got, strict=True):
+            s[self.fold == k] = scores
+            if chosen is not None:
+                chosen[k] = candidate
+        return s[: self.n_real], s[self.n_real : self.n_real + self.n_synth]
+
+
+# relative time per training row and feature of a task, by judge (measured on UNIPEN folds;
+# only the order of the tasks depends on it, never a score)
+JUDGE_COST = {"boosting": 4.0, "logistic": 2.0, "knn": 0.5, "density": 0.3}
+
+
+def cross_fit_plan(
+    X_real: np.ndarray,
+    writers: Sequence[str],
+    X_synth: np.ndarray,
+    kind: str = "logistic",
+    n_folds: int = 3,
+    random_state: int | None = 0,
+    synth_groups: Sequence[str] | None = None,
+    chars_real: Sequence[str] | None = None,
+    chars_synth: Sequence[str] | None = None,
+    char_z: bool = True,
+    n_inner: int = N_INNER,
+    X_extra: np.ndarray | None = None,
+    writers_extra: Sequence[str] | None = None,
+    chars_extra: Sequence[str] | None = None,
+    tuned: Mapping[int, int] | None = None,
+) -> CrossFit:
+    """The cross-fitting `cross_fit_scores` runs, planned (same arguments)."""
+    writers = np.asarray(writers)
+    f_real, f_synth = fold_ids(writers, len(X_synth), n_folds, random_state, synth_groups)
+    one = chars_real is None or chars_synth is None
+    c_real = np.zeros(len(X_real), dtype=str) if one else np.asarray(chars_real)
+    c_synth = np.zeros(len(X_synth), dtype=str) if one else np.asarray(chars_synth)
+    rng = np.random.default_rng(random_state)
+    g_synth = (
+        np.asarray(synth_groups).astype(str)
+        if synth_groups is not None
+        else rng.permutation(np.arange(len(X_synth)) % n_inner).astype(str)
+    )
+    X = np.vstack([X_real, X_synth])
+    y = np.concatenate([np.zeros(len(X_real), int), np.ones(len(X_synth), int)])
+    c = np.concatenate([c_real, c_synth])
+    g = np.concatenate([np.char.add("r:", writers.astype(str)), np.char.add("s:", g_synth)])
+    fold = np.concatenate([f_real, f_synth])
+    if X_extra is not None and len(X_extra) and kind != "knn":  # k-NN: would find the
+        # generator's own sources among the real neighbours of every synthesized row
+        c_extra = np.zeros(len(X_extra), dtype=str) if one else np.asarray(chars_extra)
+        X = np.vstack([X, X_extra])
+        y = np.concatenate([y, np.zeros(len(X_extra), int)])
+        c = np.concatenate([c, c_extra])
+        w_e = np.asarray(writers_extra).astype(str)
+        g = np.concatenate([g, np.char.add("e:", w_e)])
+        fold_of = (
+            {} if synth_groups is None else dict(zip(g_synth.astype(str), f_synth, strict=True))
+        )
+        # extra rows of a writer that is also a synthesized group (a generator's source)
+        # leave training with that group, so its own letters cannot vouch for its fakes
+        f_extra = np.array([fold_of.get(w, -1) for w in w_e], dtype=int)
+        fold = np.concatenate([fold, f_extra])
+    folds = tuple(int(k) for k in np.unique(f_real) if len(np.unique(y[fold != k])) >= 2)
+    return CrossFit(
+        kind,
+        X,
+        y,
+        c,
+        g,
+        fold,
+        folds,
+        len(X_real),
+        len(X_synth),
+        random_state,
+        char_z and not one,
+        n_inner,
+        dict(tuned or {}),
+    )
+
+
+def run_cross_fits(
+    plans: Sequence[CrossFit], n_jobs: int = 1
+) -> list[list[tuple[np.ndarray, int]]]:
+    """The (scores, candidate) of every task of every plan (per plan, in its `folds` order).
+
+    n_jobs > 1: all tasks of all plans in one pool of n_jobs processes (loky, one BLAS/OpenMP
+    thread each), the costliest first; every task is seeded on its own, so the results are
+    those of n_jobs = 1 bit for bit."""
+    tasks = [(i, k) for i, plan in enumerate(plans) for k in plan.folds]
+    got: dict[tuple[int, int], tuple[np.ndarray, int]] = {}
+    if n_jobs > 1 and len(tasks) > 1:
+        order = sorted(tasks, key=lambda t: -plans[t[0]].cost(t[1]))  # stable: ties in order
+        with parallel_config(backend="loky", inner_max_num_threads=1):
+            run = Parallel(n_jobs=min(n_jobs, len(tasks)))
+            out = run(delayed(_fit_score_1)(*plans[i].task(k)) for i, k in order)
+        got = dict(zip(order, out, strict=True))
+    else:
+        got = {(i, k): _fit_score_1(*plans[i].task(k)) for i, k in tasks}
+    return [[got[(i, k)] for k in plan.folds] for i, plan in enumerate(plans)]
+
+
 def cross_fit_scores(
     X_real: np.ndarray,
     writers: Sequence[str],
@@ -444,56 +592,24 @@ def cross_fit_scores(
     e.g. those the same judge chose on the natural letters); chosen: filled with the
     candidate each outer fold used.
     """
-    writers = np.asarray(writers)
-    f_real, f_synth = fold_ids(writers, len(X_synth), n_folds, random_state, synth_groups)
-    one = chars_real is None or chars_synth is None
-    c_real = np.zeros(len(X_real), dtype=str) if one else np.asarray(chars_real)
-    c_synth = np.zeros(len(X_synth), dtype=str) if one else np.asarray(chars_synth)
-    rng = np.random.default_rng(random_state)
-    g_synth = (
-        np.asarray(synth_groups).astype(str)
-        if synth_groups is not None
-        else rng.permutation(np.arange(len(X_synth)) % n_inner).astype(str)
+    plan = cross_fit_plan(
+        X_real,
+        writers,
+        X_synth,
+        kind,
+        n_folds,
+        random_state,
+        synth_groups,
+        chars_real,
+        chars_synth,
+        char_z,
+        n_inner,
+        X_extra,
+        writers_extra,
+        chars_extra,
+        tuned,
     )
-    X = np.vstack([X_real, X_synth])
-    y = np.concatenate([np.zeros(len(X_real), int), np.ones(len(X_synth), int)])
-    c = np.concatenate([c_real, c_synth])
-    g = np.concatenate([np.char.add("r:", writers.astype(str)), np.char.add("s:", g_synth)])
-    fold = np.concatenate([f_real, f_synth])
-    if X_extra is not None and len(X_extra) and kind != "knn":  # k-NN: would find the
-        # generator's own sources among the real neighbours of every synthesized row
-        c_extra = np.zeros(len(X_extra), dtype=str) if one else np.asarray(chars_extra)
-        X = np.vstack([X, X_extra])
-        y = np.concatenate([y, np.zeros(len(X_extra), int)])
-        c = np.concatenate([c, c_extra])
-        w_e = np.asarray(writers_extra).astype(str)
-        g = np.concatenate([g, np.char.add("e:", w_e)])
-        fold_of = (
-            {} if synth_groups is None else dict(zip(g_synth.astype(str), f_synth, strict=True))
-        )
-        # extra rows of a writer that is also a synthesized group (a generator's source)
-        # leave training with that group, so its own letters cannot vouch for its fakes
-        f_extra = np.array([fold_of.get(w, -1) for w in w_e], dtype=int)
-        fold = np.concatenate([fold, f_extra])
-    s = np.full(len(X), np.nan)
-    # one outer fold per task; one process each when n_jobs > 1 (the folds are independent)
-    folds = [int(k) for k in np.unique(f_real) if len(np.unique(y[fold != k])) >= 2]  # else NaN
-    given = tuned or {}
-    args = [
-        (kind, X[fold != k], y[fold != k], c[fold != k], g[fold != k], X[fold == k], c[fold == k])
-        + (random_state, char_z and not one, n_inner, given.get(k))
-        for k in folds
-    ]
-    if n_jobs > 1 and len(folds) > 1:
-        with parallel_config(backend="loky", inner_max_num_threads=1):
-            got = Parallel(n_jobs=min(n_jobs, len(folds)))(delayed(_fit_score_1)(*a) for a in args)
-    else:
-        got = [_fit_score_1(*a) for a in args]
-    for k, (scores, candidate) in zip(folds, got, strict=True):
-        s[fold == k] = scores
-        if chosen is not None:
-            chosen[k] = candidate
-    return s[: len(X_real)], s[len(X_real) : len(X_real) + len(X_synth)]
+    return plan.scores(run_cross_fits([plan], n_jobs)[0], chosen)
 
 
 def _fit_score_1(*args) -> tuple[np.ndarray, int]:
@@ -612,6 +728,25 @@ class JudgeResult:
     tuned: dict[int, int] = field(default_factory=dict)  # outer fold -> candidate it used
 
 
+@dataclass(frozen=True)
+class Comparison:
+    """One real-vs-synthetic comparison for the panel: the arguments of `judge_panel` but
+    n_jobs (`judge_panels` judges many comparisons at once)."""
+
+    real: Sequence[Prepared]
+    synth: Sequence[Prepared]
+    random_state: int | None = 0
+    n_folds: int | None = None
+    synth_groups: Sequence[str] | None = None
+    judges: Sequence[str] = PANEL
+    X: tuple[np.ndarray, np.ndarray] | None = None
+    columns: np.ndarray | None = None
+    char_z: bool = True
+    extra_real: Sequence[Prepared] | None = None
+    X_extra: np.ndarray | None = None
+    tuned: Mapping[str, Mapping[int, int]] | None = None
+
+
 def judge_panel(
     real: Sequence[Prepared],
     synth: Sequence[Prepared],
@@ -634,46 +769,86 @@ def judge_panel(
     (real, synth); columns: a boolean mask of the features to use (ablations; the k-NN judge
     always uses the trajectory columns). extra_real (features X_extra): real letters of
     writers in neither set, real in every training fold and never scored (see
-    `cross_fit_scores`); n_jobs: processes for each judge's outer folds; tuned: per judge,
-    its hyper-parameters given (`JudgeResult.tuned` of another comparison), not re-tuned.
+    `cross_fit_scores`); n_jobs: processes for the judges' outer folds (all of them in one
+    pool); tuned: per judge, its hyper-parameters given (`JudgeResult.tuned` of another
+    comparison), not re-tuned.
     """
-    Xr, Xs = X if X is not None else (feature_matrix(real), feature_matrix(synth))
-    writers = [p.writer for p in real]
-    chars_r, chars_s = [p.char for p in real], [p.char for p in synth]
-    extra = list(extra_real or [])
+    comparison = Comparison(
+        real,
+        synth,
+        random_state,
+        n_folds,
+        synth_groups,
+        judges,
+        X,
+        columns,
+        char_z,
+        extra_real,
+        X_extra,
+        tuned,
+    )
+    return judge_panels([comparison], n_jobs)[0]
+
+
+def _plans(cmp: Comparison) -> list[CrossFit]:
+    """The cross-fitting of every judge of one comparison, planned."""
+    Xr, Xs = cmp.X if cmp.X is not None else (feature_matrix(cmp.real), feature_matrix(cmp.synth))
+    writers = [p.writer for p in cmp.real]
+    chars_r, chars_s = [p.char for p in cmp.real], [p.char for p in cmp.synth]
+    extra = list(cmp.extra_real or [])
+    X_extra = cmp.X_extra
     if extra and X_extra is None:
         X_extra = feature_matrix(extra)
     w_extra, c_extra = [p.writer for p in extra], [p.char for p in extra]
-    n_folds = n_folds or min(len(set(writers)), 5)
-    distinct = writers if len(set(writers)) >= N_DECOYS else None
-    out = {}
-    for kind in judges:
+    n_folds = cmp.n_folds or min(len(set(writers)), 5)
+    plans = []
+    for kind in cmp.judges:
         A_r, A_s, A_e = Xr, Xs, X_extra
-        if columns is not None and kind != "knn":
-            A_r, A_s = Xr[:, columns], Xs[:, columns]
-            A_e = None if X_extra is None else X_extra[:, columns]
-        s_r, s_s = cross_fit_scores(
-            A_r,
-            writers,
-            A_s,
-            kind,
-            n_folds,
-            random_state,
-            synth_groups,
-            chars_r,
-            chars_s,
-            char_z,
-            X_extra=A_e if extra else None,
-            writers_extra=w_extra,
-            chars_extra=c_extra,
-            n_jobs=n_jobs,
-            tuned=(tuned or {}).get(kind),
-            chosen=(chosen := {}),
+        if cmp.columns is not None and kind != "knn":
+            A_r, A_s = Xr[:, cmp.columns], Xs[:, cmp.columns]
+            A_e = None if X_extra is None else X_extra[:, cmp.columns]
+        plans.append(
+            cross_fit_plan(
+                A_r,
+                writers,
+                A_s,
+                kind,
+                n_folds,
+                cmp.random_state,
+                cmp.synth_groups,
+                chars_r,
+                chars_s,
+                cmp.char_z,
+                X_extra=A_e if extra else None,
+                writers_extra=w_extra,
+                chars_extra=c_extra,
+                tuned=(cmp.tuned or {}).get(kind),
+            )
         )
-        trials = five_choice(
-            chars_r, s_r, chars_s, s_s, random_state=random_state, writers_real=distinct
-        )
-        out[kind] = JudgeResult(trials, c2st(s_r, s_s), (s_r, s_s), chosen)
+    return plans
+
+
+def judge_panels(
+    comparisons: Sequence[Comparison], n_jobs: int = 1
+) -> list[dict[str, JudgeResult]]:
+    """`judge_panel` of every comparison, all their judges' outer folds in one pool of n_jobs
+    processes (`run_cross_fits`): the same results as one judge_panel call each, bit for bit."""
+    plans = [_plans(cmp) for cmp in comparisons]
+    flat = [p for ps in plans for p in ps]
+    got = iter(run_cross_fits(flat, n_jobs))
+    out = []
+    for cmp, ps in zip(comparisons, plans, strict=True):
+        chars_r, chars_s = [p.char for p in cmp.real], [p.char for p in cmp.synth]
+        writers = [p.writer for p in cmp.real]
+        distinct = writers if len(set(writers)) >= N_DECOYS else None
+        results = {}
+        for kind, plan in zip(cmp.judges, ps, strict=True):
+            s_r, s_s = plan.scores(next(got), chosen := {})
+            trials = five_choice(
+                chars_r, s_r, chars_s, s_s, random_state=cmp.random_state, writers_real=distinct
+            )
+            results[kind] = JudgeResult(trials, c2st(s_r, s_s), (s_r, s_s), chosen)
+        out.append(results)
     return out
 
 

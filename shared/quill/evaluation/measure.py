@@ -14,7 +14,7 @@ import numpy as np
 
 from quill.evaluation import diversity, judge, known_bad, legibility, model_fit
 from quill.evaluation.features import feature_groups, feature_matrix, shape_matrix
-from quill.evaluation.folds import FoldData, cap_per_char, nearest_writers
+from quill.evaluation.folds import FoldData, cap_per_char_index, nearest_writers
 from quill.evaluation.generation import SynthesizeFn, synthesize_prepared
 from quill.preprocessing import Prepared
 from quill.training import by_char
@@ -25,6 +25,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "CALIBRATION",
+    "comparison",
     "fold_deform",
     "fold_diversity",
     "fold_judges",
@@ -36,6 +37,20 @@ __all__ = [
 CALIBRATION = ("smoothed", "blend", "displaced", "narrow", "constant_speed")
 
 
+def comparison(
+    real: Sequence[Prepared],
+    synth: Sequence[Prepared],
+    cfg: EvalConfig,
+    seed: int,
+    judges: Sequence[str] | None = None,
+    **kwargs,
+) -> judge.Comparison:
+    """Every judge of the panel (or `judges`) on real against synth (`judge.Comparison`)."""
+    return judge.Comparison(
+        real, synth, seed, cfg.judge_folds, judges=tuple(judges or cfg.judges), **kwargs
+    )
+
+
 def panel(
     real: Sequence[Prepared],
     synth: Sequence[Prepared],
@@ -44,17 +59,9 @@ def panel(
     judges: Sequence[str] | None = None,
     **kwargs,
 ) -> dict[str, judge.JudgeResult]:
-    """Every judge of the panel (or `judges`) on real against synth, cross-fitted, each
-    judge's outer folds in cfg.n_jobs processes."""
-    return judge.judge_panel(
-        real,
-        synth,
-        seed,
-        cfg.judge_folds,
-        judges=tuple(judges or cfg.judges),
-        n_jobs=cfg.n_jobs,
-        **kwargs,
-    )
+    """Every judge of the panel (or `judges`) on real against synth, cross-fitted, the
+    judges' outer folds in cfg.n_jobs processes."""
+    return judge.judge_panels([comparison(real, synth, cfg, seed, judges, **kwargs)], cfg.n_jobs)[0]
 
 
 def fold_judges(
@@ -72,48 +79,62 @@ def fold_judges(
     judge that knows only the few test writers as 'real' finds any new writer a little less
     real. Synthesized letters are grouped by the training writer they resemble most (and
     known-bad ones by their source writer), so that writer's real rows leave a judge's
-    training together with them: its style cannot vouch for letters made from it."""
-    X = (feature_matrix(test), feature_matrix(synth))
-    X_extra = feature_matrix(replay)
+    training together with them: its style cannot vouch for letters made from it.
+
+    Each letter set's features are computed once (`fd.test_features` keeps the test
+    letters'); the comparisons that do not need the natural one's best judge are judged in
+    one pool of cfg.n_jobs processes, then those that do (replay, feature-group ablations)."""
+    F_test, F_synth, F_replay = feature_matrix(test), feature_matrix(synth), feature_matrix(replay)
+    fd.test_features = F_test
+    X = (F_test, F_synth)
     resembles = nearest_writers(synth, replay)
-    fd.judged["natural"] = panel(
-        test,
-        synth,
-        cfg,
-        seed,
-        X=X,
-        synth_groups=resembles,
-        extra_real=replay,
-        X_extra=X_extra,
-    )
-    best, _ = judge.best_judge(fd.judged["natural"])
     writers = sorted({p.writer for p in replay})
     side = set(writers[: max(1, len(writers) // 2 + 1)])
+    in_side = np.array([p.writer in side for p in replay], dtype=bool)
     fake = [p for p in replay if p.writer in side]
-    fd.judged["real_vs_real"] = panel(
-        test,
-        fake,
-        cfg,
-        seed,
-        synth_groups=[p.writer for p in fake],
-        extra_real=[p for p in replay if p.writer not in side],
-    )
-    fd.judged["replay"] = panel(test, replay, cfg, seed, judges=(best,))
+    first = {
+        "natural": comparison(
+            test,
+            synth,
+            cfg,
+            seed,
+            X=X,
+            synth_groups=resembles,
+            extra_real=replay,
+            X_extra=F_replay,
+        ),
+        "real_vs_real": comparison(
+            test,
+            fake,
+            cfg,
+            seed,
+            X=(F_test, F_replay[in_side]),
+            synth_groups=[p.writer for p in fake],
+            extra_real=[p for p in replay if p.writer not in side],
+            X_extra=F_replay[~in_side],
+        ),
+    }
     if cfg.calibrate and fd.index == 0:
         rng = np.random.default_rng(seed)
         for name in CALIBRATION:
             made = known_bad.GENERATORS[name](train_p, rng)
-            fd.judged[f"known_bad_{name}"] = panel(
+            first[f"known_bad_{name}"] = comparison(
                 test,
                 made,
                 cfg,
                 seed,
+                X=(F_test, feature_matrix(made)),
                 synth_groups=known_bad.source_writers(made),
                 extra_real=replay,
-                X_extra=X_extra,
+                X_extra=F_replay,
             )
-    for name, cols in feature_groups().items():
-        res = panel(
+    for name, res in zip(first, judge.judge_panels(list(first.values()), cfg.n_jobs), strict=True):
+        fd.judged[name] = res
+    best, _ = judge.best_judge(fd.judged["natural"])
+    groups = feature_groups()
+    then = [comparison(test, replay, cfg, seed, judges=(best,), X=(F_test, F_replay))]
+    then += [
+        comparison(
             test,
             synth,
             cfg,
@@ -123,8 +144,13 @@ def fold_judges(
             columns=cols,
             synth_groups=resembles,
             extra_real=replay,
-            X_extra=X_extra,
+            X_extra=F_replay,
         )
+        for cols in groups.values()
+    ]
+    replayed, *ablations = judge.judge_panels(then, cfg.n_jobs)
+    fd.judged["replay"] = replayed
+    for name, res in zip(groups, ablations, strict=True):
         fd.ablation_auc[name] = res[best].c2st[1]
 
 
@@ -194,18 +220,36 @@ def fold_deform(
 ) -> None:
     """Each kind and amount, judged by the natural letters' best judge of this fold, with the
     hyper-parameters it chose there (not re-tuned per kind and amount), against at most
-    deform_judged_per_char held-out letters per character (a spotting rate needs fewer)."""
+    deform_judged_per_char held-out letters per character (a spotting rate needs fewer).
+    All kinds and amounts are judged in one pool of cfg.n_jobs processes, on the test letters'
+    features of `fold_judges` (`fd.test_features`) when there."""
     best, natural = judge.best_judge(fd.judged["natural"])
     rng = np.random.default_rng(seed)
-    test = cap_per_char(test, cfg.deform_judged_per_char, rng)
+    rows = cap_per_char_index(test, cfg.deform_judged_per_char, rng)
+    test = [test[i] for i in rows]
+    F_test = fd.test_features[rows] if fd.test_features is not None else feature_matrix(test)
+    made: dict[tuple[str, float], list[Prepared]] = {}
     for kind in kinds:
-        fd.deform[kind] = {}
         for amount in cfg.deform_amounts:
             if amount == 0:
                 continue
-            synth = synthesize_prepared(
+            made[(kind, amount)] = synthesize_prepared(
                 models, cfg.n_deform, seed + int(1000 * amount), {kind: amount}, synthesize
             )
-            trials = panel(test, synth, cfg, seed, judges=(best,), tuned={best: natural.tuned})
-            trials = trials[best].trials
-            fd.deform[kind][amount] = (trials, legibility.read(recognizer, synth))
+    comparisons = [
+        comparison(
+            test,
+            synth,
+            cfg,
+            seed,
+            judges=(best,),
+            X=(F_test, feature_matrix(synth)),
+            tuned={best: natural.tuned},
+        )
+        for synth in made.values()
+    ]
+    judged = judge.judge_panels(comparisons, cfg.n_jobs)
+    for kind in kinds:
+        fd.deform[kind] = {}
+    for (kind, amount), synth, res in zip(made, made.values(), judged, strict=True):
+        fd.deform[kind][amount] = (res[best].trials, legibility.read(recognizer, synth))

@@ -22,7 +22,7 @@ from quill.character_model import CharacterModel
 from quill.datasets import load_paths
 from quill.evaluation import figures, judge, legibility, measure, report
 from quill.evaluation.config import EvalConfig
-from quill.evaluation.fold_models import train_folds
+from quill.evaluation.fold_models import guard_folds, train_folds
 from quill.evaluation.folds import (
     EvalData,
     FoldData,
@@ -41,7 +41,6 @@ from quill.evaluation.generation import (
 )
 from quill.evaluation.pooling import kinematics_summary, pool
 from quill.evaluation.results import Report
-from quill.guard import guard_models
 from quill.preprocessing import prepare_all
 from quill.samples import Sample
 from quill.training import DEFAULT_PARAMS, by_char
@@ -126,8 +125,7 @@ def _train(folds: Sequence[FoldData], data: EvalData, cfg: EvalConfig, stages: S
         )
     if params["guard"] and params["kinematics"]:
         with stages.step("guard", "(a recognizer of each fold's training letters reads anchors)"):
-            for fold, fold_models in models.items():
-                guard_models(fold_models, readers[fold], params["random_state"])
+            guard_folds(models, readers, params["random_state"], cfg.n_jobs)
     return models, failed
 
 
