@@ -76,6 +76,7 @@ __all__ = [
     "features",
     "feature_names",
     "feature_matrix",
+    "feature_matrices",
     "FEATURE_GROUPS",
     "TRAJECTORY_PREFIXES",
     "columns",
@@ -427,6 +428,25 @@ def feature_names() -> list[str]:
 def feature_matrix(items: Sequence[Prepared]) -> np.ndarray:
     """(len(items), n_features) judge features (NaN marks an absent stroke j >= 2)."""
     return np.array([features(p) for p in items]).reshape(len(items), len(_names()))
+
+
+def feature_matrices(sets: Sequence[Sequence[Prepared]], n_jobs: int = 1) -> list[np.ndarray]:
+    """`feature_matrix` of every set; with n_jobs > 1 the letters of all sets in chunks over
+    n_jobs processes (loky, one BLAS thread each): the same numbers, as every letter's
+    features are its own."""
+    items = [p for s in sets for p in s]
+    if n_jobs <= 1 or len(items) < 2:
+        return [feature_matrix(s) for s in sets]
+    from joblib import Parallel, delayed, parallel_config
+
+    chunks = np.array_split(np.arange(len(items)), min(len(items), 4 * n_jobs))
+    with parallel_config(backend="loky", inner_max_num_threads=1):
+        got = Parallel(n_jobs=n_jobs)(
+            delayed(feature_matrix)([items[i] for i in c]) for c in chunks if len(c)
+        )
+    X = np.vstack(got)
+    ends = np.cumsum([len(s) for s in sets])
+    return [X[e - len(s) : e] for s, e in zip(sets, ends, strict=True)]
 
 
 FEATURE_GROUPS = {

@@ -44,7 +44,6 @@ mean and variance shrunk towards the character's (K = SHRINK rows): stroke 2 of 
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -228,12 +227,12 @@ def _quantile_codes(A_tr: np.ndarray, A_te: np.ndarray, n_bins: int = 32):
     Boosting bins its input anyway; pre-binned input (< max_bins distinct values per column)
     takes its fast path instead of a weighted percentile per bin and column.
     """
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns
-        edges = np.nanpercentile(A_tr, np.linspace(0, 100, n_bins + 1)[1:-1], axis=0)
+    edges = _nanpercentile_columns(A_tr, np.linspace(0, 100, n_bins + 1)[1:-1])
 
     def code(A):
-        out = (A[:, None, :] > edges[None]).sum(axis=1).astype(float)
+        out = np.zeros(A.shape)
+        for e in edges:  # the number of edges below each value
+            out += e < A
         out[np.isnan(A)] = np.nan
         return out
 
@@ -241,6 +240,21 @@ def _quantile_codes(A_tr: np.ndarray, A_te: np.ndarray, n_bins: int = 32):
     C_tr, C_te = code(A_tr), code(A_te)
     C_tr[:, empty], C_te[:, empty] = 0.0, 0.0
     return C_tr, C_te
+
+
+def _nanpercentile_columns(A: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """np.nanpercentile(A, q, axis=0), bit for bit: np.percentile of each column's non-NaN
+    values, the columns with the same number of them at once (nanpercentile takes one column
+    at a time)."""
+    out = np.full((len(q), A.shape[1]), np.nan)  # all-NaN columns stay NaN
+    n = (~np.isnan(A)).sum(axis=0)
+    for m in np.unique(n[n > 0]):
+        cols = np.flatnonzero(n == m)
+        block = A[:, cols]
+        if m < len(A):
+            block = np.sort(block, axis=0)[:m]  # NaN sorts last
+        out[:, cols] = np.percentile(block, q, axis=0)
+    return out
 
 
 def _knn_scores(X_tr, y_tr, c_tr, X_te, c_te, ks: Sequence[int]) -> np.ndarray:

@@ -11,9 +11,16 @@ from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
+from joblib import Parallel, delayed, parallel_config
 
+from quill.blas import one_blas_thread
 from quill.evaluation import diversity, judge, known_bad, legibility, model_fit
-from quill.evaluation.features import feature_groups, feature_matrix, shape_matrix
+from quill.evaluation.features import (
+    feature_groups,
+    feature_matrices,
+    feature_matrix,
+    shape_matrix,
+)
 from quill.evaluation.folds import FoldData, cap_per_char_index, nearest_writers
 from quill.evaluation.generation import SynthesizeFn, synthesize_prepared
 from quill.preprocessing import Prepared
@@ -84,7 +91,12 @@ def fold_judges(
     Each letter set's features are computed once (`fd.test_features` keeps the test
     letters'); the comparisons that do not need the natural one's best judge are judged in
     one pool of cfg.n_jobs processes, then those that do (replay, feature-group ablations)."""
-    F_test, F_synth, F_replay = feature_matrix(test), feature_matrix(synth), feature_matrix(replay)
+    made: dict[str, list[Prepared]] = {}
+    if cfg.calibrate and fd.index == 0:
+        rng = np.random.default_rng(seed)
+        made = {name: known_bad.GENERATORS[name](train_p, rng) for name in CALIBRATION}
+    sets = [test, synth, replay, *made.values()]
+    F_test, F_synth, F_replay, *F_made = feature_matrices(sets, cfg.n_jobs)
     fd.test_features = F_test
     X = (F_test, F_synth)
     resembles = nearest_writers(synth, replay)
@@ -114,23 +126,19 @@ def fold_judges(
             X_extra=F_replay[~in_side],
         ),
     }
-    if cfg.calibrate and fd.index == 0:
-        rng = np.random.default_rng(seed)
-        for name in CALIBRATION:
-            made = known_bad.GENERATORS[name](train_p, rng)
-            first[f"known_bad_{name}"] = comparison(
-                test,
-                made,
-                cfg,
-                seed,
-                X=(F_test, feature_matrix(made)),
-                synth_groups=known_bad.source_writers(made),
-                extra_real=replay,
-                X_extra=F_replay,
-            )
-    for name, res in zip(first, judge.judge_panels(list(first.values()), cfg.n_jobs), strict=True):
-        fd.judged[name] = res
-    best, _ = judge.best_judge(fd.judged["natural"])
+    for (name, bad), F_bad in zip(made.items(), F_made, strict=True):
+        first[f"known_bad_{name}"] = comparison(
+            test,
+            bad,
+            cfg,
+            seed,
+            X=(F_test, F_bad),
+            synth_groups=known_bad.source_writers(bad),
+            extra_real=replay,
+            X_extra=F_replay,
+        )
+    judged = dict(zip(first, judge.judge_panels(list(first.values()), cfg.n_jobs), strict=True))
+    best, _ = judge.best_judge(judged["natural"])
     groups = feature_groups()
     then = [comparison(test, replay, cfg, seed, judges=(best,), X=(F_test, F_replay))]
     then += [
@@ -149,7 +157,10 @@ def fold_judges(
         for cols in groups.values()
     ]
     replayed, *ablations = judge.judge_panels(then, cfg.n_jobs)
+    for name in ("natural", "real_vs_real"):  # the report's order
+        fd.judged[name] = judged.pop(name)
     fd.judged["replay"] = replayed
+    fd.judged.update(judged)
     for name, res in zip(groups, ablations, strict=True):
         fd.ablation_auc[name] = res[best].c2st[1]
 
@@ -197,15 +208,25 @@ def fold_model_fit(
     train_p: Sequence[Prepared],
     test_p: Sequence[Prepared],
     seed: int,
+    n_jobs: int = 1,
 ) -> None:
-    """Held-out cost of every character's ensemble against the baselines (`model_fit`)."""
+    """Held-out cost of every character's ensemble against the baselines (`model_fit`), the
+    characters in n_jobs processes (each seeded: the same numbers as in one)."""
     train_c, test_c = by_char(train_p), by_char(test_p)
-    for c, model in models.items():
-        res = model_fit.compare_estimators(
-            train_c.get(c, []), test_c.get(c, []), model, random_state=seed
-        )
+    args = [(train_c.get(c, []), test_c.get(c, []), m) for c, m in models.items()]
+    if n_jobs > 1 and len(args) > 1:
+        with parallel_config(backend="loky", inner_max_num_threads=1):
+            got = Parallel(n_jobs=n_jobs)(delayed(_compare)(*a, seed) for a in args)
+    else:
+        got = [_compare(*a, seed) for a in args]
+    for c, res in zip(models, got, strict=True):
         if res:
             fd.model_fit[f"{c}@{fd.index}"] = res
+
+
+def _compare(train, test, model, seed) -> dict[str, float] | None:
+    with one_blas_thread():
+        return model_fit.compare_estimators(train, test, model, random_state=seed)
 
 
 def fold_deform(
@@ -238,15 +259,11 @@ def fold_deform(
             )
     comparisons = [
         comparison(
-            test,
-            synth,
-            cfg,
-            seed,
-            judges=(best,),
-            X=(F_test, feature_matrix(synth)),
-            tuned={best: natural.tuned},
+            test, synth, cfg, seed, judges=(best,), X=(F_test, F), tuned={best: natural.tuned}
         )
-        for synth in made.values()
+        for synth, F in zip(
+            made.values(), feature_matrices(list(made.values()), cfg.n_jobs), strict=True
+        )
     ]
     judged = judge.judge_panels(comparisons, cfg.n_jobs)
     for kind in kinds:

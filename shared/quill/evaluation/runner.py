@@ -102,7 +102,7 @@ def _run_fold(
     with stages.step("diversity", label):
         measure.fold_diversity(fd, test, synth, sets.replay)
     with stages.step("model_fit", label):
-        measure.fold_model_fit(fd, models, sets.train_p, sets.test_p, cfg.seed)
+        measure.fold_model_fit(fd, models, sets.train_p, sets.test_p, cfg.seed, cfg.n_jobs)
     if deform_kinds and (cfg.deform_folds is None or fd.index < cfg.deform_folds):
         with stages.step("deformities", label):
             measure.fold_deform(fd, models, test, recognizer, cfg, deform_kinds, synthesize, seed)

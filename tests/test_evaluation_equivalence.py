@@ -1,6 +1,6 @@
-"""The evaluation's parallel paths give the serial results bit for bit: the judges' outer
-folds of many comparisons in one pool (`judge.judge_panels`), and the legibility guard of
-every writer fold in worker processes (`fold_models.guard_folds`)."""
+"""The evaluation's faster paths give the same numbers bit for bit: the judges' outer folds of
+many comparisons in one pool (`judge.judge_panels`), the legibility guard of every writer fold
+in worker processes (`fold_models.guard_folds`), the boosting judge's quantile codes."""
 
 import copy
 from dataclasses import replace
@@ -97,3 +97,30 @@ def test_guard_of_every_fold_in_workers_equals_guard_models_fold_by_fold(uji_v1)
                         changed |= bool((w == 0).any())
         assert changed  # the guard did rule anchors out
     assert all(a.weight is None for m in models[0].values() for a in m.anchors_.values())
+
+
+def test_quantile_codes_equal_nanpercentile_and_counted_edges():
+    import warnings
+
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(300, 40))
+    A[:, 5] = 1.0  # constant
+    A[:, 6] = np.round(A[:, 6])  # few distinct values
+    A[rng.random(300) < 0.3, 10:20] = np.nan  # an absent stroke: the same rows
+    A[:, 20:30][rng.random((300, 10)) < 0.5] = np.nan  # other patterns
+    A[:, 30] = np.nan  # never observed
+    A[:299, 31] = np.nan  # one value
+    q = np.linspace(0, 100, 33)[1:-1]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        want = np.nanpercentile(A, q, axis=0)
+    got = judge._nanpercentile_columns(A, q)
+    assert np.array_equal(got, want, equal_nan=True)
+    B = rng.normal(size=(50, 40))
+    B[::3, 10:20] = np.nan
+    C_tr, C_te = judge._quantile_codes(A, B)
+    for C, M in ((C_tr, A), (C_te, B)):
+        old = (M[:, None, :] > want[None]).sum(axis=1).astype(float)
+        old[np.isnan(M)] = np.nan
+        old[:, np.isnan(A).all(axis=0)] = 0.0
+        assert np.array_equal(C, old, equal_nan=True)
