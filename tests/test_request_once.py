@@ -14,7 +14,7 @@ import pytest
 from quill.config import load_settings
 from quill.messages.events import ErrorReply
 from quill.ports import free_port_range
-from quill.transport import RequestError, open_session, request
+from quill.transport import Queriers, RequestError, open_session, request
 
 KEY = "quill/test/once"
 
@@ -93,3 +93,33 @@ def test_a_read_may_be_resent(sessions):
         assert info.value.code == "no_reply" and len(seen) > 1
     finally:
         queryable.undeclare()
+
+
+def test_kept_queriers_are_declared_once_per_key_and_still_send_once(sessions):
+    server, client = sessions
+    seen: list[str] = []
+
+    def on_query(query) -> None:
+        seen.append(ErrorReply.from_json(query.payload.to_bytes()).message)
+        query.reply(KEY, ErrorReply(code="ok", message=f"answer {len(seen)}").to_json())
+        query.drop()
+
+    queryable = server.declare_queryable(KEY, on_query)
+    queriers = Queriers(client)
+    try:
+        ask = [ErrorReply(code="q", message=str(i)) for i in range(3)]
+        got = [request(client, KEY, m, ErrorReply, 5.0, queriers=queriers) for m in ask]
+        assert [g.message for g in got] == ["answer 1", "answer 2", "answer 3"]
+        assert seen == ["0", "1", "2"]  # each sent once, in order
+        kept = queriers.get(KEY, 5.0)
+        assert list(queriers._held.values()) == [kept]  # one querier for the three calls
+        queryable.undeclare()
+        silent: list[float] = []
+        queryable = _silent_queryable(server, silent)  # got it, answers nothing: not re-sent
+        with pytest.raises(RequestError) as info:
+            request(client, KEY, None, ErrorReply, 1.0, queriers=queriers)
+        assert info.value.code == "no_reply" and len(silent) == 1
+    finally:
+        queriers.close()
+        queryable.undeclare()
+    assert not queriers._held

@@ -49,7 +49,14 @@ from quill.messages.model import (
 from quill.messages.synth import DeformSpec, SynthReply, SynthRequest
 from quill.messages.trajectory import StrokeMsg, Trajectory
 from quill.signing import ALGORITHM, Signer
-from quill.transport import RequestError, alive_services, open_session, request, wait_until
+from quill.transport import (
+    Queriers,
+    RequestError,
+    alive_services,
+    open_session,
+    request,
+    wait_until,
+)
 from quill.wire import deform_spec_of, deformity_of
 
 DEFAULT_TIMEOUT_S = 10.0
@@ -143,6 +150,7 @@ class QuillClient:
         self.timeout = timeout
         self.encoding = encoding
         self._session: zenoh.Session | None = None
+        self._queriers: Queriers | None = None  # one querier per key asked, kept while open
         self._demo_signer: Signer | None = None
 
     def __enter__(self) -> QuillClient:
@@ -155,9 +163,13 @@ class QuillClient:
     def open(self) -> QuillClient:
         if self._session is None:
             self._session = open_session(self.settings)
+            self._queriers = Queriers(self._session)
         return self
 
     def close(self) -> None:
+        if self._queriers is not None:
+            self._queriers.close()
+        self._queriers = None
         if self._session is not None and not self._session.is_closed():
             self._session.close()
         self._session = None
@@ -189,6 +201,7 @@ class QuillClient:
             timeout or self.timeout,
             resend=resend,
             decode=decode,
+            queriers=self._queriers,
         )
 
     # -- synthesis --

@@ -10,7 +10,7 @@ Everything takes a `quill.config.Settings` (`None` means `load_settings()`). By 
   `watch_ready`, `wait_ready` (ready, able to serve: `quill/ready/<service>[/<char>]`).
 - `rpc`: `Endpoint` / `serve` (decode, validate, handle, reply or `ErrorReply`, `busy` when
   the queue is full, an `Event` per call), `error_reply(exc)`, `request(...)` and
-  `RequestError`.
+  `RequestError`; `Queriers` (queriers kept per key for `request`).
 - `events`: `publish_event`, `event_json`; `work`: `WorkQueue`; `waiting`: `wait_until`,
   `wait_matching`.
 - `runner`: `ServiceRunner(service, settings)`; `router`: `run_router(settings)`, also
@@ -34,6 +34,7 @@ from quill.transport.rpc import (
     Call,
     Endpoint,
     Outcome,
+    Queriers,
     RequestError,
     decoder,
     error_reply,
@@ -52,6 +53,7 @@ __all__ = [
     "Call",
     "Endpoint",
     "Outcome",
+    "Queriers",
     "RequestError",
     "ServiceRunner",
     "WorkQueue",

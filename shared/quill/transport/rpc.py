@@ -34,11 +34,16 @@ another), raising `RequestError` (`.code`: the first server's code when none ans
 `no_reply` when the query went out and nothing came back). A query that reached a queryable
 is never sent again (the server may have acted on it: a write, a demonstration); only
 `resend=True` (reads) re-sends after an empty answer. `decode(payload)` replaces
-`reply_type.from_json` for replies the request asked in another encoding.
+`reply_type.from_json` for replies the request asked in another encoding. With
+`queriers=Queriers(session)` the first query of a call goes through a querier kept for its
+key expression and timeout (declared once, not per call: a client asking the same key again
+and again skips the declaration and the route lookup of a fresh querier each time);
+`Queriers.close()` undeclares them.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
@@ -60,6 +65,7 @@ __all__ = [
     "Call",
     "Endpoint",
     "Outcome",
+    "Queriers",
     "RequestError",
     "decoder",
     "error_reply",
@@ -404,6 +410,36 @@ def _first_reply(
     return None
 
 
+class Queriers:
+    """Queriers of one session kept by (key expression, timeout), at most `size` (the oldest
+    is undeclared to make room), for `request(..., queriers=...)`; thread-safe."""
+
+    def __init__(self, session: zenoh.Session, size: int = 64) -> None:
+        self.session, self.size = session, size
+        self._held: dict[tuple[str, float], Any] = {}
+        self._lock = threading.Lock()
+
+    def get(self, key_expr: str, timeout: float) -> Any:
+        """The querier of `key_expr` whose queries wait at most `timeout` s for replies."""
+        with self._lock:
+            querier = self._held.get((key_expr, timeout))
+            if querier is None:
+                if len(self._held) >= self.size:
+                    self._held.pop(next(iter(self._held))).undeclare()
+                querier = self._held[(key_expr, timeout)] = self.session.declare_querier(
+                    key_expr, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE
+                )
+            return querier
+
+    def close(self) -> None:
+        """Undeclare every querier held (the session may be closing: errors are ignored)."""
+        with self._lock:
+            held, self._held = list(self._held.values()), {}
+        for querier in held:
+            with contextlib.suppress(zenoh.ZError):
+                querier.undeclare()
+
+
 def _wait_matching(querier: Any, deadline: float) -> bool:
     """Wait until a queryable matches `querier` (True) or `deadline` passes (False)."""
     while True:
@@ -424,6 +460,7 @@ def request(
     *,
     resend: bool = False,
     decode: Callable[[bytes], M] | None = None,
+    queriers: Queriers | None = None,
 ) -> M:
     """Query `key` (a key expression, optionally `?parameters`); return the first good reply
     decoded as `reply_type`, or raise RequestError (the first error reply, when every server
@@ -433,7 +470,8 @@ def request(
     arrived) nothing is sent; once one matches, the query is sent once. If it then gets no
     reply (the server died with it, or the timeout passed) it is not sent again, code
     `no_reply`, unless `resend` (for reads, which are safe to repeat). Code `no_service`:
-    no queryable matched within `timeout`.
+    no queryable matched within `timeout`. `queriers`: the first query goes through the
+    querier they hold for `key` and `timeout` (see the module docstring).
     """
     payload = None if message is None else message.to_json()
     key_expr, _, parameters = key.partition("?")
@@ -442,9 +480,13 @@ def request(
     while (left := deadline - time.monotonic()) > 0:
         # No consolidation: each replica's reply as it comes, so the first good one is taken
         # without waiting for the slowest (or a dying) replica.
-        querier = session.declare_querier(
-            key_expr, timeout=left, consolidation=zenoh.ConsolidationMode.NONE
-        )
+        kept = queriers is not None and not sent
+        if kept:
+            querier = queriers.get(key_expr, timeout)  # type: ignore[union-attr]
+        else:
+            querier = session.declare_querier(
+                key_expr, timeout=left, consolidation=zenoh.ConsolidationMode.NONE
+            )
         try:
             if not _wait_matching(querier, deadline):
                 break
@@ -452,7 +494,8 @@ def request(
             sent = True
             found = _first_reply(replies, reply_type, decode)
         finally:
-            querier.undeclare()
+            if not kept:
+                querier.undeclare()
         if found is not None:
             return found
         if not resend:
