@@ -23,6 +23,11 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.special import ndtr
 
+try:  # what np.einsum(..., optimize=False) calls, without its Python wrapper (~1 us a call)
+    from numpy._core.multiarray import c_einsum as _einsum
+except ImportError:  # pragma: no cover - another numpy layout
+    _einsum = np.einsum
+
 __all__ = [
     "N_PARAMS",
     "PHASE_GRID",
@@ -143,7 +148,7 @@ def _positions(params: np.ndarray, start: np.ndarray, t: np.ndarray, trig_dtype)
     y = np.multiply(half.astype(trig_dtype), lam, dtype=trig_dtype)
     phase = np.add(ths.astype(trig_dtype), y)
     amp = np.sin(y)
-    if np.abs(half).min(initial=np.inf) >= 0.5 * STRAIGHT_EPS:  # D Lambda sin(y)/y = sin(y) D/half
+    if np.minimum.reduce(np.abs(half), None, initial=np.inf) >= 0.5 * STRAIGHT_EPS:  # sin(y) D/half
         amp *= (d / half).astype(trig_dtype)
     else:
         curved = np.abs(half) >= 0.5 * STRAIGHT_EPS
@@ -152,8 +157,8 @@ def _positions(params: np.ndarray, start: np.ndarray, t: np.ndarray, trig_dtype)
         line *= 1.0 - y * y / 6.0
         amp += line.astype(trig_dtype)
     out = np.empty(lam.shape[:-2] + lam.shape[-1:] + (2,))
-    out[..., 0] = np.einsum("...kn,...kn->...n", amp, np.cos(phase))
-    out[..., 1] = np.einsum("...kn,...kn->...n", amp, np.sin(phase, out=phase))
+    out[..., 0] = _einsum("...kn,...kn->...n", amp, np.cos(phase))
+    out[..., 1] = _einsum("...kn,...kn->...n", amp, np.sin(phase, out=phase))
     out += start[..., None, :]
     return out
 

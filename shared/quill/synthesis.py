@@ -21,6 +21,7 @@ evaluation's judges and memorization measure (`quill eval`; the table is in the 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -113,6 +114,7 @@ def sample_features(
     noise: float,
     timing_noise: float | None = None,
     eps: np.ndarray | None = None,
+    sigma_floor: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(params (B, K, 6), start (B, 2)) with f = f_k + sqrt(noise) G_k eps; D > 0, sigma bounded.
 
@@ -125,24 +127,33 @@ def sample_features(
     standard normal draw, drawn here when None. With LOG_SIGMA the sigma deviation d is applied
     as sigma_k exp(d / sigma_k), equal to first order but never pushing a narrow component
     toward sigma -> 0 (whose speed peak is a spike); LOG_SIGMA = False adds d.
+    sigma_floor: max(kin.sigma, SIGMA_RANGE[0]) made beforehand (a draw plan's), or None.
     """
     t_noise = TIMING_NOISE if timing_noise is None else timing_noise
     n_comp = kin.n_components[leaves]
-    k = int(n_comp.max())  # components beyond every drawn unit's count are padding: dropped
+    one = len(leaves) == 1
+    k = int(n_comp[0] if one else n_comp.max())  # beyond every unit's count: padding, dropped
     P = 2 + 6 * k
     if eps is None:
         eps = rng.standard_normal((len(leaves), kin.factor.shape[2]))
-    f = np.matmul(kin.factor[leaves, :P], eps[..., None])[..., 0]
+    u = int(leaves[0]) if one else leaves  # one unit: views of its rows, no gathers
+    if one:  # the same products as the stacked matmul (one gemv)
+        f = (kin.factor[u, :P] @ eps[0])[None]
+    else:
+        f = np.matmul(kin.factor[u, :P], eps[..., None])[..., 0]
     f *= _row_scale(P, noise, t_noise)
-    f += kin.mean[leaves, :P]
+    f += kin.mean[u, :P]
     params = f[:, 2:].reshape(len(leaves), k, 6)
     D = params[..., 0]
     np.maximum(D, D_MIN, out=D)
-    if n_comp.min() < k:
+    if not one and n_comp.min() < k:
         D *= np.arange(k) < n_comp[:, None]  # padded rows of shorter units stay at D = 0
     sigma = params[..., 3]
     if LOG_SIGMA:  # s exp(sigma / s - 1), s the unit's own sigma
-        s = np.maximum(kin.sigma[leaves, :k], SIGMA_RANGE[0])
+        if sigma_floor is None:
+            s = np.maximum(kin.sigma[u, :k], SIGMA_RANGE[0])
+        else:
+            s = sigma_floor[u, :k]
         sigma /= s
         sigma -= 1.0
         np.exp(sigma, out=sigma)
@@ -159,6 +170,9 @@ def _row_scale(P: int, noise: float, t_noise: float) -> np.ndarray:
 
 def _choose(cdf: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     """n indices drawn with the probabilities whose cumulative sum is `cdf`."""
+    if n == 1:  # the same uniform draw and search, as scalars
+        i = int(np.searchsorted(cdf, rng.random() * cdf[-1], side="right"))
+        return np.array([min(i, len(cdf) - 1)])
     return np.minimum(np.searchsorted(cdf, rng.random(n) * cdf[-1], side="right"), len(cdf) - 1)
 
 
@@ -187,6 +201,11 @@ def draw(
     noise = NOISE if noise is None else noise
     style_noise = STYLE_NOISE if style_noise is None else style_noise
     specs = list(deform)
+    if len(model.stroke_counts_) == 1:  # one stroke count: no draw of it, one group
+        S = int(model.stroke_counts_[0])
+        return _draw_group(
+            model, S, n, rng, specs, noise, timing_noise, style_noise, covariance=covariance
+        )
     counts = _stroke_counts(model, n, rng)
     out: list[Draw | None] = [None] * n
     for S in sorted(set(counts.tolist())):
@@ -325,8 +344,8 @@ def _residual(kin: StrokeKinematics, leaves: np.ndarray, eps: np.ndarray, noise:
             sel = leaves == k
             flat[sel] = (eps[sel] @ kin.residual_map[k].T) @ res[k].T
     out = flat.reshape(len(leaves), N, 2)
-    out *= np.sqrt(noise)
-    out += kin.offset[leaves]
+    out *= math.sqrt(noise)  # the same correctly rounded root as np.sqrt
+    out += kin.offset[int(leaves[0])] if len(leaves) == 1 else kin.offset[leaves]
     return out
 
 
@@ -404,8 +423,8 @@ class _Plan:
     strokes' kinematics and the joint estimator it was made from (a plan whose objects are
     no longer the model's is made again: the guard and adaptation replace them, never edit
     them in place), the usable anchors and their cumulative weights, 0.1 x the duration SD
-    (and whether none is negative), and per stroke the points' covariances + lam I (made
-    when first asked)."""
+    (and whether none is negative), per stroke the floored sigmas of sample_features, and per
+    stroke the points' covariances + lam I (made when first asked)."""
 
     anchors: object
     kins: tuple
@@ -415,6 +434,7 @@ class _Plan:
     duration_spread: np.ndarray | None
     sd_ok: bool = False  # no duration SD is negative (rng.normal would refuse it)
     covs: dict[int, np.ndarray] = field(default_factory=dict)
+    sigma_floors: tuple = ()  # per stroke max(kin.sigma, SIGMA_RANGE[0]) (sample_features)
 
     def holds(self, model: CharacterModel, S: int) -> bool:
         return (
@@ -455,6 +475,9 @@ def _plan(model: CharacterModel, S: int) -> _Plan:
         None if anchors is None or not len(usable) else _weights_cdf(anchors, usable),
         spread,
         spread is not None and not bool(np.less(spread, 0).any()),
+        sigma_floors=tuple(
+            None if k is None else np.maximum(k.sigma, SIGMA_RANGE[0]) for k in kins
+        ),
     )
     return plan
 
@@ -487,12 +510,14 @@ def _draw_kinematic(
         T = np.maximum(0.05, rng.normal(mean, sd))  # raises on a negative SD
     out = []
     for j, kin in enumerate(kins):
-        params, start = sample_features(kin, units, rng, noise, timing_noise, eps)
+        params, start = sample_features(
+            kin, units, rng, noise, timing_noise, eps, plan.sigma_floors[j]
+        )
         natural = params
         for d in specs:
             if d.kind in COMPONENT_KINDS:
                 params = apply_component(params, d)  # a copy: `natural` stays
-        grid_end = PHASE_END + extra_time(specs, kin.k_max)
+        grid_end = PHASE_END + extra_time(specs, kin.k_max) if specs else PHASE_END
         residual = _residual(kin, units, eps, noise)
         if residual is not None and grid_end != PHASE_END:  # retimed: follow the path
             residual = _follow_progress(residual, natural, params, _grid(grid_end))
