@@ -28,7 +28,7 @@ def place(
     per-point 2x2 normalized covariances, scaled to mm^2 alongside.
     """
     pts = np.concatenate(strokes)
-    lo = pts.min(axis=0)
+    lo = np.minimum.reduce(pts, axis=0)  # pts.min(axis=0) without its Python wrapper
     k = scale_mm
     if height_mm is not None:
         k = height_mm / max(float(np.ptp(pts[:, 1])), 1e-9)

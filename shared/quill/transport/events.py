@@ -13,7 +13,7 @@ import time
 import zenoh
 
 from quill import keys
-from quill.messages.base import Message
+from quill.messages.base import Message, construct
 from quill.messages.events import ErrorReply, Event
 
 __all__ = ["MAX_EVENT_BODY_BYTES", "MAX_EVENT_KEY", "event_json", "publish", "publish_event"]
@@ -45,7 +45,9 @@ def event_json(
         return b"null" if raw is None else raw
 
     request_part, reply_part = body("request", request), body("reply", reply)
-    head = Event(
+    # built from values made here (no validation pass: this runs after every reply)
+    head = construct(
+        Event,
         service=service,
         what=what,
         key=key[:MAX_EVENT_KEY],
@@ -55,6 +57,8 @@ def event_json(
         time_ns=time.time_ns(),
         omitted=omitted,
         repeat=repeat,
+        request=None,
+        reply=None,
     ).model_dump_json(by_alias=True, exclude={"request", "reply"})
     return b"".join(
         [head.encode()[:-1], b',"request":', request_part, b',"reply":', reply_part, b"}"]

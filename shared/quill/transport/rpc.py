@@ -190,6 +190,8 @@ class Endpoint:
         self.encode = encode or json_encoder
         self.inline = inline  # (with `work`) which decoded requests are answered inline
         self._inline_lock = threading.Lock()  # held while a call is answered inline
+        self.event_key = keys.event(service, what)
+        self._events: Any = None  # the publisher of the events (`declare`), else session.put
 
     # -- the steps --
 
@@ -275,7 +277,8 @@ class Endpoint:
             outcome.duration_ms,
             repeat=outcome.repeat,
         )
-        publish(self.session, keys.event(self.service, self.what), event)
+        if self._events is None or not _put(self._events, event):
+            publish(self.session, self.event_key, event)
         if self.on_outcome is not None:
             self.on_outcome(outcome)
 
@@ -354,11 +357,37 @@ class Endpoint:
         self._run(Call(str(sample.key_expr), "", sample.payload.to_bytes()), lambda _o: None)
 
     def declare(self, *key_exprs: str, puts: bool = False) -> list[Any]:
-        """Queryables (and with `puts`, subscribers) on `key_exprs` answered here."""
+        """Queryables (and with `puts`, subscribers) on `key_exprs` answered here, and the
+        publisher of the events (declared once, not resolved again for every event)."""
+        if self._events is None:
+            self._events = self.session.declare_publisher(self.event_key)
         entities: list[Any] = [self.session.declare_queryable(k, self.on_query) for k in key_exprs]
         if puts:
             entities += [self.session.declare_subscriber(k, self.on_put) for k in key_exprs]
-        return entities
+        return [*entities, _Undeclared(self)]
+
+
+def _put(publisher: Any, payload: bytes) -> bool:
+    """Put `payload` with `publisher`; False if it is undeclared or the session closing."""
+    try:
+        publisher.put(payload)
+        return True
+    except zenoh.ZError:
+        return False
+
+
+class _Undeclared:
+    """Among the entities `Endpoint.declare` returns: undeclaring it undeclares the events'
+    publisher (events then go out with `session.put`, as before `declare`)."""
+
+    def __init__(self, endpoint: Endpoint) -> None:
+        self.endpoint = endpoint
+
+    def undeclare(self) -> None:
+        publisher, self.endpoint._events = self.endpoint._events, None
+        if publisher is not None:
+            with contextlib.suppress(zenoh.ZError):
+                publisher.undeclare()
 
 
 def serve(
