@@ -270,30 +270,3 @@ def test_the_duration_draw_is_numpys_normal_draw_for_draw():
     a, b = np.random.default_rng(9), np.random.default_rng(9)
     assert np.array_equal(a.normal(mean, sd), mean + sd * b.standard_normal(mean.shape))
     assert np.array_equal(a.random(4), b.random(4))
-
-
-@pytest.mark.parametrize(
-    "seed", [0, 1, 7, 2**32 - 1, 2**32, 2**63 - 1, 2**64 + 5, 10**40, np.int64(123), np.uint64(9)]
-)
-def test_the_reseeded_generator_is_default_rng_draw_for_draw(seed):
-    """draw's generator for an integer seed (one per thread, reseeded) gives numpy's
-    default_rng(seed) stream exactly, whatever the previous seed left in it."""
-    from quill.synthesis import _rng
-
-    _rng(424242).standard_normal(7)  # a used generator: reseeding must reset all of it
-    a, b = np.random.default_rng(seed), _rng(seed)
-    assert np.array_equal(a.random(5), b.random(5))
-    assert np.array_equal(a.standard_normal((3, 4)), b.standard_normal((3, 4)))
-    assert np.array_equal(a.integers(0, 2**40, 6), b.integers(0, 2**40, 6))
-    assert _rng(np.random.default_rng(3)) is not b  # a Generator is used as it is given
-    with pytest.raises(ValueError):
-        _rng(-1)
-
-
-def test_seeded_letters_do_not_depend_on_other_draws_in_between(model_A):
-    from quill.synthesis import draw
-
-    first = draw(model_A, 1, 11)[0]
-    draw(model_A, 3, 12)
-    again = draw(model_A, 1, 11)[0]
-    assert all(np.array_equal(a, b) for a, b in zip(first.strokes, again.strokes, strict=True))

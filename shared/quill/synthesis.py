@@ -22,7 +22,6 @@ evaluation's judges and memorization measure (`quill eval`; the table is in the 
 from __future__ import annotations
 
 import math
-import threading
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -106,40 +105,6 @@ class StrokeBatch:
     grid_end: float
     durations: np.ndarray
     covs: np.ndarray | None
-
-
-_M32, _M128 = (1 << 32) - 1, (1 << 128) - 1
-_PCG64_MULT = 0x2360ED051FC65DA44385DF649FCCF645  # PCG64's 128-bit LCG multiplier
-_generators = threading.local()  # one reseeded Generator per thread (_rng)
-
-
-def _rng(random_state) -> np.random.Generator:
-    """`np.random.default_rng(random_state)`, draw for draw; for an integer seed, this
-    thread's Generator reseeded in place: SeedSequence(seed)'s pool (numpy's own mixing),
-    then what SeedSequence.generate_state(4, uint64) and PCG64's seeding make of it, in
-    Python ints (numpy's generate_state runs under an errstate, a good part of the ~14 us a
-    default_rng costs). Valid until this thread's next _rng: never kept by a caller."""
-    if not isinstance(random_state, int | np.integer):
-        return np.random.default_rng(random_state)
-    h, words = 0x8B51F9DD, []  # generate_state: INIT_B, MULT_B, XSHIFT 16, the pool cycled
-    for v in np.random.SeedSequence(random_state).pool.tolist() * 2:
-        v ^= h
-        h = (h * 0x58F38DED) & _M32
-        v = (v * h) & _M32
-        words.append(v ^ (v >> 16))
-    seed = (words[0] | words[1] << 32) << 64 | (words[2] | words[3] << 32)
-    inc = (((words[4] | words[5] << 32) << 64 | (words[6] | words[7] << 32)) << 1 | 1) & _M128
-    state = ((inc + seed) * _PCG64_MULT + inc) & _M128  # pcg_setseq_128_srandom_r
-    rng = getattr(_generators, "rng", None)
-    if rng is None:
-        rng = _generators.rng = np.random.Generator(np.random.PCG64(0))
-    rng.bit_generator.state = {
-        "bit_generator": "PCG64",
-        "state": {"state": state, "inc": inc},
-        "has_uint32": 0,
-        "uinteger": 0,
-    }
-    return rng
 
 
 def sample_features(
@@ -232,7 +197,7 @@ def draw(
     sigma) (None: TIMING_NOISE), see sample_features; style_noise the letter's style map
     (None: STYLE_NOISE, 0: none), see _style. covariance=False leaves the points'
     covariances out (Draw.covs None; the letters are the same: they use no random draw)."""
-    rng = _rng(random_state)
+    rng = np.random.default_rng(random_state)
     noise = NOISE if noise is None else noise
     style_noise = STYLE_NOISE if style_noise is None else style_noise
     specs = list(deform)
