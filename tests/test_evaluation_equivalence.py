@@ -81,7 +81,7 @@ def test_guard_of_every_fold_in_workers_equals_guard_models_fold_by_fold(uji_v1)
     expect = copy.deepcopy(models)
     for f, fm in expect.items():  # a reader taken as good enough, so that the guard vets
         reader = replace(fit_reader(readers[f], random_state=1), accuracy=1.0)
-        assert guard_models(fm, (), 1, reader).reports
+        assert guard_models(fm, readers[f], 1, reader).reports
     for n_jobs in (1, 2):
         got = copy.deepcopy(models)
         found = guard_folds(got, readers, 1, n_jobs, min_accuracy=0.0)

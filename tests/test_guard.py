@@ -94,3 +94,46 @@ def test_weights_survive_the_snapshot_and_steer_synthesis(letters, reader):
     only.anchors_[S] = replace(only.anchors_[S], weight=w)
     only.stroke_counts_, only.stroke_count_probs_ = np.array([S]), np.array([1.0])
     assert {d.scale_mm for d in draw(only, 20, 3)} == {float(scales[keep])}
+
+
+def test_realism_weighs_down_anchors_whose_letters_people_do_not_write(letters):
+    """Calibration of the realism factor: people's letters (five UJI writers) against 'drawn'
+    letters of eight anchors, which are other writers' real letters, those of anchors 4-7 made
+    40% narrower: the narrow anchors' factors are all below the others'."""
+    chars = set("abcdeo")
+    pool = [p for p in letters if p.char in chars]
+    writers = sorted({p.writer for p in pool})
+    real = [p for p in pool if p.writer in writers[:5]]
+    others = [p for p in pool if p.writer not in writers[:5]]
+    units = np.arange(len(others)) % 8
+    drawn = []
+    for k, (p, a) in enumerate(zip(others, units, strict=True)):
+        strokes = p.strokes.copy()
+        if a >= 4:
+            strokes[:, :100] *= 0.6
+        drawn.append(replace(p, strokes=strokes, sample_id=str(k)))
+    factors = guard.realism(real, [(1, units, drawn)], random_state=0)[1]
+    assert factors.shape == (8,) and np.all(factors > 0)
+    assert factors[4:].max() < factors[:4].min()
+    assert np.median(factors[:4]) > 2 * np.median(factors[4:])
+
+
+def test_vet_multiplies_the_read_shares_by_realism_given_peoples_letters(
+    letters, reader, monkeypatch
+):
+    """With people's letters of the character (UJI has 18 'a's: REAL_MIN lowered to 10), the
+    weights are the read shares (to READ_POWER) times the anchors' realism factors, which
+    differ between anchors; without them, the read shares alone."""
+    monkeypatch.setattr(guard, "REAL_MIN", 10)
+    plain, real = _model(letters, "a"), _model(letters, "a")
+    guard.vet(plain, reader, per_anchor=4, random_state=0)
+    guard.vet(real, reader, per_anchor=4, random_state=0, real=letters)
+    ratios = []
+    for S, anchors in real.anchors_.items():
+        w, w0 = anchors.weight, plain.anchors_[S].weight
+        assert w is not None and w0 is not None and np.all(w >= 0)
+        assert np.array_equal(w == 0, w0 == 0)  # realism rules nothing out by itself
+        ratios.append(w[w0 > 0] / w0[w0 > 0])
+    ratios = np.concatenate(ratios)
+    assert ratios.min() >= 1 / guard.ODDS_CLIP and ratios.max() <= guard.ODDS_CLIP
+    assert ratios.max() > 1.5 * ratios.min()  # anchors told apart, not all scaled alike

@@ -1,14 +1,24 @@
-"""Legibility guard for natural letters: anchors whose letters a recognizer does not read as
-their character are drawn less often, or never.
+"""Legibility and realism guard for natural letters: anchors whose letters a recognizer does
+not read as their character, or that people write less often than the model draws them, are
+drawn less often, or never.
 
 At training time a recognizer (quill.evaluation.legibility) learns the letters of the training
 writers (every letter given, not only the characters being modelled, so it can tell an 'a'
 from the 'u' it might look like). It then reads `per_anchor` natural letters drawn from each
 anchor of a model (`synthesis.draw_from_anchors`). An anchor's weight is the share of its
-letters read as its character (case folded), or 0 below `floor`; synthesis starts a letter
-from an anchor in proportion to its weight (`quill.anchors.Anchors.weight`, kept in the
-snapshot). The guard costs nothing at synthesis time. Where the recognizer cannot judge (it
+letters read as its character (case folded) squared (READ_POWER), or 0 below `floor`;
+synthesis starts a letter from an anchor in proportion to its weight
+(`quill.anchors.Anchors.weight`, kept in the snapshot). The guard costs nothing at synthesis time. Where the recognizer cannot judge (it
 never saw the character, or rules out every anchor) the weights stay uniform.
+
+Where people's letters of the character are plenty (at least REAL_MIN of the training
+writers'), the weights are also multiplied by each anchor's **realism** (`realism`): a logistic
+judge, cross-fitted so that no anchor is scored by a judge that saw its letters, tells the
+training writers' letters of the character from the anchors' (the eval's judge features), and
+an anchor's factor is the mean odds real : synthetic of its letters, i.e. how much more often
+people write letters like the anchor's than the model draws them; reweighing the anchors by it
+moves the mixture of anchors towards people's letters (discriminator reweighting). It needs
+no held-out writer: the eval's judges and recognizer still never see the training writers.
 
 Measured on the README walkthrough (a, g, k, R, E, t, x trained on UJI + UNIPEN, read by a
 recognizer of reserved writers), the anchors' read share follows the guard's with a
@@ -23,7 +33,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from quill.character_model import CharacterModel
-from quill.evaluation import legibility
+from quill.evaluation import judge, legibility
+from quill.evaluation.features import feature_matrix
 from quill.evaluation.generation import render_all, trajectory_sample
 from quill.placement import place
 from quill.preprocessing import Prepared, prepare_all
@@ -37,6 +48,14 @@ FLOOR = 0.25  # an anchor read less often than this is never drawn
 READER_PER_CHAR = 150  # training letters per character the guard's recognizer learns from
 HOLD_OUT = 0.25  # share of the writers whose letters measure the guard's recognizer
 MIN_ACCURACY = 0.8  # a recognizer that reads fewer of people's letters does not guard
+# an anchor's weight: read share ** READ_POWER x realism ** REALISM (the README's table: of
+# (0, 1), (0.5, 1), (0.5, 2), (1, 1), (1, 2), (1, 3) on UNIPEN, (1, 2) met the most aims)
+READ_POWER = 2.0
+REALISM = 1.0  # 0: off, see realism
+REAL_MIN = 30  # people's letters of a character the realism judge needs
+REALISM_C = 0.03  # its logistic judge's inverse regularisation
+REALISM_FOLDS = 4
+ODDS_CLIP = 20.0
 
 
 @dataclass(frozen=True)
@@ -84,31 +103,43 @@ def vet(
     per_anchor: int = PER_ANCHOR,
     floor: float = FLOOR,
     random_state: int | None = 0,
+    real: Sequence[Prepared] = (),
 ) -> GuardReport | None:
     """Weigh `model`'s anchors by how often `reader` reads their letters as the character
-    (sets `model.anchors_[S].weight`); None when the reader cannot judge this character."""
+    (sets `model.anchors_[S].weight`); None when the reader cannot judge this character.
+    With at least REAL_MIN of people's letters of the character (`real`), the weights are
+    also multiplied by the anchors' realism (`realism`)."""
     char = model.char_
     if char.lower() not in {c.lower() for c in reader.classes_}:
         return None
     seed = 0 if random_state is None else random_state
-    units, read = [], []
+    real = [p for p in real if p.char == char]
+    units, read, drawn = [], [], []
     for S in sorted(model.anchors_):
         usable = usable_anchors(model, S)
         if not len(usable):
             continue
         u = np.repeat(usable, per_anchor)
-        ok = _read_as(model, S, u, reader, seed + S)
+        prepared = _drawn(model, S, u, seed + S)
+        ok = _read(prepared, len(u), reader)
         units.append((S, usable, u, ok))
         read.append(ok)
+        drawn.append(prepared)
     if not units:
         return None
     before = float(np.concatenate(read).mean())
+    factors = None
+    if REALISM > 0 and len(real) >= REAL_MIN:
+        f = realism(real, [(S, u, p) for (S, _, u, _), p in zip(units, drawn, strict=True)], seed)
+        factors = {S: f[S] ** REALISM for S in f}
     ruled_out, total, after_num, after_den = 0, 0, 0.0, 0.0
     for S, usable, u, ok in units:
         A = len(model.anchors_[S])
         share = np.bincount(u, weights=ok, minlength=A) / np.maximum(np.bincount(u, minlength=A), 1)
         weight = np.zeros(A)
-        weight[usable] = np.where(share[usable] >= floor, share[usable], 0.0)
+        weight[usable] = np.where(share[usable] >= floor, share[usable] ** READ_POWER, 0.0)
+        if factors is not None:
+            weight *= factors[S]
         if not weight.sum() > 0:
             weight = None  # the reader rules out every anchor: it cannot judge these
         else:
@@ -155,15 +186,68 @@ def guard_models(
         reader = fit_reader(reader_items, random_state=random_state)
     if reader is None or reader.accuracy < MIN_ACCURACY:
         return Guarding(None if reader is None else reader.accuracy, {})
-    reports = {c: vet(m, reader.recognizer, random_state=random_state) for c, m in models.items()}
+    reports = {
+        c: vet(m, reader.recognizer, random_state=random_state, real=reader_items)
+        for c, m in models.items()
+    }
     return Guarding(reader.accuracy, {c: r for c, r in reports.items() if r is not None})
 
 
-def _read_as(
-    model: CharacterModel, S: int, units: np.ndarray, reader: legibility.Recognizer, seed: int
-) -> np.ndarray:
-    """(len(units),) 1.0 where the reader reads the letter drawn from that anchor as the
-    model's character (case folded), else 0.0."""
+def realism(
+    real: Sequence[Prepared],
+    drawn: Sequence[tuple[int, np.ndarray, Sequence[Prepared]]],
+    random_state: int = 0,
+    n_folds: int = REALISM_FOLDS,
+) -> dict[int, np.ndarray]:
+    """Per stroke count S, (A,) how much more often people write letters like anchor a's than
+    the model draws them: the mean over the anchor's letters of the odds (real : synthetic)
+    that a logistic judge (`quill.evaluation.judge.make_judge`, class-balanced, on
+    `features.feature_matrix`) gives them, cross-fitted (each anchor's letters scored by a
+    judge that never saw that anchor), clipped to [1/ODDS_CLIP, ODDS_CLIP]. `drawn`: (S, the
+    anchor of each drawn letter, the drawn letters prepared; their sample_id the position).
+    Anchors with no scored letter get 1."""
+    X_real = feature_matrix(list(real))
+    rows, groups, where = [], [], []
+    for S, u, prepared in drawn:
+        idx = np.array([int(p.sample_id) for p in prepared], dtype=int)
+        rows.append(feature_matrix(list(prepared)))
+        groups += [f"{S}/{a}" for a in u[idx]]
+        where += [(S, a) for a in u[idx]]
+    out = {S: np.ones(int(u.max()) + 1 if len(u) else 0) for S, u, _ in drawn}
+    if not groups:
+        return out
+    X_synth = np.vstack(rows)
+    rng = np.random.default_rng(random_state)
+    k = max(2, min(n_folds, len(set(groups))))
+    f_real = rng.permutation(np.arange(len(X_real)) % k)
+    f_synth = judge._group_folds(groups, k, rng)
+    X = np.vstack([X_real, X_synth])
+    y = np.r_[np.zeros(len(X_real)), np.ones(len(X_synth))]
+    fold = np.r_[f_real, f_synth]
+    p_synth = np.full(len(X_synth), np.nan)
+    for j in range(k):
+        tr = fold != j
+        te = ~tr[len(X_real) :]
+        if len(np.unique(y[tr])) < 2 or not te.any():
+            continue
+        clf = judge.make_judge("logistic", C=REALISM_C).fit(np.nan_to_num(X[tr]), y[tr])
+        p_synth[te] = clf.predict_proba(np.nan_to_num(X_synth[te]))[:, 1]
+    odds = np.clip((1 - p_synth) / np.maximum(p_synth, 1e-12), 1 / ODDS_CLIP, ODDS_CLIP)
+    sums = {S: np.zeros_like(v) for S, v in out.items()}
+    counts = {S: np.zeros_like(v) for S, v in out.items()}
+    for (S, a), o in zip(where, odds, strict=True):
+        if np.isfinite(o):
+            sums[S][a] += o
+            counts[S][a] += 1
+    for S in out:
+        seen = counts[S] > 0
+        out[S][seen] = sums[S][seen] / counts[S][seen]
+    return out
+
+
+def _drawn(model: CharacterModel, S: int, units: np.ndarray, seed: int) -> list[Prepared]:
+    """The natural letters drawn from anchors `units` (S strokes), prepared as people's are;
+    a letter's sample_id is its position in units (letters preparation drops are missing)."""
     samples = [
         trajectory_sample(
             place(model.char_, d.strokes, d.durations, d.scale_mm or model.scale_mm_),
@@ -172,9 +256,14 @@ def _read_as(
         )
         for k, d in enumerate(draw_from_anchors(model, S, units, seed))
     ]
-    prepared, _ = prepare_all(samples)
-    ok = np.zeros(len(units))
+    return prepare_all(samples)[0]
+
+
+def _read(prepared: Sequence[Prepared], n: int, reader: legibility.Recognizer) -> np.ndarray:
+    """(n,) 1.0 where the reader reads the drawn letter at that position as the model's
+    character (case folded), else 0.0 (also where preparation dropped it)."""
+    ok = np.zeros(n)
     if prepared:
-        reading = legibility.read(reader, prepared)
+        reading = legibility.read(reader, list(prepared))
         ok[[int(p.sample_id) for p in prepared]] = reading.correct_casefold
     return ok

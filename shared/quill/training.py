@@ -238,7 +238,7 @@ def _encode_then(
     report = None
     if reader is not None:
         with one_blas_thread():
-            report = vet(model, reader.recognizer, random_state=params["random_state"])
+            report = vet(model, reader.recognizer, random_state=params["random_state"], real=items)
     return (model, report, *_encoded(model, items, version, params))
 
 

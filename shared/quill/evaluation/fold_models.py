@@ -53,10 +53,12 @@ def _fit_reader(items: Sequence[Prepared], random_state: int | None) -> Reader |
         return fit_reader(items, random_state=random_state)
 
 
-def _vet(model: CharacterModel, reader: Reader, random_state: int | None) -> dict:
+def _vet(
+    model: CharacterModel, reader: Reader, random_state: int | None, real: Sequence[Prepared]
+) -> dict:
     """The model's anchors after `guard.vet` (what vetting changes)."""
     with one_blas_thread():
-        vet(model, reader.recognizer, random_state=random_state)
+        vet(model, reader.recognizer, random_state=random_state, real=real)
     return model.anchors_
 
 
@@ -86,7 +88,12 @@ def guard_folds(
         if (r := readers[f]) is not None and r.accuracy >= min_accuracy
         for c in models[f]
     ]
-    anchors = each(delayed(_vet)(models[f][c], readers[f], random_state) for f, c in good)
+    anchors = each(
+        delayed(_vet)(
+            models[f][c], readers[f], random_state, [p for p in reader_items[f] if p.char == c]
+        )
+        for f, c in good
+    )
     for (f, c), a in zip(good, anchors, strict=True):
         models[f][c].anchors_ = a
     return readers
