@@ -8,8 +8,9 @@ from the 'u' it might look like). It then reads `per_anchor` natural letters dra
 anchor of a model (`synthesis.draw_from_anchors`). An anchor's weight is the share of its
 letters read as its character (case folded) squared (READ_POWER), or 0 below `floor`;
 synthesis starts a letter from an anchor in proportion to its weight
-(`quill.anchors.Anchors.weight`, kept in the snapshot). The guard costs nothing at synthesis time. Where the recognizer cannot judge (it
-never saw the character, or rules out every anchor) the weights stay uniform.
+(`quill.anchors.Anchors.weight`, kept in the snapshot). The guard costs nothing at synthesis
+time. Where the recognizer cannot judge (it never saw the character, or rules out every
+anchor) the weights stay uniform.
 
 Where people's letters of the character are plenty (at least REAL_MIN of the training
 writers'), the weights are also multiplied by each anchor's **realism** (`realism`): a logistic
