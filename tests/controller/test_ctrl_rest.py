@@ -40,7 +40,7 @@ def test_the_arm_rests_a_few_mm_above_where_the_letter_began_within_its_limits(
     _within_limits(writer, first)
     start = letter_start_m(plus_traj, PLACE)
     assert np.hypot(*(rest[:2] - start[:2])) < 0.5e-3  # above the letter's start
-    assert abs(rest[2] - PlanParams().rest_height_m) < 0.5e-3  # 3 mm up, not 5 cm
+    assert abs(rest[2] - PlanParams().rest_height_m) < 0.5e-3  # 2 mm up, not 5 cm
     assert first.sim.log.force[-200:].max() == 0.0  # not touching the sheet
     lim = writer.robot.limits
     q_rest = first.sim.log.q[-1]

@@ -28,7 +28,7 @@ start + t, as wall-clock ns), which the recorder takes as their log time: should
 simulation fall behind the wall clock (a loaded machine), a letter still lasts in the recording
 exactly what it lasted for the robot. Without a recorder, writes run as fast as they simulate
 (tests, benchmarks), with `stamp_ns` 0.
-Rest: between writes the arm hovers 3 mm above where the next letter at the same placement
+Rest: between writes the arm hovers 2 mm above where the next letter at the same placement
 most likely begins (the mean start of the recent letters there; writer.py,
 `WriterConfig.rest = "hover"`); the next write is planned from that pose and approaches its
 first stroke at hover height, so its first ink comes ~0.1-0.25 s after the write starts (from the

@@ -6,7 +6,7 @@ the plan, a point at least every `ik_check_every_mm` of pen travel) → simulate
 → figures. Faults end the write with a code, never an exception.
 
 Where the arm rests (`WriterConfig.rest`): "hover" (the controller service's) ends every write
-`PlanParams.rest_height_m` (3 mm) above where the next letter at the same placement will most
+`PlanParams.rest_height_m` (2 mm) above where the next letter at the same placement will most
 likely begin: the mean of where the last `rest_memory` letters began relative to their
 placements' origins (this one included; the first letter's own start after start-up), put at
 this letter's origin and kept inside its bounding box (so on the sheet). The arm's joints stay

@@ -99,7 +99,7 @@ class PlanParams:
     # at rest; then presses (module docstring). A pen higher than `hover_max_m`, or further
     # than `hover_reach_m` from the first stroke (in the plane), takes the full approach
     # instead (up, over, down).
-    rest_height_m: float = 0.003
+    rest_height_m: float = 0.002
     hover_max_m: float = 0.01
     hover_reach_m: float = 0.06  # a first stroke further away (in the plane): full approach
     approach_acc: float = 6.5  # m/s², peak of the hover approach (in-plane and height

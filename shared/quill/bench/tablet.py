@@ -310,7 +310,7 @@ def run(options: BenchOptions) -> Iterator[dict[str, Any]]:
                 ),
                 robot_first_ink_p50_ms=round(float(np.median(robot_ms)), 1) if robot_ms else None,
                 note="click to first ink drawn includes the arm's approach to the sheet, in "
-                "real time, from its rest 3 mm above the mean start of the recent letters, "
+                "real time, from its rest 2 mm above the mean start of the recent letters, "
                 "each letter within a quarter of its height (7.5 mm) of its place (letters "
                 "alternate a, b); letter: "
                 "click to the synthesized letter on the page; "
