@@ -234,15 +234,12 @@ def realism(
         clf = judge.make_judge("logistic", C=REALISM_C).fit(np.nan_to_num(X[tr]), y[tr])
         p_synth[te] = clf.predict_proba(np.nan_to_num(X_synth[te]))[:, 1]
     odds = np.clip((1 - p_synth) / np.maximum(p_synth, 1e-12), 1 / ODDS_CLIP, ODDS_CLIP)
-    sums = {S: np.zeros_like(v) for S, v in out.items()}
-    counts = {S: np.zeros_like(v) for S, v in out.items()}
-    for (S, a), o in zip(where, odds, strict=True):
-        if np.isfinite(o):
-            sums[S][a] += o
-            counts[S][a] += 1
-    for S in out:
-        seen = counts[S] > 0
-        out[S][seen] = sums[S][seen] / counts[S][seen]
+    S_of, a_of = np.array(where).T
+    for S, factor in out.items():
+        mine = (S_of == S) & np.isfinite(odds)
+        n = np.bincount(a_of[mine], minlength=len(factor))
+        total = np.bincount(a_of[mine], weights=odds[mine], minlength=len(factor))
+        factor[n > 0] = total[n > 0] / n[n > 0]
     return out
 
 
