@@ -112,7 +112,7 @@ def test_realism_weighs_down_anchors_whose_letters_people_do_not_write(letters):
         if a >= 4:
             strokes[:, :100] *= 0.6
         drawn.append(replace(p, strokes=strokes, sample_id=str(k)))
-    factors = guard.realism(real, [(1, units, drawn)], random_state=0)[1]
+    factors = guard.realism(real, [(1, 8, units, drawn)], random_state=0)[1]
     assert factors.shape == (8,) and np.all(factors > 0)
     assert factors[4:].max() < factors[:4].min()
     assert np.median(factors[:4]) > 2 * np.median(factors[4:])

@@ -131,7 +131,8 @@ def vet(
     before = float(np.concatenate(read).mean())
     factors = None
     if REALISM > 0 and len(real) >= REAL_MIN:
-        f = realism(real, [(S, u, p) for (S, _, u, _), p in zip(units, drawn, strict=True)], seed)
+        sets = zip(units, drawn, strict=True)
+        f = realism(real, [(S, len(model.anchors_[S]), u, p) for (S, _, u, _), p in sets], seed)
         factors = {S: f[S] ** REALISM for S in f}
     ruled_out, total, after_num, after_den = 0, 0, 0.0, 0.0
     for S, usable, u, ok in units:
@@ -196,7 +197,7 @@ def guard_models(
 
 def realism(
     real: Sequence[Prepared],
-    drawn: Sequence[tuple[int, np.ndarray, Sequence[Prepared]]],
+    drawn: Sequence[tuple[int, int, np.ndarray, Sequence[Prepared]]],
     random_state: int = 0,
     n_folds: int = REALISM_FOLDS,
 ) -> dict[int, np.ndarray]:
@@ -204,17 +205,18 @@ def realism(
     the model draws them: the mean over the anchor's letters of the odds (real : synthetic)
     that a logistic judge (`quill.evaluation.judge.make_judge`, class-balanced, on
     `features.feature_matrix`) gives them, cross-fitted (each anchor's letters scored by a
-    judge that never saw that anchor), clipped to [1/ODDS_CLIP, ODDS_CLIP]. `drawn`: (S, the
-    anchor of each drawn letter, the drawn letters prepared; their sample_id the position).
+    judge that never saw that anchor), clipped to [1/ODDS_CLIP, ODDS_CLIP]. `drawn`: (S, its
+    number of anchors, the anchor of each drawn letter, the drawn letters prepared; their
+    sample_id the position).
     Anchors with no scored letter get 1."""
     X_real = feature_matrix(list(real))
     rows, groups, where = [], [], []
-    for S, u, prepared in drawn:
+    for S, _, u, prepared in drawn:
         idx = np.array([int(p.sample_id) for p in prepared], dtype=int)
         rows.append(feature_matrix(list(prepared)))
         groups += [f"{S}/{a}" for a in u[idx]]
         where += [(S, a) for a in u[idx]]
-    out = {S: np.ones(int(u.max()) + 1 if len(u) else 0) for S, u, _ in drawn}
+    out = {S: np.ones(A) for S, A, _, _ in drawn}
     if not groups:
         return out
     X_synth = np.vstack(rows)
